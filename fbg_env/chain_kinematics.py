@@ -1,0 +1,92 @@
+"""Kinematics of the segment chain, pure numpy: joint angles -> shape, frames and strain profile.
+
+The tube of length L is cut into N rigid segments of length l. Joint j sits at arc
+``s_j = (j + 1/2) l`` and carries two revolute joints: a rotation about the local x axis by ``a_j``
+followed by one about the new y axis by ``b_j`` (``q = [a_0, b_0, a_1, b_1, ...]``). A joint's
+rotation stands for the curvature of the piece ``[s_j - l/2, s_j + l/2]`` (midpoint rule), which
+makes the joint polygon of a uniform bend lie on the arc within O((l kappa)^2).
+The tendon bends the y joints: a positive bend turns the tube toward +x of its material frame,
+i.e. bending direction phi_b = 0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fbg_env.ground_truth import CurvatureProfile
+from fbg_env.rotations import rot_x, rot_y, rotation_log
+from fbg_env.scope_config import ScopeConfig
+
+
+class ChainKinematics:
+    """Forward kinematics of a :class:`ScopeConfig` chain in the tube base frame (mm)."""
+
+    def __init__(self, config: ScopeConfig) -> None:
+        self.config = config
+        n, seg = config.num_segments, config.segment_length_mm
+        self.num_joints = n
+        self.joint_arc_mm = (np.arange(n) + 0.5) * seg
+        # Segment j spans from joint j to joint j+1 (the last one to the tip).
+        self.segment_end_mm = np.append(self.joint_arc_mm[1:], config.tube_length_mm)
+        self.segment_length_mm = self.segment_end_mm - self.joint_arc_mm
+        self._offsets = np.diff(np.concatenate([[0.0], self.joint_arc_mm]))  # (N,)
+
+    def joint_frames(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (N, 3) mm and orientations (N, 3, 3) of the segment frames at each joint."""
+        q = self._check_q(q)
+        local = rot_x(q[0::2]) @ rot_y(q[1::2])  # (N, 3, 3)
+        n = self.num_joints
+        positions = np.empty((n, 3))
+        rotations = np.empty((n, 3, 3))
+        r = np.eye(3)
+        p = np.zeros(3)
+        for j in range(n):
+            p = p + r[:, 2] * self._offsets[j]
+            r = r @ local[j]
+            positions[j] = p
+            rotations[j] = r
+        return positions, rotations
+
+    def points_at(
+        self, arc_mm: np.ndarray, positions: np.ndarray, rotations: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Centreline points (K, 3) mm and material frames (K, 3, 3) at arc positions ``arc_mm``."""
+        arc = np.asarray(arc_mm, dtype=np.float64).reshape(-1)
+        if np.any(arc < 0) or np.any(arc > self.config.tube_length_mm + 1e-9):
+            raise ValueError(f"arc_mm must lie in [0, {self.config.tube_length_mm}] mm")
+        seg = np.searchsorted(self.joint_arc_mm, arc, side="right") - 1  # -1: before joint 0
+        before = seg < 0
+        seg_c = np.clip(seg, 0, None)
+        frames = rotations[seg_c].copy()
+        along = arc - self.joint_arc_mm[seg_c]
+        points = positions[seg_c] + frames[:, :, 2] * along[:, None]
+        if np.any(before):
+            frames[before] = np.eye(3)
+            points[before] = np.stack(
+                [np.zeros(before.sum()), np.zeros(before.sum()), arc[before]], axis=-1
+            )
+        return points, frames
+
+    def profile(self, q: np.ndarray) -> CurvatureProfile:
+        """The strain profile of the chain: one knot per joint, in 1/m and rad/m."""
+        q = self._check_q(q)
+        omega = rotation_log(rot_x(q[0::2]) @ rot_y(q[1::2]))  # (N, 3) rad
+        per_m = 1000.0 / self.config.segment_length_mm
+        u = omega * per_m
+        curvature = np.stack([u[:, 1], -u[:, 0]], axis=-1)
+        return CurvatureProfile(
+            arc_mm=self.joint_arc_mm,
+            curvature_vector_per_m=curvature,
+            twist_rate_rad_per_m=u[:, 2],
+            axial_strain=np.zeros(self.num_joints),
+        )
+
+    def segment_of_arc(self, arc_mm: float) -> int:
+        """Index of the segment holding arc position ``arc_mm`` (0 for the proximal stub)."""
+        return int(max(np.searchsorted(self.joint_arc_mm, arc_mm, side="right") - 1, 0))
+
+    def _check_q(self, q: np.ndarray) -> np.ndarray:
+        q = np.asarray(q, dtype=np.float64)
+        if q.shape != (2 * self.num_joints,):
+            raise ValueError(f"q: expected shape ({2 * self.num_joints},), got {q.shape}")
+        return q

@@ -1,0 +1,87 @@
+"""Small rotation helpers (numpy, batched over leading axes). Quaternions are (x, y, z, w)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def rot_x(angle: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) about x by ``angle`` rad."""
+    a = np.asarray(angle, dtype=np.float64)
+    c, s = np.cos(a), np.sin(a)
+    out = np.zeros((*a.shape, 3, 3))
+    out[..., 0, 0] = 1.0
+    out[..., 1, 1], out[..., 1, 2] = c, -s
+    out[..., 2, 1], out[..., 2, 2] = s, c
+    return out
+
+
+def rot_y(angle: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) about y by ``angle`` rad."""
+    a = np.asarray(angle, dtype=np.float64)
+    c, s = np.cos(a), np.sin(a)
+    out = np.zeros((*a.shape, 3, 3))
+    out[..., 1, 1] = 1.0
+    out[..., 0, 0], out[..., 0, 2] = c, s
+    out[..., 2, 0], out[..., 2, 2] = -s, c
+    return out
+
+
+def rot_z(angle: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) about z by ``angle`` rad."""
+    a = np.asarray(angle, dtype=np.float64)
+    c, s = np.cos(a), np.sin(a)
+    out = np.zeros((*a.shape, 3, 3))
+    out[..., 2, 2] = 1.0
+    out[..., 0, 0], out[..., 0, 1] = c, -s
+    out[..., 1, 0], out[..., 1, 1] = s, c
+    return out
+
+
+def rotation_log(matrices: np.ndarray) -> np.ndarray:
+    """Rotation vectors (..., 3) (axis * angle, rad) of rotations (..., 3, 3), angle < pi."""
+    r = np.asarray(matrices, dtype=np.float64)
+    trace = r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2]
+    cos_angle = np.clip((trace - 1.0) / 2.0, -1.0, 1.0)
+    angle = np.arccos(cos_angle)
+    axis = np.stack(
+        [r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]],
+        axis=-1,
+    )
+    sin_angle = np.sin(angle)
+    small = sin_angle < 1e-9
+    # angle / (2 sin angle) -> 1/2 as angle -> 0
+    scale = np.where(small, 0.5, angle / (2.0 * np.where(small, 1.0, sin_angle)))
+    return axis * scale[..., None]
+
+
+def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
+    """Quaternion (x, y, z, w) of one rotation matrix (3, 3)."""
+    m = np.asarray(r, dtype=np.float64)
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    if trace > 0:
+        s = 2.0 * np.sqrt(trace + 1.0)
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    quat = np.asarray(q)
+    return quat / np.linalg.norm(quat)
+
+
+def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3, 3) of a unit quaternion (x, y, z, w)."""
+    x, y, z, w = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )

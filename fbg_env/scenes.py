@@ -1,0 +1,264 @@
+"""What surrounds the scope: free space, the paper's probe platform, or a kidney.
+
+A scene places the tube base (``entry_position_mm``, ``entry_rotation``: the tube base frame at
+zero insertion and roll; insertion moves along its z axis) and adds its bodies to the physics
+client. Scenes never import pybullet; they talk to :class:`~fbg_env.physics_client.PhysicsClient`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from fbg_env.physics_client import PhysicsClient
+
+#: Colour of the target marker.
+TARGET_RGBA = (0.1, 0.8, 0.2, 0.9)
+
+
+class Scene:
+    """Free space: no obstacles; the tube base at the origin, inserted along +z."""
+
+    name = "free"
+
+    def __init__(self) -> None:
+        self.entry_position_mm = np.zeros(3)
+        self.entry_rotation = np.eye(3)
+
+    def build(
+        self, client: PhysicsClient, contact_stiffness_n_m: float, contact_damping_ns_m: float
+    ) -> None:
+        """Add this scene's bodies to ``client`` (called once per simulator)."""
+
+    def reset(self) -> None:
+        """Return the scene's own moving parts to their initial state."""
+
+    def before_substep(self, client: PhysicsClient, timestep_s: float) -> None:
+        """Drive the scene's actuated bodies for one physics substep."""
+
+
+FreeSpaceScene = Scene
+
+
+class ProbeScene(Scene):
+    """The paper's data-collection platform: a rigid spherical probe presses on the tube.
+
+    The probe is kinematic and force-controlled (an admittance loop on the measured contact force,
+    like the robot arm and force sensor of the paper's platform): each substep it advances along its
+    pressing direction by ``loop_gain`` times the displacement that the contact compliance plus the
+    tube's beam compliance predict for the force error, at most ``max_step_mm``. The force it
+    reports is the one pybullet's contact solver measures; the elastic chain balances it (the
+    simulator tests check the moment balance).
+
+    Args:
+        probe_radius_mm: radius of the spherical probe tip, mm.
+        loop_gain: fraction of the predicted displacement taken per substep (0, 1].
+        friction: Coulomb friction of the probe tip (a textured fixture holds its contact point).
+        max_travel_mm: the probe never advances further than this from where it engaged, mm.
+        max_step_mm: largest probe move per substep (0.1 mm per 10 ms: 10 mm/s), mm.
+    """
+
+    name = "probe"
+
+    def __init__(
+        self,
+        probe_radius_mm: float = 1.5,
+        loop_gain: float = 0.1,
+        friction: float = 1.0,
+        max_travel_mm: float = 40.0,
+        max_step_mm: float = 0.1,
+    ):
+        super().__init__()
+        if friction < 0 or max_travel_mm <= 0:
+            raise ValueError("friction must be >= 0 and max_travel_mm > 0")
+        self.friction = float(friction)
+        self.max_travel_mm = float(max_travel_mm)
+        self.max_step_mm = float(max_step_mm)
+        self._start = np.zeros(3)
+        if probe_radius_mm <= 0:
+            raise ValueError(f"probe_radius_mm must be > 0, got {probe_radius_mm}")
+        self.probe_radius_mm = float(probe_radius_mm)
+        if not 0.0 < loop_gain <= 1.0:
+            raise ValueError(f"loop_gain must be in (0, 1], got {loop_gain}")
+        self.loop_gain = float(loop_gain)
+        self._contact_compliance_mm_per_n = 0.0
+        self._admittance = 0.0
+        self._active = False
+        self._force_n = 0.0
+        self._position = np.zeros(3)
+        self._direction = np.array([1.0, 0.0, 0.0])
+        self._measured_force_n = 0.0
+        self._parked = np.array([0.0, 500.0, 0.0])
+
+    def build(
+        self, client: PhysicsClient, contact_stiffness_n_m: float, contact_damping_ns_m: float
+    ) -> None:
+        client.add_sphere_body("probe", self.probe_radius_mm, (0.9, 0.7, 0.1, 1.0))
+        client.set_contact_softness(
+            "probe", [-1], contact_stiffness_n_m, contact_damping_ns_m, friction=self.friction
+        )
+        self._contact_compliance_mm_per_n = 1000.0 / contact_stiffness_n_m
+        self.reset()
+        client.set_body_pose("probe", self._parked)
+
+    def reset(self) -> None:
+        self._active = False
+        self._force_n = 0.0
+        self._measured_force_n = 0.0
+
+    def engage(
+        self,
+        client: PhysicsClient,
+        surface_point_mm: np.ndarray,
+        direction: np.ndarray,
+        force_n: float,
+        tube_compliance_mm_per_n: float = 0.0,
+        standoff_mm: float = 0.2,
+    ) -> None:
+        """Start pressing with ``force_n`` (N) along unit ``direction`` onto ``surface_point_mm``.
+
+        ``surface_point_mm`` is the point of the tube surface (world, mm) the probe aims at;
+        ``tube_compliance_mm_per_n`` the tube's lateral compliance there (sets the loop speed).
+        """
+        if not tube_compliance_mm_per_n >= 0:
+            raise ValueError("tube_compliance_mm_per_n must be >= 0")
+        self._admittance = self.loop_gain * (
+            self._contact_compliance_mm_per_n + tube_compliance_mm_per_n
+        )
+        if not 0.0 <= force_n <= 5.0:
+            raise ValueError(f"force_n must be in [0, 5] N, got {force_n}")
+        d = np.asarray(direction, dtype=np.float64)
+        norm = np.linalg.norm(d)
+        if not np.isfinite(norm) or norm < 1e-9:
+            raise ValueError("direction must be a finite non-zero 3-vector")
+        self._direction = d / norm
+        self._position = np.asarray(surface_point_mm, dtype=np.float64) - self._direction * (
+            self.probe_radius_mm + standoff_mm
+        )
+        self._start = self._position.copy()
+        self._force_n = float(force_n)
+        self._active = True
+        client.set_body_pose("probe", self._position)
+
+    def release(self, client: PhysicsClient) -> None:
+        self._active = False
+        client.set_body_pose("probe", self._parked)
+
+    @property
+    def commanded_force_n(self) -> float:
+        return self._force_n if self._active else 0.0
+
+    @property
+    def measured_force_n(self) -> float:
+        return self._measured_force_n
+
+    def before_substep(self, client: PhysicsClient, timestep_s: float) -> None:
+        if not self._active:
+            return
+        points = client.contact_points("probe")
+        measured = sum(p.normal_force_mn for p in points) / 1000.0
+        self._measured_force_n = measured
+        travel = (self._position - self._start) @ self._direction
+        step = np.clip(
+            self._admittance * (self._force_n - measured), -self.max_step_mm, self.max_step_mm
+        )
+        step = float(np.clip(step, -travel, self.max_travel_mm - travel))
+        self._position = self._position + self._direction * step
+        client.set_body_pose("probe", self._position)
+
+
+class KidneyScene(Scene):
+    """A procedural kidney collecting system (see :mod:`fbg_env.anatomy`) as a static mesh.
+
+    The tube starts in the ureter with its tip ``tip_start_mm`` before the ureteropelvic junction;
+    insertion pushes it along the ureter axis.
+
+    Args:
+        anatomy: the sampled :class:`~fbg_env.anatomy.KidneyAnatomy`.
+        voxel_mm: resolution of the wall mesh, mm.
+        tube_length_mm: length of the tube, to place its base, mm.
+        tip_start_mm: distance of the tip behind the ureteropelvic junction at zero insertion, mm.
+        mesh_dir: where meshes are cached (default: a folder in the system temp dir).
+    """
+
+    name = "kidney"
+
+    def __init__(
+        self,
+        anatomy,
+        voxel_mm: float = 0.75,
+        tube_length_mm: float = 120.0,
+        tip_start_mm: float = 5.0,
+        mesh_dir: str | os.PathLike | None = None,
+    ) -> None:
+        super().__init__()
+        if voxel_mm <= 0:
+            raise ValueError(f"voxel_mm must be > 0, got {voxel_mm}")
+        self.anatomy = anatomy
+        self.voxel_mm = float(voxel_mm)
+        axis = np.asarray(anatomy.entry_axis, dtype=np.float64)
+        axis = axis / np.linalg.norm(axis)
+        self.entry_rotation = _frame_with_z(axis)
+        self.entry_position_mm = np.asarray(anatomy.entry_point_mm, dtype=np.float64) - axis * (
+            tube_length_mm + tip_start_mm
+        )
+        self.mesh_dir = (
+            Path(mesh_dir) if mesh_dir else Path(tempfile.gettempdir()) / "fbg_env_meshes"
+        )
+        self.target_index = 0
+
+    @property
+    def targets_mm(self) -> np.ndarray:
+        return np.asarray(self.anatomy.targets_mm)
+
+    @property
+    def target_mm(self) -> np.ndarray:
+        return self.targets_mm[self.target_index]
+
+    def mesh_path(self) -> Path:
+        """The wall mesh as an OBJ file, generated once per anatomy and voxel size (cached)."""
+        from fbg_env.meshing import surface_mesh, write_obj
+
+        key = json.dumps(
+            {"anatomy": self.anatomy.to_dict(), "voxel": self.voxel_mm},
+            sort_keys=True,
+            default=float,
+        )
+        digest = hashlib.sha256(key.encode()).hexdigest()[:16]
+        path = self.mesh_dir / f"kidney_{digest}.obj"
+        if not path.exists():
+            lower, upper = self.anatomy.bounds_mm()
+            vertices, faces = surface_mesh(
+                self.anatomy.signed_distance, lower, upper, self.voxel_mm
+            )
+            self.mesh_dir.mkdir(parents=True, exist_ok=True)
+            write_obj(path, vertices, faces)
+        return path
+
+    def build(
+        self, client: PhysicsClient, contact_stiffness_n_m: float, contact_damping_ns_m: float
+    ) -> None:
+        client.add_static_mesh("kidney", self.mesh_path())
+        client.set_contact_softness("kidney", [-1], contact_stiffness_n_m, contact_damping_ns_m)
+        client.add_marker("target", 1.5, TARGET_RGBA)
+        client.set_body_pose("target", self.target_mm)
+
+    def set_target(self, client: PhysicsClient, index: int) -> None:
+        if not 0 <= index < len(self.targets_mm):
+            raise ValueError(f"target index must be in [0, {len(self.targets_mm)}), got {index}")
+        self.target_index = int(index)
+        client.set_body_pose("target", self.target_mm)
+
+
+def _frame_with_z(axis: np.ndarray) -> np.ndarray:
+    """A rotation matrix whose z column is ``axis`` (unit)."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = helper - axis * (helper @ axis)
+    x /= np.linalg.norm(x)
+    y = np.cross(axis, x)
+    return np.stack([x, y, axis], axis=1)

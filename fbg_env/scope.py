@@ -1,0 +1,144 @@
+"""The scope as a pybullet chain: capsule segments on spring-damper joints, driven by torques.
+
+Integration scheme
+------------------
+Bending springs of a 4 mm tube on 4 mm segments are far too stiff for explicit spring torques at a
+useful physics step (bullet3 #4484 also warns against POSITION_CONTROL "springs"). Each substep we
+therefore compute the joint torques *linearly implicitly* (the stable-PD idea): with mass matrix
+``M``, bias torques ``b``, stiffness ``K``, damping ``D = (relaxation_time + h) K + drag * M`` and
+the generalised contact torque ``t_c`` measured on the previous step, solve
+
+    (M + h D) v+ = M v - h K (q - q_rest) - h b + h t_c,        tau = -K (q - q_rest) - D v+
+
+and hand ``tau`` to pybullet, whose semi-implicit Euler step then reproduces ``v+`` when the
+contacts act as they did on the last step. At rest the torque is exactly the spring torque
+``-K (q - q_rest)``, so contact forces at equilibrium are those of the elastic chain. ``t_c`` is
+measured after each step from the velocity change: ``M (v_new - v) / h - tau + b``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fbg_env.chain_kinematics import ChainKinematics
+from fbg_env.physics_client import LinkSpec, PhysicsClient
+from fbg_env.scope_config import ScopeConfig
+
+#: Colour of an unloaded tube segment.
+TUBE_RGBA = (0.15, 0.35, 0.85, 1.0)
+
+
+def chain_links(config: ScopeConfig, kinematics: ChainKinematics) -> list[LinkSpec]:
+    """Link specs of the chain: per joint a massless-axis link (x) then the segment (y)."""
+    links: list[LinkSpec] = []
+    m, inertia = config.segment_mass_kg, config.segment_inertia_kg_mm2
+    r = config.tube_radius_mm
+    for j in range(kinematics.num_joints):
+        offset = kinematics.joint_arc_mm[0] if j == 0 else config.segment_length_mm
+        length = float(kinematics.segment_length_mm[j])
+        is_last = j == kinematics.num_joints - 1
+        # The last capsule ends flush with the tip; the others overlap their neighbours.
+        cylinder = max(length - r, 1e-3) if is_last else length
+        links.append(
+            LinkSpec(
+                parent=2 * j - 1,
+                joint_type="revolute",
+                joint_axis=(1.0, 0.0, 0.0),
+                joint_position_mm=(0.0, 0.0, float(offset)),
+                mass_kg=m * 0.1,
+                inertia_kg_mm2=(inertia * 0.1,) * 3,
+            )
+        )
+        links.append(
+            LinkSpec(
+                parent=2 * j,
+                joint_type="revolute",
+                joint_axis=(0.0, 1.0, 0.0),
+                joint_position_mm=(0.0, 0.0, 0.0),
+                mass_kg=m,
+                inertia_kg_mm2=(inertia,) * 3,
+                com_mm=(0.0, 0.0, length / 2.0),
+                capsule=(r, cylinder),
+                rgba=TUBE_RGBA,
+            )
+        )
+    return links
+
+
+class ScopeChain:
+    """The tube chain inside a :class:`PhysicsClient`; all torques in mN*mm, angles in rad."""
+
+    def __init__(self, client: PhysicsClient, config: ScopeConfig, name: str = "scope") -> None:
+        self.client = client
+        self.config = config
+        self.name = name
+        self.kinematics = ChainKinematics(config)
+        n = self.kinematics.num_joints
+        client.add_multibody(name, chain_links(config, self.kinematics))
+        self.joints = list(range(2 * n))
+        self.segment_links = [2 * j + 1 for j in range(n)]
+        per_joint = np.asarray(config.joint_stiffness_mn_mm())
+        self.stiffness = np.repeat(per_joint, 2)  # (2N,)
+        h = config.physics_timestep_s
+        self._spring_damping = (config.relaxation_time_s + h) * self.stiffness
+        stiffness_mn_mm = config.contact_stiffness_n_m  # N/m == mN/mm
+        damping = config.contact_damping_ns_m  # N*s/m == mN*s/mm
+        client.set_contact_softness(
+            name, self.segment_links, stiffness_mn_mm, damping, friction=config.friction
+        )
+        self._bend_joints = np.arange(2 * (n - config.num_bending_segments) + 1, 2 * n, 2)
+        self._mass = np.eye(2 * n)
+        self._system_inv = np.eye(2 * n)
+        self._contact_torque = np.zeros(2 * n)
+        self._pending: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    # ------------------------------------------------------------------ state
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.client.joint_states(self.name, self.joints)
+
+    def set_base_pose(self, position_mm: np.ndarray, orientation_xyzw: np.ndarray) -> None:
+        self.client.set_base_pose(self.name, position_mm, orientation_xyzw)
+
+    def reset_dynamics(self) -> None:
+        """Forget the lagged contact torque (after a state restore)."""
+        self._contact_torque[:] = 0.0
+        self._pending = None
+
+    def rest_angles(self, bend_rad: float) -> np.ndarray:
+        """Spring rest angles (2N,): the tendon bend spread uniformly over the bending section."""
+        q_rest = np.zeros(len(self.joints))
+        q_rest[self._bend_joints] = bend_rad / self.config.num_bending_segments
+        return q_rest
+
+    # ------------------------------------------------------------------ dynamics
+    def update_mass_matrix(self) -> None:
+        """Recompute M and the implicit system at the current pose (once per control step)."""
+        q, _ = self.joint_state()
+        h = self.config.physics_timestep_s
+        self._mass = self.client.mass_matrix(self.name, q)
+        damping = np.diag(self._spring_damping) + self.config.drag_rate_per_s * self._mass
+        self._damping = damping
+        self._system_inv = np.linalg.inv(self._mass + h * damping)
+
+    def apply_spring_torques(self, bend_rad: float) -> np.ndarray:
+        """Compute and set this substep's joint torques for tendon bend ``bend_rad``."""
+        q, qd = self.joint_state()
+        h = self.config.physics_timestep_s
+        bias = self.client.bias_forces(self.name, q, qd)
+        elastic = -self.stiffness * (q - self.rest_angles(bend_rad))
+        rhs = self._mass @ qd + h * (elastic - bias + self._contact_torque)
+        velocity = self._system_inv @ rhs
+        torque = elastic - self._damping @ velocity
+        self.client.set_joint_torques(self.name, self.joints, torque)
+        self._pending = (qd, torque, bias)
+        return torque
+
+    def after_step(self) -> None:
+        """Measure the generalised contact torque of the step just taken."""
+        if self._pending is None:
+            return
+        qd_before, torque, bias = self._pending
+        _, qd_after = self.joint_state()
+        h = self.config.physics_timestep_s
+        self._contact_torque = self._mass @ (qd_after - qd_before) / h - torque + bias
+        self._pending = None

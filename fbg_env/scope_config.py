@@ -1,0 +1,171 @@
+"""Typed configuration of the ureteroscope chain: geometry, stiffness, actuation limits, contact.
+
+Numbers and where they come from
+--------------------------------
+* Geometry (paper, Sec. II-A): a 3 mm ureteroscope inside a sensing tube of 4 mm outer diameter
+  (radius 2 mm, the collision radius here) and 120 mm length.
+* Bending section (our choice): the distal 40 mm bend under tendon actuation. 270 deg over 40 mm
+  is a bend radius of 40 / (1.5 pi) = 8.49 mm: under the 10 mm the paper asks for and above its
+  7.5 mm minimum radius (curvature 118 1/m against the paper's 133 1/m maximum).
+* Bending stiffness (our estimate; the paper gives none). The passive shaft is a steel-braided
+  polymer tube of ~3 mm diameter: I = pi d^4 / 64 = 4.0e-12 m^4 and an effective modulus of
+  ~2.5 GPa (polymer ~0.5 GPa stiffened by the braid) give EI = 1e-2 N*m^2. The active section is
+  a chain of vertebrae in a thin sheath, 20x softer: 5e-4 N*m^2, the middle of the 1e-4..1e-3
+  range of our design notes; holding 270 deg then takes 5e-4 * 118 = 0.059 N*m of tendon moment
+  (~40 N at a 1.5 mm tendon offset, the order of real ureteroscope tendon loads). We chose the
+  shaft stiffer than the 1e-3 of the design notes because a 120 mm cantilever at 1e-3 deflects
+  ~100 mm under the paper's 0.5 N probe load, which no probe keeps contact with; at 1e-2 a 0.5 N
+  load 90 mm out bends the shaft by ~20 mm and its base curvature (4.5 1/m, ~150 microstrain) is
+  well above the sensor noise.
+* Dynamics (our choice): a ureteroscope in irrigation fluid moves quasi-statically. Joint torques
+  are linearly implicit (see :mod:`fbg_env.scope`), damped in proportion to stiffness and to mass
+  (fluid drag), and segment masses and inertias are set for fast, stable settling (~0.1 s after
+  a step change) rather than to the tube's true 40 mg per segment: only equilibria and their slow
+  evolution matter for the sensor and the task.
+* Contact (our choice): kidney mucosa is soft. A contact stiffness of 300 N/m lets a 0.5 N contact
+  indent 1.7 mm, less than the tube radius, and keeps the force continuous in time.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+#: Mechanical limits from the paper: minimum bend radius of the ureteroscope, mm.
+PAPER_MIN_BEND_RADIUS_MM = 7.5
+
+
+@dataclass(frozen=True)
+class ScopeConfig:
+    """Geometry, stiffness, actuation and contact parameters of the scope chain.
+
+    Attributes:
+        tube_length_mm: length of the sensing tube (the simulated chain), mm.
+        tube_radius_mm: outer radius of the sensing tube, the collision radius, mm.
+        segment_length_mm: length of one rigid segment between joint centres, mm.
+        bending_length_mm: length of the distal tendon-driven bending section, mm.
+        bending_stiffness_nm2: EI of the bending section, N*m^2.
+        shaft_stiffness_nm2: EI of the passive shaft behind it, N*m^2.
+        relaxation_time_s: stiffness-proportional damping time (damping = this * stiffness), s.
+        drag_rate_per_s: mass-proportional damping rate (viscous drag of the irrigation fluid), 1/s.
+        segment_mass_kg: mass of one segment (scaled down, see module docs), kg.
+        segment_inertia_kg_mm2: principal inertia of one segment, kg*mm^2.
+        max_bend_rad: tendon deflection limit, +/- rad (270 deg).
+        min_bend_radius_mm: smallest allowed bend radius of the bending section at full bend, mm.
+        insertion_range_mm: (min, max) insertion of the tube base along the entry axis, mm.
+        roll_range_rad: (min, max) roll of the scope about the entry axis, rad.
+        max_insertion_speed_mm_s: insertion rate limit, mm/s.
+        max_roll_rate_rad_s: roll rate limit, rad/s.
+        max_bend_rate_rad_s: tendon bend rate limit, rad/s.
+        contact_stiffness_n_m: normal stiffness of tube-tissue contact, N/m.
+        contact_damping_ns_m: normal damping of tube-tissue contact, N*s/m.
+        friction: Coulomb friction coefficient of tube-tissue contact (wet mucosa: low).
+        physics_timestep_s: physics substep, s.
+    """
+
+    tube_length_mm: float = 120.0
+    tube_radius_mm: float = 2.0
+    segment_length_mm: float = 4.0
+    bending_length_mm: float = 40.0
+    bending_stiffness_nm2: float = 5.0e-4
+    shaft_stiffness_nm2: float = 1.0e-2
+    relaxation_time_s: float = 0.005
+    drag_rate_per_s: float = 40.0
+    segment_mass_kg: float = 1.0e-4
+    segment_inertia_kg_mm2: float = 0.5
+    max_bend_rad: float = 1.5 * math.pi
+    min_bend_radius_mm: float = PAPER_MIN_BEND_RADIUS_MM
+    insertion_range_mm: tuple[float, float] = (0.0, 60.0)
+    roll_range_rad: tuple[float, float] = (-math.pi, math.pi)
+    max_insertion_speed_mm_s: float = 10.0
+    max_roll_rate_rad_s: float = math.pi / 2
+    max_bend_rate_rad_s: float = math.pi / 2
+    contact_stiffness_n_m: float = 300.0
+    contact_damping_ns_m: float = 3.0
+    friction: float = 0.1
+    physics_timestep_s: float = 0.01
+
+    def __post_init__(self) -> None:
+        positive = (
+            "tube_length_mm",
+            "tube_radius_mm",
+            "segment_length_mm",
+            "bending_length_mm",
+            "bending_stiffness_nm2",
+            "shaft_stiffness_nm2",
+            "relaxation_time_s",
+            "drag_rate_per_s",
+            "segment_mass_kg",
+            "segment_inertia_kg_mm2",
+            "max_bend_rad",
+            "min_bend_radius_mm",
+            "max_insertion_speed_mm_s",
+            "max_roll_rate_rad_s",
+            "max_bend_rate_rad_s",
+            "contact_stiffness_n_m",
+            "physics_timestep_s",
+        )
+        for f in fields(self):
+            value = getattr(self, f.name)
+            values = value if isinstance(value, tuple) else (value,)
+            if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
+                raise ValueError(f"ScopeConfig.{f.name} must be finite, got {value!r}")
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ValueError(f"ScopeConfig.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("contact_damping_ns_m", "friction"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"ScopeConfig.{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("insertion_range_mm", "roll_range_rad"):
+            low, high = getattr(self, name)
+            if not low < high:
+                raise ValueError(f"ScopeConfig.{name} must be (min, max) with min < max")
+        n = self.tube_length_mm / self.segment_length_mm
+        if abs(n - round(n)) > 1e-9 or round(n) < 2:
+            raise ValueError(
+                "ScopeConfig.segment_length_mm must divide tube_length_mm into >= 2 segments, got "
+                f"{self.tube_length_mm} / {self.segment_length_mm}"
+            )
+        nb = self.bending_length_mm / self.segment_length_mm
+        if abs(nb - round(nb)) > 1e-9 or self.bending_length_mm >= self.tube_length_mm:
+            raise ValueError(
+                "ScopeConfig.bending_length_mm must be a whole number of segments shorter than the "
+                f"tube, got {self.bending_length_mm}"
+            )
+        if self.min_bend_radius_mm < PAPER_MIN_BEND_RADIUS_MM:
+            raise ValueError(
+                f"ScopeConfig.min_bend_radius_mm must be >= {PAPER_MIN_BEND_RADIUS_MM} mm "
+                f"(the scope's mechanical limit), got {self.min_bend_radius_mm}"
+            )
+        if self.bend_radius_at_max_mm < self.min_bend_radius_mm:
+            raise ValueError(
+                "ScopeConfig.max_bend_rad: bending_length_mm / max_bend_rad = "
+                f"{self.bend_radius_at_max_mm:.2f} mm is below min_bend_radius_mm = "
+                f"{self.min_bend_radius_mm} mm"
+            )
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def num_segments(self) -> int:
+        return round(self.tube_length_mm / self.segment_length_mm)
+
+    @property
+    def num_bending_segments(self) -> int:
+        return round(self.bending_length_mm / self.segment_length_mm)
+
+    @property
+    def bend_radius_at_max_mm(self) -> float:
+        return self.bending_length_mm / self.max_bend_rad
+
+    @property
+    def bending_start_mm(self) -> float:
+        """Arc position where the bending section begins, mm from the proximal end."""
+        return self.tube_length_mm - self.bending_length_mm
+
+    def joint_stiffness_mn_mm(self) -> list[float]:
+        """Spring stiffness k = EI / segment length of each of the chain's joints, mN*mm/rad."""
+        n, nb = self.num_segments, self.num_bending_segments
+        to_mn_mm2 = 1e9  # N*m^2 -> mN*mm^2
+        shaft = self.shaft_stiffness_nm2 * to_mn_mm2 / self.segment_length_mm
+        bend = self.bending_stiffness_nm2 * to_mn_mm2 / self.segment_length_mm
+        return [shaft] * (n - nb) + [bend] * nb

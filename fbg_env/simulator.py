@@ -1,0 +1,321 @@
+"""The ureteroscope simulator: a scope chain in a scene, actuated, stepped, and read out.
+
+This is the physics without Gym: tests, data generation and the environment all drive it through
+:meth:`ScopeSimulator.step` and read :meth:`ScopeSimulator.ground_truth`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fbg_env.beam_theory import cantilever_compliance_mm_per_n
+from fbg_env.chain_kinematics import ChainKinematics
+from fbg_env.ground_truth import Contact, GroundTruth
+from fbg_env.physics_client import PhysicsClient
+from fbg_env.rotations import matrix_to_quaternion, rot_z
+from fbg_env.scenes import ProbeScene, Scene
+from fbg_env.scope import ScopeChain
+from fbg_env.scope_config import ScopeConfig
+
+#: Largest joint speed (rad/s) and angle (rad) a healthy chain ever reaches; beyond is a blow-up.
+_FAULT_JOINT_SPEED = 1e3
+_FAULT_JOINT_ANGLE = 1.5
+
+
+@dataclass(frozen=True)
+class ActuatorState:
+    """Scope actuation: insertion (mm), roll about the entry axis (rad), tendon bend (rad)."""
+
+    insertion_mm: float = 0.0
+    roll_rad: float = 0.0
+    bend_rad: float = 0.0
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.insertion_mm, self.roll_rad, self.bend_rad])
+
+    @classmethod
+    def from_array(cls, values: np.ndarray) -> ActuatorState:
+        v = np.asarray(values, dtype=np.float64)
+        return cls(float(v[0]), float(v[1]), float(v[2]))
+
+
+def default_node_arcs(config: ScopeConfig, num_nodes: int = 40) -> np.ndarray:
+    """Node arc positions (mm) of the default fiber layout (3.3 mm fiber spacing on the helix)."""
+    from fbg_env.fiber_layout import FiberLayout
+
+    layout = FiberLayout(num_samples=num_nodes, tube_length_mm=config.tube_length_mm)
+    return np.asarray(layout.axial_positions_mm)
+
+
+class ScopeSimulator:
+    """A :class:`ScopeChain` in a :class:`Scene`, with rate-limited actuation.
+
+    Args:
+        config: the scope's :class:`ScopeConfig`.
+        scene: what surrounds the scope (default: free space).
+        node_arc_mm: arc positions of the sensing nodes where ground truth is sampled, mm
+            (default: the default fiber layout's 40 nodes).
+        gui: open the pybullet GUI instead of a headless client.
+        mass_matrix_every: substeps between mass-matrix updates.
+    """
+
+    def __init__(
+        self,
+        config: ScopeConfig | None = None,
+        scene: Scene | None = None,
+        node_arc_mm: np.ndarray | None = None,
+        gui: bool = False,
+        mass_matrix_every: int = 5,
+    ) -> None:
+        self.config = config if config is not None else ScopeConfig()
+        self.scene = scene if scene is not None else Scene()
+        if mass_matrix_every < 1:
+            raise ValueError(f"mass_matrix_every must be >= 1, got {mass_matrix_every}")
+        self.mass_matrix_every = int(mass_matrix_every)
+        arcs = default_node_arcs(self.config) if node_arc_mm is None else node_arc_mm
+        self.node_arc_mm = np.asarray(arcs, dtype=np.float64)
+        if (
+            self.node_arc_mm.ndim != 1
+            or np.any(self.node_arc_mm < 0)
+            or np.any(self.node_arc_mm > self.config.tube_length_mm)
+        ):
+            raise ValueError(
+                f"node_arc_mm must be a 1-D array within [0, {self.config.tube_length_mm}] mm"
+            )
+        self.kinematics = ChainKinematics(self.config)
+        self.client = PhysicsClient(self.config.physics_timestep_s, gui=gui)
+        self.scope = ScopeChain(self.client, self.config)
+        self.scene.build(
+            self.client, self.config.contact_stiffness_n_m, self.config.contact_damping_ns_m
+        )
+        self.actuators = self.clamp(ActuatorState(insertion_mm=self.config.insertion_range_mm[0]))
+        self._place_base(self.actuators)
+        self._initial_state = self.client.save_state()
+        self.time_s = 0.0
+        self.substeps = 0
+        self.physics_fault = False
+        #: A constant world-frame load (N) applied at the tube tip every substep (tests, probes).
+        self.tip_load_n = np.zeros(3)
+
+    # ------------------------------------------------------------------ actuation
+    def clamp(self, state: ActuatorState) -> ActuatorState:
+        """``state`` clipped to the insertion, roll and bend ranges."""
+        c = self.config
+        return ActuatorState(
+            float(np.clip(state.insertion_mm, *c.insertion_range_mm)),
+            float(np.clip(state.roll_rad, *c.roll_range_rad)),
+            float(np.clip(state.bend_rad, -c.max_bend_rad, c.max_bend_rad)),
+        )
+
+    def rate_limit(self, target: ActuatorState, duration_s: float) -> ActuatorState:
+        """The state reachable from the current one toward ``target`` within ``duration_s``."""
+        c = self.config
+        limits = (
+            np.array([c.max_insertion_speed_mm_s, c.max_roll_rate_rad_s, c.max_bend_rate_rad_s])
+            * duration_s
+        )
+        current = self.actuators.as_array()
+        delta = np.clip(self.clamp(target).as_array() - current, -limits, limits)
+        return ActuatorState.from_array(current + delta)
+
+    def base_pose(self, state: ActuatorState) -> tuple[np.ndarray, np.ndarray]:
+        """Tube base position (mm) and rotation matrix in the world for ``state`` (exact)."""
+        rotation = self.scene.entry_rotation @ rot_z(state.roll_rad)
+        position = (
+            self.scene.entry_position_mm + self.scene.entry_rotation[:, 2] * state.insertion_mm
+        )
+        return position, rotation
+
+    def _place_base(self, state: ActuatorState) -> None:
+        position, rotation = self.base_pose(state)
+        self.scope.set_base_pose(position, matrix_to_quaternion(rotation))
+
+    # ------------------------------------------------------------------ lifecycle
+    def reset(self, actuators: ActuatorState | None = None, relaxed: bool = True) -> None:
+        """Restore the initial world; optionally start from ``actuators``.
+
+        With ``relaxed`` the chain starts in the free-space rest shape of the tendon bend (no
+        transient); use it only where that shape does not intersect obstacles.
+        """
+        self.client.restore_state(self._initial_state)
+        self.scope.reset_dynamics()
+        self.scene.reset()
+        self.time_s = 0.0
+        self.substeps = 0
+        self.physics_fault = False
+        state = self.clamp(
+            actuators
+            if actuators is not None
+            else ActuatorState(insertion_mm=self.config.insertion_range_mm[0])
+        )
+        self.actuators = state
+        self._place_base(state)
+        if relaxed:
+            rest = self.scope.rest_angles(state.bend_rad)
+            self.client.reset_joints(self.scope.name, self.scope.joints, rest, np.zeros_like(rest))
+
+    def step(self, target: ActuatorState, duration_s: float) -> ActuatorState:
+        """Advance ``duration_s`` (rounded to whole substeps) moving the actuators toward
+        ``target`` at their rate limits, linearly within the interval. Returns the state reached.
+        """
+        h = self.config.physics_timestep_s
+        n = max(1, round(duration_s / h))
+        start = self.actuators.as_array()
+        goal = self.rate_limit(target, n * h).as_array()
+        for i in range(1, n + 1):
+            state = ActuatorState.from_array(start + (goal - start) * (i / n))
+            self._substep(state)
+            if self.physics_fault:
+                break
+        return self.actuators
+
+    def settle(self, duration_s: float) -> None:
+        """Hold the actuators for ``duration_s`` (let the chain and probe reach equilibrium)."""
+        self.step(self.actuators, duration_s)
+
+    def _substep(self, state: ActuatorState) -> None:
+        self.actuators = state
+        self._place_base(state)
+        if self.substeps % self.mass_matrix_every == 0:
+            self.scope.update_mass_matrix()
+        self.scope.apply_spring_torques(state.bend_rad)
+        self.scene.before_substep(self.client, self.config.physics_timestep_s)
+        if np.any(self.tip_load_n):
+            self._apply_tip_load()
+        self.client.step()
+        self.scope.after_step()
+        self.substeps += 1
+        self.time_s += self.config.physics_timestep_s
+        q, qd = self.scope.joint_state()
+        if not (
+            np.all(np.isfinite(q))
+            and np.all(np.isfinite(qd))
+            and np.max(np.abs(qd)) < _FAULT_JOINT_SPEED
+            and np.max(np.abs(q)) < _FAULT_JOINT_ANGLE
+        ):
+            self.physics_fault = True
+
+    def engage_probe(self, arc_mm: float, force_n: float, azimuth_rad: float = np.pi) -> None:
+        """Press the :class:`ProbeScene` probe on the tube at ``arc_mm`` (mm from the proximal
+        end) with ``force_n`` (N), approaching from angle ``azimuth_rad`` of the material frame
+        there (pi: from -x, pushing toward +x, i.e. against a positive bend's outside).
+        """
+        if not isinstance(self.scene, ProbeScene):
+            raise ValueError(
+                f"engage_probe needs a ProbeScene, this simulator has {type(self.scene).__name__}"
+            )
+        if not 0.0 <= arc_mm <= self.config.tube_length_mm:
+            raise ValueError(f"arc_mm must be in [0, {self.config.tube_length_mm}], got {arc_mm}")
+        q, _ = self.scope.joint_state()
+        positions, rotations = self.kinematics.joint_frames(q)
+        centre, frame = self.kinematics.points_at(np.array([arc_mm]), positions, rotations)
+        base_position, base_rotation = self.base_pose(self.actuators)
+        radial = base_rotation @ frame[0] @ np.array([np.cos(azimuth_rad), np.sin(azimuth_rad), 0])
+        surface = base_rotation @ centre[0] + base_position + radial * self.config.tube_radius_mm
+        compliance = cantilever_compliance_mm_per_n(self.config, max(arc_mm, 1e-3))
+        self.scene.engage(self.client, surface, -radial, force_n, compliance)
+
+    def _apply_tip_load(self) -> None:
+        q, _ = self.scope.joint_state()
+        positions, rotations = self.kinematics.joint_frames(q)
+        tip, _ = self.kinematics.points_at(
+            np.array([self.config.tube_length_mm]), positions, rotations
+        )
+        base_position, base_rotation = self.base_pose(self.actuators)
+        tip_world = base_rotation @ tip[0] + base_position
+        self.client.apply_force(
+            self.scope.name, self.scope.segment_links[-1], self.tip_load_n * 1000.0, tip_world
+        )
+
+    def close(self) -> None:
+        self.client.close()
+
+    # ------------------------------------------------------------------ read-out
+    def ground_truth(self) -> GroundTruth:
+        """The scope's true state now, sampled at the sensing nodes."""
+        q, _ = self.scope.joint_state()
+        positions, rotations = self.kinematics.joint_frames(q)
+        node_points, _ = self.kinematics.points_at(self.node_arc_mm, positions, rotations)
+        tip_point, tip_frame = self.kinematics.points_at(
+            np.array([self.config.tube_length_mm]), positions, rotations
+        )
+        profile = self.kinematics.profile(q)
+        curvature, twist, axial = profile.sample(self.node_arc_mm)
+        base_position, base_rotation = self.base_pose(self.actuators)
+        to_world = lambda p: p @ base_rotation.T + base_position  # noqa: E731
+        return GroundTruth(
+            node_arc_mm=self.node_arc_mm,
+            node_positions_base_mm=node_points,
+            node_positions_world_mm=to_world(node_points),
+            curvature_vector_per_m=curvature,
+            curvature_per_m=np.linalg.norm(curvature, axis=-1),
+            bend_direction_rad=np.arctan2(curvature[:, 1], curvature[:, 0]),
+            twist_rate_rad_per_m=twist,
+            axial_strain=axial,
+            tip_position_world_mm=to_world(tip_point)[0],
+            tip_position_base_mm=tip_point[0],
+            tip_orientation_world=matrix_to_quaternion(base_rotation @ tip_frame[0]),
+            base_position_world_mm=base_position,
+            base_orientation_world=matrix_to_quaternion(base_rotation),
+            contacts=self.contacts(positions, rotations, base_position, base_rotation),
+            profile=profile,
+            time_s=self.time_s,
+        )
+
+    def contacts(
+        self,
+        positions: np.ndarray,
+        rotations: np.ndarray,
+        base_position: np.ndarray,
+        base_rotation: np.ndarray,
+    ) -> tuple[Contact, ...]:
+        """Contacts on the tube, merged per touching body and arc cluster, largest first.
+
+        Neighbouring capsules overlap, so one physical contact often shows up on two segments;
+        points on the same body closer than one tube diameter along the arc are one contact.
+        """
+        points = [p for p in self.client.contact_points(self.scope.name) if p.normal_force_mn > 0]
+        if not points:
+            return ()
+        world_z = (base_rotation @ rotations[:, :, 2].T).T  # segment axes in the world (N, 3)
+        world_p = positions @ base_rotation.T + base_position
+        records = []
+        for p in points:
+            segment = (p.link_a - 1) // 2
+            along = float((p.point_on_a_mm - world_p[segment]) @ world_z[segment])
+            arc = self.kinematics.joint_arc_mm[segment] + along
+            arc = float(np.clip(arc, 0.0, self.config.tube_length_mm))
+            records.append((self.client.body_name(p.body_b), arc, segment, p))
+        records.sort(key=lambda r: (r[0], r[1]))
+        clusters: list[list] = []
+        for record in records:
+            if (
+                clusters
+                and clusters[-1][-1][0] == record[0]
+                and (record[1] - clusters[-1][-1][1] <= 2 * self.config.tube_radius_mm)
+            ):
+                clusters[-1].append(record)
+            else:
+                clusters.append([record])
+        contacts = []
+        for cluster in clusters:
+            forces = np.array([r[3].normal_force_mn for r in cluster])
+            weights = forces / forces.sum()
+            point = sum(w * r[3].point_on_a_mm for w, r in zip(weights, cluster, strict=True))
+            normal = sum(w * r[3].normal_on_b for w, r in zip(weights, cluster, strict=True))
+            arc = float(sum(w * r[1] for w, r in zip(weights, cluster, strict=True)))
+            main = cluster[int(np.argmax(forces))]
+            contacts.append(
+                Contact(
+                    force_n=float(forces.sum()) / 1000.0,
+                    point_world_mm=point,
+                    normal_world=normal / max(np.linalg.norm(normal), 1e-12),
+                    arc_mm=arc,
+                    link_index=int(main[2]),
+                    body=main[0],
+                )
+            )
+        contacts.sort(key=lambda c: -c.force_n)
+        return tuple(contacts)
