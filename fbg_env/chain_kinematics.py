@@ -1,9 +1,9 @@
 """Kinematics of the segment chain, pure numpy: joint angles -> shape, frames and strain profile.
 
-The tube of length L is cut into N rigid segments of length l. Joint j sits at arc
-``s_j = (j + 1/2) l`` and carries two revolute joints: a rotation about the local x axis by ``a_j``
+The tube of length L is cut into N pieces (8 mm on the stiff shaft, 4 mm on the bending
+section by default). Joint j sits at the middle ``s_j`` of piece j and carries two revolute joints: a rotation about the local x axis by ``a_j``
 followed by one about the new y axis by ``b_j`` (``q = [a_0, b_0, a_1, b_1, ...]``). A joint's
-rotation stands for the curvature of the piece ``[s_j - l/2, s_j + l/2]`` (midpoint rule), which
+rotation stands for the curvature of its piece ``[s_j - l_j/2, s_j + l_j/2]`` (midpoint rule), which
 makes the joint polygon of a uniform bend lie on the arc within O((l kappa)^2).
 The tendon bends the y joints: a positive bend turns the tube toward +x of its material frame,
 i.e. bending direction phi_b = 0.
@@ -23,13 +23,16 @@ class ChainKinematics:
 
     def __init__(self, config: ScopeConfig) -> None:
         self.config = config
-        n, seg = config.num_segments, config.segment_length_mm
-        self.num_joints = n
-        self.joint_arc_mm = (np.arange(n) + 0.5) * seg
+        pieces = np.asarray(config.piece_lengths_mm())
+        self.num_joints = len(pieces)
+        #: Length of the tube piece each joint's rotation stands for, mm.
+        self.piece_length_mm = pieces
+        self.joint_arc_mm = np.cumsum(pieces) - pieces / 2.0
         # Segment j spans from joint j to joint j+1 (the last one to the tip).
         self.segment_end_mm = np.append(self.joint_arc_mm[1:], config.tube_length_mm)
         self.segment_length_mm = self.segment_end_mm - self.joint_arc_mm
-        self._offsets = np.diff(np.concatenate([[0.0], self.joint_arc_mm]))  # (N,)
+        #: Distance from each joint to the previous one (the first: from the tube base), mm.
+        self.joint_offsets_mm = np.diff(np.concatenate([[0.0], self.joint_arc_mm]))
 
     def joint_frames(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Positions (N, 3) mm and orientations (N, 3, 3) of the segment frames at each joint."""
@@ -41,11 +44,55 @@ class ChainKinematics:
         r = np.eye(3)
         p = np.zeros(3)
         for j in range(n):
-            p = p + r[:, 2] * self._offsets[j]
+            p = p + r[:, 2] * self.joint_offsets_mm[j]
             r = r @ local[j]
             positions[j] = p
             rotations[j] = r
         return positions, rotations
+
+    def joint_axes(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Joint positions (N, 3) mm, joint axes (2N, 3) and segment frames (N, 3, 3), base frame.
+
+        Axis 2j is joint j's x axis (in the parent segment's frame), axis 2j+1 its y axis after
+        the x rotation: the directions about which the generalised torques act.
+        """
+        q = self._check_q(q)
+        rx, ry = rot_x(q[0::2]), rot_y(q[1::2])
+        n = self.num_joints
+        positions = np.empty((n, 3))
+        axes = np.empty((2 * n, 3))
+        rotations = np.empty((n, 3, 3))
+        r = np.eye(3)
+        p = np.zeros(3)
+        for j in range(n):
+            p = p + r[:, 2] * self.joint_offsets_mm[j]
+            axes[2 * j] = r[:, 0]
+            r = r @ rx[j]
+            axes[2 * j + 1] = r[:, 1]
+            r = r @ ry[j]
+            positions[j] = p
+            rotations[j] = r
+        return positions, axes, rotations
+
+    def point_jacobians(
+        self, q: np.ndarray, segments: np.ndarray, points_mm: np.ndarray
+    ) -> np.ndarray:
+        """Jacobians (K, 3, 2N) of points ``points_mm`` (K, 3) fixed to ``segments`` (K,), base
+        frame: column i is ``axis_i x (p - p_i)`` (mm/rad) for joints proximal to the segment."""
+        positions, axes, _ = self.joint_axes(q)
+        segments = np.asarray(segments, dtype=np.int64)
+        lever = points_mm[:, None, :] - np.repeat(positions, 2, axis=0)[None, :, :]  # (K, 2N, 3)
+        columns = np.cross(axes[None, :, :], lever)  # (K, 2N, 3)
+        joint_of_axis = np.repeat(np.arange(self.num_joints), 2)
+        columns *= (joint_of_axis[None, :] <= segments[:, None])[:, :, None]
+        return np.transpose(columns, (0, 2, 1))
+
+    def generalized_forces(
+        self, q: np.ndarray, segments: np.ndarray, points_mm: np.ndarray, forces: np.ndarray
+    ) -> np.ndarray:
+        """Joint torques (2N,) J^T F of point ``forces`` (K, 3) at ``points_mm`` on ``segments``."""
+        jac = self.point_jacobians(q, segments, points_mm)
+        return np.einsum("kdi,kd->i", jac, forces)
 
     def points_at(
         self, arc_mm: np.ndarray, positions: np.ndarray, rotations: np.ndarray
@@ -71,8 +118,7 @@ class ChainKinematics:
         """The strain profile of the chain: one knot per joint, in 1/m and rad/m."""
         q = self._check_q(q)
         omega = rotation_log(rot_x(q[0::2]) @ rot_y(q[1::2]))  # (N, 3) rad
-        per_m = 1000.0 / self.config.segment_length_mm
-        u = omega * per_m
+        u = omega * (1000.0 / self.piece_length_mm)[:, None]
         curvature = np.stack([u[:, 1], -u[:, 0]], axis=-1)
         return CurvatureProfile(
             arc_mm=self.joint_arc_mm,

@@ -116,6 +116,7 @@ class Contact:
         force_n: normal contact force magnitude, N.
         point_world_mm: (3,) contact point on the tube surface, world frame, mm.
         normal_world: (3,) unit normal, pointing from the other body toward the tube.
+        force_world_n: (3,) total force on the tube, normal plus friction, world frame, N.
         arc_mm: location of the contact along the tube, mm from its proximal end.
         link_index: index of the tube segment touched (0 = most proximal).
         body: name of the other body.
@@ -127,6 +128,7 @@ class Contact:
     arc_mm: float
     link_index: int
     body: str
+    force_world_n: np.ndarray
 
 
 @dataclass(frozen=True)

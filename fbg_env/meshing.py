@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["mesh_cache_path", "read_obj", "surface_mesh", "write_obj"]
+__all__ = ["mesh_cache_path", "read_obj", "surface_mesh", "tube_mesh", "write_obj"]
 
 SDF = Callable[[np.ndarray], np.ndarray]
 
@@ -212,6 +212,47 @@ def _project(sdf: SDF, vertices: np.ndarray, voxel: float, steps: int) -> np.nda
         scale = np.minimum(1.0, voxel / np.maximum(length, 1e-300))
         x += step * scale[:, None]
     return x
+
+
+def tube_mesh(
+    start_mm: np.ndarray,
+    end_mm: np.ndarray,
+    radius_mm: float,
+    sides: int = 16,
+    ring_length_mm: float = 10.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """An open polygonal tube (a rigid sheath) from ``start_mm`` to ``end_mm``, normals inward.
+
+    The polygon's inscribed radius is ``radius_mm``, so a tube of that clearance fits anywhere.
+    Few large triangles keep collision against a long straight sheath cheap, where a
+    surface-nets mesh of it costs pybullet milliseconds per step.
+    """
+    start = np.asarray(start_mm, dtype=np.float64)
+    end = np.asarray(end_mm, dtype=np.float64)
+    axis = end - start
+    length = float(np.linalg.norm(axis))
+    if length <= 0 or radius_mm <= 0 or sides < 3 or ring_length_mm <= 0:
+        raise ValueError("tube_mesh needs distinct ends, radius_mm > 0, sides >= 3, ring > 0")
+    axis /= length
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(axis, helper)
+    u /= np.linalg.norm(u)
+    v = np.cross(axis, u)
+    rings = max(1, int(np.ceil(length / ring_length_mm)))
+    circumradius = radius_mm / np.cos(np.pi / sides)
+    angles = 2 * np.pi * np.arange(sides) / sides
+    circle = circumradius * (np.cos(angles)[:, None] * u + np.sin(angles)[:, None] * v)
+    heights = np.linspace(0.0, length, rings + 1)
+    vertices = (start + heights[:, None, None] * axis + circle[None, :, :]).reshape(-1, 3)
+    i = np.arange(rings)[:, None] * sides
+    k = np.arange(sides)[None, :]
+    a, b = i + k, i + (k + 1) % sides
+    c, d = a + sides, b + sides
+    # (a, c, b) and (b, c, d) wind so that normals point toward the axis.
+    faces = np.concatenate(
+        [np.stack([a, c, b], -1).reshape(-1, 3), np.stack([b, c, d], -1).reshape(-1, 3)]
+    )
+    return vertices, faces.astype(np.int64)
 
 
 def write_obj(

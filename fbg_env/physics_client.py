@@ -60,6 +60,7 @@ class ContactPoint:
     normal_on_b: np.ndarray
     distance_mm: float
     normal_force_mn: float
+    friction_force_on_a_mn: np.ndarray  # (3,) world-frame friction force on body A, mN
 
 
 class PhysicsClient:
@@ -114,8 +115,11 @@ class PhysicsClient:
         links: Sequence[LinkSpec],
         base_position_mm: Sequence[float] = (0.0, 0.0, 0.0),
         base_orientation: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
+        max_joint_speed: float = 1e4,
     ) -> int:
-        """Create a fixed-base multibody from ``links`` (torque-driven: default motors disabled)."""
+        """Create a fixed-base multibody from ``links`` (torque-driven: default motors disabled).
+
+        ``max_joint_speed`` (rad/s or mm/s) is enforced by bullet on every joint."""
         shapes: dict[tuple[float, float], int] = {}
         visuals: dict[tuple, int] = {}
         collision_ids, visual_ids = [], []
@@ -175,7 +179,7 @@ class PhysicsClient:
                 linearDamping=0.0,
                 angularDamping=0.0,
                 jointDamping=0.0,
-                maxJointVelocity=1e4,
+                maxJointVelocity=max_joint_speed,
                 physicsClientId=self._id,
             )
             pb.changeDynamics(
@@ -248,20 +252,19 @@ class PhysicsClient:
         self,
         body: str,
         links: Sequence[int],
-        stiffness: float,
-        damping: float,
-        friction: float = 0.0,
+        stiffness: float | None,
+        damping: float | None,
+        friction: float = 0.5,
     ) -> None:
-        """Compliant contact for ``links`` of ``body``: stiffness mN/mm (= N/m), damping mN*s/mm."""
+        """Contact of ``links`` of ``body``: stiffness mN/mm (= N/m) and damping mN*s/mm make it
+        compliant (None: rigid). Bullet combines two bodies' stiffnesses in series and multiplies
+        their frictions, so the tube itself is rigid with friction 1 and the surroundings carry
+        the tissue's compliance and friction."""
         for link in links:
-            pb.changeDynamics(
-                self.bodies[body],
-                link,
-                contactStiffness=stiffness,
-                contactDamping=damping,
-                lateralFriction=friction,
-                physicsClientId=self._id,
-            )
+            kwargs = {"lateralFriction": friction}
+            if stiffness is not None:
+                kwargs.update(contactStiffness=stiffness, contactDamping=damping or 0.0)
+            pb.changeDynamics(self.bodies[body], link, physicsClientId=self._id, **kwargs)
 
     def disable_collision(self, body_a: str, link_a: int, body_b: str, link_b: int) -> None:
         pb.setCollisionFilterPair(
@@ -354,6 +357,8 @@ class PhysicsClient:
                 normal_on_b=np.asarray(c[7], dtype=np.float64),
                 distance_mm=float(c[8]),
                 normal_force_mn=float(c[9]),
+                friction_force_on_a_mn=float(c[10]) * np.asarray(c[11], dtype=np.float64)
+                + float(c[12]) * np.asarray(c[13], dtype=np.float64),
             )
             for c in points
         ]

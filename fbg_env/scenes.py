@@ -7,8 +7,6 @@ client. Scenes never import pybullet; they talk to :class:`~fbg_env.physics_clie
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 import tempfile
 from pathlib import Path
@@ -19,6 +17,9 @@ from fbg_env.physics_client import PhysicsClient
 
 #: Colour of the target marker.
 TARGET_RGBA = (0.1, 0.8, 0.2, 0.9)
+
+#: Bumped whenever the wall meshes are generated differently (invalidates cached OBJ files).
+MESH_FORMAT_VERSION = 2
 
 
 class Scene:
@@ -183,6 +184,8 @@ class KidneyScene(Scene):
         voxel_mm: resolution of the wall mesh, mm.
         tube_length_mm: length of the tube, to place its base, mm.
         tip_start_mm: distance of the tip behind the ureteropelvic junction at zero insertion, mm.
+        sheath_end_mm: the rigid ureteral access sheath ends this far before the junction, mm.
+        friction: Coulomb friction of tube-wall contact (wet mucosa: low).
         mesh_dir: where meshes are cached (default: a folder in the system temp dir).
     """
 
@@ -194,12 +197,18 @@ class KidneyScene(Scene):
         voxel_mm: float = 0.75,
         tube_length_mm: float = 120.0,
         tip_start_mm: float = 5.0,
+        sheath_end_mm: float = 3.0,
+        friction: float = 0.1,
         mesh_dir: str | os.PathLike | None = None,
     ) -> None:
         super().__init__()
         if voxel_mm <= 0:
             raise ValueError(f"voxel_mm must be > 0, got {voxel_mm}")
+        if sheath_end_mm < 0 or friction < 0:
+            raise ValueError("sheath_end_mm and friction must be >= 0")
         self.anatomy = anatomy
+        self.sheath_end_mm = float(sheath_end_mm)
+        self.friction = float(friction)
         self.voxel_mm = float(voxel_mm)
         axis = np.asarray(anatomy.entry_axis, dtype=np.float64)
         axis = axis / np.linalg.norm(axis)
@@ -220,31 +229,54 @@ class KidneyScene(Scene):
     def target_mm(self) -> np.ndarray:
         return self.targets_mm[self.target_index]
 
-    def mesh_path(self) -> Path:
-        """The wall mesh as an OBJ file, generated once per anatomy and voxel size (cached)."""
-        from fbg_env.meshing import surface_mesh, write_obj
+    def mesh_paths(self) -> tuple[Path, Path]:
+        """The wall as two OBJ files (sheath, kidney), generated once per anatomy (cached).
 
-        key = json.dumps(
-            {"anatomy": self.anatomy.to_dict(), "voxel": self.voxel_mm},
-            sort_keys=True,
-            default=float,
-        )
-        digest = hashlib.sha256(key.encode()).hexdigest()[:16]
-        path = self.mesh_dir / f"kidney_{digest}.obj"
-        if not path.exists():
+        The ureter up to ``sheath_end_mm`` before the ureteropelvic junction is lined by a rigid
+        ureteral access sheath (a polygonal tube of the ureter's radius); the rest is the soft
+        collecting system, meshed from the anatomy's signed distance.
+        """
+        from fbg_env.meshing import mesh_cache_path, surface_mesh, tube_mesh, write_obj
+
+        key = {
+            "anatomy": self.anatomy.to_dict(),
+            "sheath_end_mm": self.sheath_end_mm,
+            "mesh_format": MESH_FORMAT_VERSION,
+        }
+        base = mesh_cache_path(key, self.voxel_mm, self.mesh_dir)
+        sheath_path = base.with_name(base.stem + "_sheath.obj")
+        kidney_path = base.with_name(base.stem + "_kidney.obj")
+        if not (sheath_path.exists() and kidney_path.exists()):
             lower, upper = self.anatomy.bounds_mm()
             vertices, faces = surface_mesh(
                 self.anatomy.signed_distance, lower, upper, self.voxel_mm
             )
+            axis = self.entry_rotation[:, 2]
+            depth = (vertices - np.asarray(self.anatomy.entry_point_mm)) @ axis  # mm past the UPJ
+            in_sheath = depth[faces].max(axis=1) < -self.sheath_end_mm
+            entry = np.asarray(self.anatomy.entry_point_mm, dtype=np.float64)
+            sheath = tube_mesh(
+                entry - axis * (self.anatomy.ureter_length_mm + 5.0),
+                entry - axis * self.sheath_end_mm,
+                self.anatomy.ureter_radius_mm,
+            )
             self.mesh_dir.mkdir(parents=True, exist_ok=True)
-            write_obj(path, vertices, faces)
-        return path
+            write_obj(sheath_path, *sheath)
+            write_obj(kidney_path, vertices, faces[~in_sheath])
+        return sheath_path, kidney_path
 
     def build(
         self, client: PhysicsClient, contact_stiffness_n_m: float, contact_damping_ns_m: float
     ) -> None:
-        client.add_static_mesh("kidney", self.mesh_path())
-        client.set_contact_softness("kidney", [-1], contact_stiffness_n_m, contact_damping_ns_m)
+        sheath_path, kidney_path = self.mesh_paths()
+        client.add_static_mesh("sheath", sheath_path, rgba=(0.6, 0.6, 0.65, 0.25))
+        client.set_contact_softness(
+            "sheath", [-1], contact_stiffness_n_m, contact_damping_ns_m, friction=self.friction
+        )
+        client.add_static_mesh("kidney", kidney_path)
+        client.set_contact_softness(
+            "kidney", [-1], contact_stiffness_n_m, contact_damping_ns_m, friction=self.friction
+        )
         client.add_marker("target", 1.5, TARGET_RGBA)
         client.set_body_pose("target", self.target_mm)
 

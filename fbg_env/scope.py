@@ -6,14 +6,16 @@ Bending springs of a 4 mm tube on 4 mm segments are far too stiff for explicit s
 useful physics step (bullet3 #4484 also warns against POSITION_CONTROL "springs"). Each substep we
 therefore compute the joint torques *linearly implicitly* (the stable-PD idea): with mass matrix
 ``M``, bias torques ``b``, stiffness ``K``, damping ``D = (relaxation_time + h) K + drag * M`` and
-the generalised contact torque ``t_c`` measured on the previous step, solve
+the generalised torque ``t_c = J^T f`` of the contact forces pybullet reported on the previous
+step (and of any applied load), solve
 
     (M + h D) v+ = M v - h K (q - q_rest) - h b + h t_c,        tau = -K (q - q_rest) - D v+
 
 and hand ``tau`` to pybullet, whose semi-implicit Euler step then reproduces ``v+`` when the
 contacts act as they did on the last step. At rest the torque is exactly the spring torque
 ``-K (q - q_rest)``, so contact forces at equilibrium are those of the elastic chain. ``t_c`` is
-measured after each step from the velocity change: ``M (v_new - v) / h - tau + b``.
+computed from the reported contact points (normal and friction forces), not from the velocity
+change, so bullet's joint-speed cap (a steep fluid drag) does not leak into it.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ def chain_links(config: ScopeConfig, kinematics: ChainKinematics) -> list[LinkSp
     m, inertia = config.segment_mass_kg, config.segment_inertia_kg_mm2
     r = config.tube_radius_mm
     for j in range(kinematics.num_joints):
-        offset = kinematics.joint_arc_mm[0] if j == 0 else config.segment_length_mm
+        offset = kinematics.joint_offsets_mm[j]
         length = float(kinematics.segment_length_mm[j])
         is_last = j == kinematics.num_joints - 1
         # The last capsule ends flush with the tip; the others overlap their neighbours.
@@ -74,23 +76,22 @@ class ScopeChain:
         self.name = name
         self.kinematics = ChainKinematics(config)
         n = self.kinematics.num_joints
-        client.add_multibody(name, chain_links(config, self.kinematics))
+        client.add_multibody(
+            name, chain_links(config, self.kinematics), max_joint_speed=config.max_joint_speed_rad_s
+        )
         self.joints = list(range(2 * n))
         self.segment_links = [2 * j + 1 for j in range(n)]
         per_joint = np.asarray(config.joint_stiffness_mn_mm())
         self.stiffness = np.repeat(per_joint, 2)  # (2N,)
         h = config.physics_timestep_s
         self._spring_damping = (config.relaxation_time_s + h) * self.stiffness
-        stiffness_mn_mm = config.contact_stiffness_n_m  # N/m == mN/mm
-        damping = config.contact_damping_ns_m  # N*s/m == mN*s/mm
-        client.set_contact_softness(
-            name, self.segment_links, stiffness_mn_mm, damping, friction=config.friction
-        )
+        # The tube is the rigid, high-friction side of every contact (see set_contact_softness).
+        client.set_contact_softness(name, self.segment_links, None, None, friction=1.0)
         self._bend_joints = np.arange(2 * (n - config.num_bending_segments) + 1, 2 * n, 2)
         self._mass = np.eye(2 * n)
         self._system_inv = np.eye(2 * n)
         self._contact_torque = np.zeros(2 * n)
-        self._pending: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._contact_normals: np.ndarray | None = None
 
     # ------------------------------------------------------------------ state
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -101,8 +102,8 @@ class ScopeChain:
 
     def reset_dynamics(self) -> None:
         """Forget the lagged contact torque (after a state restore)."""
-        self._contact_torque[:] = 0.0
-        self._pending = None
+        self._contact_torque = np.zeros(len(self.joints))
+        self._contact_normals = None
 
     def rest_angles(self, bend_rad: float) -> np.ndarray:
         """Spring rest angles (2N,): the tendon bend spread uniformly over the bending section."""
@@ -118,7 +119,8 @@ class ScopeChain:
         self._mass = self.client.mass_matrix(self.name, q)
         damping = np.diag(self._spring_damping) + self.config.drag_rate_per_s * self._mass
         self._damping = damping
-        self._system_inv = np.linalg.inv(self._mass + h * damping)
+        self._system = self._mass + h * damping  # damping holds h*K: the implicit spring
+        self._system_inv = np.linalg.inv(self._system)
 
     def apply_spring_torques(self, bend_rad: float) -> np.ndarray:
         """Compute and set this substep's joint torques for tendon bend ``bend_rad``."""
@@ -127,18 +129,22 @@ class ScopeChain:
         bias = self.client.bias_forces(self.name, q, qd)
         elastic = -self.stiffness * (q - self.rest_angles(bend_rad))
         rhs = self._mass @ qd + h * (elastic - bias + self._contact_torque)
-        velocity = self._system_inv @ rhs
+        if self._contact_normals is None:
+            velocity = self._system_inv @ rhs
+        else:
+            # Contacts stiffen the system in their normal directions: the last step's contact
+            # force falls as the tube moves off the wall and rises as it pushes in.
+            jn = self._contact_normals
+            k_c = self.config.contact_stiffness_n_m
+            c_c = self.config.contact_damping_ns_m
+            system = self._system + (h * c_c + h * h * k_c) * (jn.T @ jn)
+            velocity = np.linalg.solve(system, rhs)
         torque = elastic - self._damping @ velocity
         self.client.set_joint_torques(self.name, self.joints, torque)
-        self._pending = (qd, torque, bias)
         return torque
 
-    def after_step(self) -> None:
-        """Measure the generalised contact torque of the step just taken."""
-        if self._pending is None:
-            return
-        qd_before, torque, bias = self._pending
-        _, qd_after = self.joint_state()
-        h = self.config.physics_timestep_s
-        self._contact_torque = self._mass @ (qd_after - qd_before) / h - torque + bias
-        self._pending = None
+    def set_external_torque(self, torque: np.ndarray, contact_normals: np.ndarray | None) -> None:
+        """The generalised torque (2N,) of contacts and loads on the last step (mN*mm), and the
+        normal rows (K, 2N) of the contact Jacobian (mm/rad), for the next implicit solve."""
+        self._contact_torque = np.asarray(torque, dtype=np.float64)
+        self._contact_normals = contact_normals

@@ -42,12 +42,15 @@ class ScopeConfig:
     Attributes:
         tube_length_mm: length of the sensing tube (the simulated chain), mm.
         tube_radius_mm: outer radius of the sensing tube, the collision radius, mm.
-        segment_length_mm: length of one rigid segment between joint centres, mm.
+        segment_length_mm: length of one rigid segment of the bending section, mm.
+        shaft_segment_length_mm: length of one rigid segment of the stiffer passive shaft, mm.
         bending_length_mm: length of the distal tendon-driven bending section, mm.
         bending_stiffness_nm2: EI of the bending section, N*m^2.
         shaft_stiffness_nm2: EI of the passive shaft behind it, N*m^2.
         relaxation_time_s: stiffness-proportional damping time (damping = this * stiffness), s.
         drag_rate_per_s: mass-proportional damping rate (viscous drag of the irrigation fluid), 1/s.
+        max_joint_speed_rad_s: cap on every joint's speed (fluid drag grows steeply with speed; a
+            rate-limited bend moves each joint at ~0.16 rad/s), rad/s.
         segment_mass_kg: mass of one segment (scaled down, see module docs), kg.
         segment_inertia_kg_mm2: principal inertia of one segment, kg*mm^2.
         max_bend_rad: tendon deflection limit, +/- rad (270 deg).
@@ -59,20 +62,21 @@ class ScopeConfig:
         max_bend_rate_rad_s: tendon bend rate limit, rad/s.
         contact_stiffness_n_m: normal stiffness of tube-tissue contact, N/m.
         contact_damping_ns_m: normal damping of tube-tissue contact, N*s/m.
-        friction: Coulomb friction coefficient of tube-tissue contact (wet mucosa: low).
         physics_timestep_s: physics substep, s.
     """
 
     tube_length_mm: float = 120.0
     tube_radius_mm: float = 2.0
     segment_length_mm: float = 4.0
+    shaft_segment_length_mm: float = 8.0
     bending_length_mm: float = 40.0
     bending_stiffness_nm2: float = 5.0e-4
     shaft_stiffness_nm2: float = 1.0e-2
     relaxation_time_s: float = 0.005
-    drag_rate_per_s: float = 40.0
-    segment_mass_kg: float = 1.0e-4
-    segment_inertia_kg_mm2: float = 0.5
+    drag_rate_per_s: float = 20.0
+    max_joint_speed_rad_s: float = 1e4
+    segment_mass_kg: float = 1.0e-3
+    segment_inertia_kg_mm2: float = 2.0
     max_bend_rad: float = 1.5 * math.pi
     min_bend_radius_mm: float = PAPER_MIN_BEND_RADIUS_MM
     insertion_range_mm: tuple[float, float] = (0.0, 60.0)
@@ -80,21 +84,22 @@ class ScopeConfig:
     max_insertion_speed_mm_s: float = 10.0
     max_roll_rate_rad_s: float = math.pi / 2
     max_bend_rate_rad_s: float = math.pi / 2
-    contact_stiffness_n_m: float = 300.0
-    contact_damping_ns_m: float = 3.0
-    friction: float = 0.1
-    physics_timestep_s: float = 0.01
+    contact_stiffness_n_m: float = 1000.0
+    contact_damping_ns_m: float = 10.0
+    physics_timestep_s: float = 0.025
 
     def __post_init__(self) -> None:
         positive = (
             "tube_length_mm",
             "tube_radius_mm",
             "segment_length_mm",
+            "shaft_segment_length_mm",
             "bending_length_mm",
             "bending_stiffness_nm2",
             "shaft_stiffness_nm2",
             "relaxation_time_s",
             "drag_rate_per_s",
+            "max_joint_speed_rad_s",
             "segment_mass_kg",
             "segment_inertia_kg_mm2",
             "max_bend_rad",
@@ -113,25 +118,28 @@ class ScopeConfig:
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"ScopeConfig.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("contact_damping_ns_m", "friction"):
+        for name in ("contact_damping_ns_m",):
             if getattr(self, name) < 0:
                 raise ValueError(f"ScopeConfig.{name} must be >= 0, got {getattr(self, name)}")
         for name in ("insertion_range_mm", "roll_range_rad"):
             low, high = getattr(self, name)
             if not low < high:
                 raise ValueError(f"ScopeConfig.{name} must be (min, max) with min < max")
-        n = self.tube_length_mm / self.segment_length_mm
-        if abs(n - round(n)) > 1e-9 or round(n) < 2:
+        if self.bending_length_mm >= self.tube_length_mm:
             raise ValueError(
-                "ScopeConfig.segment_length_mm must divide tube_length_mm into >= 2 segments, got "
-                f"{self.tube_length_mm} / {self.segment_length_mm}"
+                f"ScopeConfig.bending_length_mm ({self.bending_length_mm}) must be shorter than "
+                f"tube_length_mm ({self.tube_length_mm})"
             )
-        nb = self.bending_length_mm / self.segment_length_mm
-        if abs(nb - round(nb)) > 1e-9 or self.bending_length_mm >= self.tube_length_mm:
-            raise ValueError(
-                "ScopeConfig.bending_length_mm must be a whole number of segments shorter than the "
-                f"tube, got {self.bending_length_mm}"
-            )
+        for name, length, piece in (
+            ("segment_length_mm", self.bending_length_mm, self.segment_length_mm),
+            ("shaft_segment_length_mm", self.shaft_length_mm, self.shaft_segment_length_mm),
+        ):
+            count = length / piece
+            if abs(count - round(count)) > 1e-9 or round(count) < 1:
+                raise ValueError(
+                    f"ScopeConfig.{name} ({piece} mm) must divide its section ({length} mm) into "
+                    "a whole number of segments"
+                )
         if self.min_bend_radius_mm < PAPER_MIN_BEND_RADIUS_MM:
             raise ValueError(
                 f"ScopeConfig.min_bend_radius_mm must be >= {PAPER_MIN_BEND_RADIUS_MM} mm "
@@ -146,12 +154,27 @@ class ScopeConfig:
 
     # ------------------------------------------------------------------ derived
     @property
-    def num_segments(self) -> int:
-        return round(self.tube_length_mm / self.segment_length_mm)
+    def shaft_length_mm(self) -> float:
+        """Length of the passive shaft behind the bending section, mm."""
+        return self.tube_length_mm - self.bending_length_mm
 
     @property
     def num_bending_segments(self) -> int:
         return round(self.bending_length_mm / self.segment_length_mm)
+
+    @property
+    def num_shaft_segments(self) -> int:
+        return round(self.shaft_length_mm / self.shaft_segment_length_mm)
+
+    @property
+    def num_segments(self) -> int:
+        return self.num_shaft_segments + self.num_bending_segments
+
+    def piece_lengths_mm(self) -> list[float]:
+        """Length of the tube piece each joint stands for, proximal to distal, mm."""
+        return [self.shaft_segment_length_mm] * self.num_shaft_segments + [
+            self.segment_length_mm
+        ] * self.num_bending_segments
 
     @property
     def bend_radius_at_max_mm(self) -> float:
@@ -163,9 +186,9 @@ class ScopeConfig:
         return self.tube_length_mm - self.bending_length_mm
 
     def joint_stiffness_mn_mm(self) -> list[float]:
-        """Spring stiffness k = EI / segment length of each of the chain's joints, mN*mm/rad."""
-        n, nb = self.num_segments, self.num_bending_segments
+        """Spring stiffness k = EI / piece length of each of the chain's joints, mN*mm/rad."""
         to_mn_mm2 = 1e9  # N*m^2 -> mN*mm^2
-        shaft = self.shaft_stiffness_nm2 * to_mn_mm2 / self.segment_length_mm
-        bend = self.bending_stiffness_nm2 * to_mn_mm2 / self.segment_length_mm
-        return [shaft] * (n - nb) + [bend] * nb
+        ei = [self.shaft_stiffness_nm2] * self.num_shaft_segments + [
+            self.bending_stiffness_nm2
+        ] * self.num_bending_segments
+        return [e * to_mn_mm2 / piece for e, piece in zip(ei, self.piece_lengths_mm(), strict=True)]

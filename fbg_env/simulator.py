@@ -96,6 +96,7 @@ class ScopeSimulator:
         self.time_s = 0.0
         self.substeps = 0
         self.physics_fault = False
+        self._contact_points: list = []
         #: A constant world-frame load (N) applied at the tube tip every substep (tests, probes).
         self.tip_load_n = np.zeros(3)
 
@@ -145,6 +146,7 @@ class ScopeSimulator:
         self.time_s = 0.0
         self.substeps = 0
         self.physics_fault = False
+        self._contact_points = []
         state = self.clamp(
             actuators
             if actuators is not None
@@ -182,13 +184,15 @@ class ScopeSimulator:
             self.scope.update_mass_matrix()
         self.scope.apply_spring_torques(state.bend_rad)
         self.scene.before_substep(self.client, self.config.physics_timestep_s)
-        if np.any(self.tip_load_n):
-            self._apply_tip_load()
+        tip_load = self._apply_tip_load() if np.any(self.tip_load_n) else None
         self.client.step()
-        self.scope.after_step()
         self.substeps += 1
         self.time_s += self.config.physics_timestep_s
         q, qd = self.scope.joint_state()
+        self._contact_points = [
+            p for p in self.client.contact_points(self.scope.name) if p.normal_force_mn > 0
+        ]
+        self.scope.set_external_torque(*self._external_torque(q, tip_load))
         if not (
             np.all(np.isfinite(q))
             and np.all(np.isfinite(qd))
@@ -217,17 +221,47 @@ class ScopeSimulator:
         compliance = cantilever_compliance_mm_per_n(self.config, max(arc_mm, 1e-3))
         self.scene.engage(self.client, surface, -radial, force_n, compliance)
 
-    def _apply_tip_load(self) -> None:
+    def _apply_tip_load(self) -> tuple[np.ndarray, np.ndarray]:
+        """Apply :attr:`tip_load_n` at the tip; returns (tip point, force mN), base frame."""
         q, _ = self.scope.joint_state()
         positions, rotations = self.kinematics.joint_frames(q)
         tip, _ = self.kinematics.points_at(
             np.array([self.config.tube_length_mm]), positions, rotations
         )
         base_position, base_rotation = self.base_pose(self.actuators)
-        tip_world = base_rotation @ tip[0] + base_position
+        force_mn = self.tip_load_n * 1000.0
         self.client.apply_force(
-            self.scope.name, self.scope.segment_links[-1], self.tip_load_n * 1000.0, tip_world
+            self.scope.name,
+            self.scope.segment_links[-1],
+            force_mn,
+            base_rotation @ tip[0] + base_position,
         )
+        return tip[0], base_rotation.T @ force_mn
+
+    def _external_torque(
+        self, q: np.ndarray, tip_load: tuple[np.ndarray, np.ndarray] | None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """J^T f of the last step's contact forces (normal + friction) and the tip load (mN*mm),
+        and the contact normals' Jacobian rows (K, 2N), all in the tube base frame."""
+        segments, points, forces, normals = [], [], [], []
+        base_position, base_rotation = self.base_pose(self.actuators)
+        for p in self._contact_points:
+            segments.append((p.link_a - 1) // 2)
+            points.append(base_rotation.T @ (p.point_on_a_mm - base_position))
+            world = p.normal_on_b * p.normal_force_mn + p.friction_force_on_a_mn
+            forces.append(base_rotation.T @ world)
+            normals.append(base_rotation.T @ p.normal_on_b)
+        if tip_load is not None:
+            segments.append(self.kinematics.num_joints - 1)
+            points.append(tip_load[0])
+            forces.append(tip_load[1])
+            normals.append(np.zeros(3))
+        if not segments:
+            return np.zeros(len(self.scope.joints)), None
+        jac = self.kinematics.point_jacobians(q, np.array(segments), np.array(points))
+        torque = np.einsum("kdi,kd->i", jac, np.array(forces))
+        contact_rows = np.einsum("kdi,kd->ki", jac, np.array(normals))
+        return torque, (contact_rows if self._contact_points else None)
 
     def close(self) -> None:
         self.client.close()
@@ -276,7 +310,7 @@ class ScopeSimulator:
         Neighbouring capsules overlap, so one physical contact often shows up on two segments;
         points on the same body closer than one tube diameter along the arc are one contact.
         """
-        points = [p for p in self.client.contact_points(self.scope.name) if p.normal_force_mn > 0]
+        points = self._contact_points
         if not points:
             return ()
         world_z = (base_rotation @ rotations[:, :, 2].T).T  # segment axes in the world (N, 3)
@@ -305,6 +339,10 @@ class ScopeSimulator:
             weights = forces / forces.sum()
             point = sum(w * r[3].point_on_a_mm for w, r in zip(weights, cluster, strict=True))
             normal = sum(w * r[3].normal_on_b for w, r in zip(weights, cluster, strict=True))
+            total = sum(
+                r[3].normal_on_b * r[3].normal_force_mn + r[3].friction_force_on_a_mn
+                for r in cluster
+            )
             arc = float(sum(w * r[1] for w, r in zip(weights, cluster, strict=True)))
             main = cluster[int(np.argmax(forces))]
             contacts.append(
@@ -315,6 +353,7 @@ class ScopeSimulator:
                     arc_mm=arc,
                     link_index=int(main[2]),
                     body=main[0],
+                    force_world_n=total / 1000.0,
                 )
             )
         contacts.sort(key=lambda c: -c.force_n)
