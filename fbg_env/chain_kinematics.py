@@ -1,12 +1,12 @@
 """Kinematics of the segment chain, pure numpy: joint angles -> shape, frames and strain profile.
 
-The tube of length L is cut into N pieces (8 mm on the stiff shaft, 4 mm on the bending
-section by default). Joint j sits at the middle ``s_j`` of piece j and carries two revolute joints: a rotation about the local x axis by ``a_j``
-followed by one about the new y axis by ``b_j`` (``q = [a_0, b_0, a_1, b_1, ...]``). A joint's
-rotation stands for the curvature of its piece ``[s_j - l_j/2, s_j + l_j/2]`` (midpoint rule), which
-makes the joint polygon of a uniform bend lie on the arc within O((l kappa)^2).
-The tendon bends the y joints: a positive bend turns the tube toward +x of its material frame,
-i.e. bending direction phi_b = 0.
+The tube of length L is cut into N pieces (8 mm on the stiff shaft, 4 mm on the bending section
+by default). Joint j sits at the middle ``s_j`` of piece j and carries two revolute joints: a
+rotation about the local x axis by ``a_j`` followed by one about the new y axis by ``b_j``
+(``q = [a_0, b_0, a_1, b_1, ...]``). A joint's rotation stands for the curvature of its piece
+``[s_j - l_j/2, s_j + l_j/2]`` (midpoint rule), which makes the joint polygon of a uniform bend
+lie on the arc within O((l kappa)^2). The tendon bends the y joints: a positive bend turns the
+tube toward +x of its material frame, i.e. bending direction phi_b = 0.
 """
 
 from __future__ import annotations

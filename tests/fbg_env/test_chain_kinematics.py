@@ -56,14 +56,16 @@ def test_point_jacobian_matches_finite_differences(kin: ChainKinematics) -> None
     segments = np.array([3, 12, kin.num_joints - 1])
     positions, rotations = kin.joint_frames(q)
     local = np.array([[0.5, 1.0, 2.0], [-1.0, 0.3, 1.0], [0.0, 2.0, 0.5]])
-    points = np.array([positions[s] + rotations[s] @ v for s, v in zip(segments, local)])
+    points = np.array(
+        [positions[s] + rotations[s] @ v for s, v in zip(segments, local, strict=True)]
+    )
     jac = kin.point_jacobians(q, segments, points)
     eps = 1e-6
     for i in range(2 * kin.num_joints):
         dq = np.zeros_like(q)
         dq[i] = eps
         p2, r2 = kin.joint_frames(q + dq)
-        moved = np.array([p2[s] + r2[s] @ v for s, v in zip(segments, local)])
+        moved = np.array([p2[s] + r2[s] @ v for s, v in zip(segments, local, strict=True)])
         np.testing.assert_allclose(jac[:, :, i], (moved - points) / eps, atol=1e-4)
 
 
