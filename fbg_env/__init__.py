@@ -1,0 +1,41 @@
+"""FBGUreteroscope: a Gymnasium environment for force-aware control of a flexible ureteroscope
+sensed by a helically wrapped single-core FBG fiber.
+
+``import fbg_env`` registers the environment ids in :data:`ENV_IDS` (idempotently)::
+
+    import gymnasium as gym
+    import fbg_env
+
+    env = gym.make("FBGUreteroscope-v0", estimator="oracle")
+
+``gym.make("fbg_env:FBGUreteroscope-v0")`` works without the import (Gymnasium imports the module
+named before the colon), which is what subprocess workers need.
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+__version__ = "0.1.0"
+
+#: Every environment id this package registers.
+ENV_IDS: tuple[str, ...] = ("FBGUreteroscope-v0",)
+
+_ENTRY_POINTS = {"FBGUreteroscope-v0": "fbg_env.envs.ureteroscope_v0:FBGUreteroscopeEnv"}
+_MAX_EPISODE_STEPS = {"FBGUreteroscope-v0": 400}
+
+
+def register_envs() -> None:
+    """Register :data:`ENV_IDS` with Gymnasium (safe to call more than once)."""
+    for env_id in ENV_IDS:
+        if env_id not in registry:
+            register(
+                id=env_id,
+                entry_point=_ENTRY_POINTS[env_id],
+                max_episode_steps=_MAX_EPISODE_STEPS[env_id],
+            )
+
+
+register_envs()
+
+__all__ = ["ENV_IDS", "__version__", "register_envs"]

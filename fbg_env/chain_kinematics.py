@@ -77,15 +77,10 @@ class ChainKinematics:
     def point_jacobians(
         self, q: np.ndarray, segments: np.ndarray, points_mm: np.ndarray
     ) -> np.ndarray:
-        """Jacobians (K, 3, 2N) of points ``points_mm`` (K, 3) fixed to ``segments`` (K,), base
-        frame: column i is ``axis_i x (p - p_i)`` (mm/rad) for joints proximal to the segment."""
+        """Jacobians (K, 3, 2N) of points ``points_mm`` (K, 3) fixed to ``segments`` (K,), in the
+        tube base frame (see :func:`point_jacobians`)."""
         positions, axes, _ = self.joint_axes(q)
-        segments = np.asarray(segments, dtype=np.int64)
-        lever = points_mm[:, None, :] - np.repeat(positions, 2, axis=0)[None, :, :]  # (K, 2N, 3)
-        columns = np.cross(axes[None, :, :], lever)  # (K, 2N, 3)
-        joint_of_axis = np.repeat(np.arange(self.num_joints), 2)
-        columns *= (joint_of_axis[None, :] <= segments[:, None])[:, :, None]
-        return np.transpose(columns, (0, 2, 1))
+        return point_jacobians(np.repeat(positions, 2, axis=0), axes, segments, points_mm)
 
     def generalized_forces(
         self, q: np.ndarray, segments: np.ndarray, points_mm: np.ndarray, forces: np.ndarray
@@ -136,3 +131,24 @@ class ChainKinematics:
         if q.shape != (2 * self.num_joints,):
             raise ValueError(f"q: expected shape ({2 * self.num_joints},), got {q.shape}")
         return q
+
+
+def point_jacobians(
+    joint_positions_mm: np.ndarray,
+    joint_axes: np.ndarray,
+    segments: np.ndarray,
+    points_mm: np.ndarray,
+) -> np.ndarray:
+    """Jacobians (K, 3, 2N) of points fixed to ``segments`` (K,) of a chain whose 2N revolute
+    axes ``joint_axes`` (2N, 3) pass through ``joint_positions_mm`` (2N, 3), any common frame.
+
+    Column i is ``axis_i x (p - p_i)`` (mm/rad) for the joints proximal to the point's segment
+    (joint j's two axes belong to segment j), zero for the others; ``J^T F`` is then the
+    generalised torque of a force F at the point.
+    """
+    segments = np.asarray(segments, dtype=np.int64)
+    lever = points_mm[:, None, :] - joint_positions_mm[None, :, :]  # (K, 2N, 3)
+    columns = np.cross(joint_axes[None, :, :], lever)  # (K, 2N, 3)
+    joint_of_axis = np.arange(joint_axes.shape[0]) // 2
+    columns *= (joint_of_axis[None, :] <= segments[:, None])[:, :, None]
+    return np.transpose(columns, (0, 2, 1))

@@ -8,6 +8,7 @@ callers convert to N at their boundary (see :mod:`fbg_env.scope`).
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -63,13 +64,26 @@ class ContactPoint:
     friction_force_on_a_mn: np.ndarray  # (3,) world-frame friction force on body A, mN
 
 
+def display_available() -> bool:
+    """Whether a GUI window can be opened (an X11/Wayland display on Linux)."""
+    if sys.platform.startswith("linux"):
+        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return True
+
+
 class PhysicsClient:
     """A pybullet client (DIRECT, or GUI for ``render_mode="human"``) with bodies by name."""
 
-    def __init__(self, timestep_s: float, gui: bool = False, solver_iterations: int = 50) -> None:
+    def __init__(self, timestep_s: float, gui: bool = False, solver_iterations: int = 10) -> None:
         if timestep_s <= 0:
             raise ValueError(f"timestep_s must be > 0, got {timestep_s}")
         self.gui = gui
+        if gui and not display_available():
+            # pybullet's GUI exits the whole process when it cannot open a window.
+            raise RuntimeError(
+                "the pybullet GUI (render_mode='human') needs a display; none found (DISPLAY is "
+                "unset). Use render_mode='rgb_array' on headless machines."
+            )
         self._id = pb.connect(pb.GUI if gui else pb.DIRECT)
         if self._id < 0:
             raise RuntimeError("could not connect to a pybullet physics server")
@@ -199,8 +213,10 @@ class PhysicsClient:
         name: str,
         obj_path: str | os.PathLike,
         rgba: tuple[float, float, float, float] = (0.85, 0.55, 0.55, 0.35),
+        position_mm: Sequence[float] = (0.0, 0.0, 0.0),
     ) -> int:
-        """A static concave triangle mesh (e.g. the kidney wall) from a Wavefront OBJ in mm."""
+        """A static concave triangle mesh (e.g. the kidney wall) from a Wavefront OBJ in mm,
+        placed at ``position_mm``."""
         path = os.fspath(obj_path)
         collision = pb.createCollisionShape(
             pb.GEOM_MESH,
@@ -215,6 +231,7 @@ class PhysicsClient:
             baseMass=0.0,
             baseCollisionShapeIndex=collision,
             baseVisualShapeIndex=visual,
+            basePosition=list(position_mm),
             physicsClientId=self._id,
         )
         self.bodies[name] = body
@@ -390,8 +407,11 @@ class PhysicsClient:
         fov_deg: float = 50.0,
         near_mm: float = 1.0,
         far_mm: float = 1000.0,
+        light_direction: Sequence[float] = (0.3, -0.5, 1.0),
     ) -> np.ndarray:
-        """An (H, W, 3) uint8 image from TinyRenderer (headless) or the GUI's OpenGL renderer."""
+        """An (H, W, 3) uint8 image from TinyRenderer (headless) or the GUI's OpenGL renderer.
+
+        ``light_direction`` points from the scene toward the (directional) light."""
         view = pb.computeViewMatrix(
             list(eye_mm), list(target_mm), list(up), physicsClientId=self._id
         )
@@ -406,7 +426,7 @@ class PhysicsClient:
             proj,
             renderer=renderer,
             shadow=0,
-            lightDirection=[0.3, -0.5, 1.0],
+            lightDirection=list(light_direction),
             physicsClientId=self._id,
         )
         image = np.reshape(np.asarray(rgba, dtype=np.uint8), (height, width, 4))

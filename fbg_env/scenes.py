@@ -174,18 +174,21 @@ class ProbeScene(Scene):
 
 
 class KidneyScene(Scene):
-    """A procedural kidney collecting system (see :mod:`fbg_env.anatomy`) as a static mesh.
+    """Procedural kidney collecting systems (see :mod:`fbg_env.anatomy`) as static meshes.
 
-    The tube starts in the ureter with its tip ``tip_start_mm`` before the ureteropelvic junction;
-    insertion pushes it along the ureter axis.
+    One or more anatomies are built into the world once, side by side ``spacing_mm`` apart along
+    x; :meth:`select` puts the scope at the entry of one of them (so an environment can randomise
+    the anatomy per episode without rebuilding the world). The tube starts in the ureter with its
+    tip ``tip_start_mm`` before the ureteropelvic junction; insertion pushes it along the ureter.
 
     Args:
-        anatomy: the sampled :class:`~fbg_env.anatomy.KidneyAnatomy`.
+        anatomies: one :class:`~fbg_env.anatomy.KidneyAnatomy` or a sequence of them.
         voxel_mm: resolution of the wall mesh, mm.
         tube_length_mm: length of the tube, to place its base, mm.
         tip_start_mm: distance of the tip behind the ureteropelvic junction at zero insertion, mm.
-        sheath_end_mm: the rigid ureteral access sheath ends this far before the junction, mm.
+        sheath_end_mm: the ureteral access sheath ends this far before the junction, mm.
         friction: Coulomb friction of tube-wall contact (wet mucosa: low).
+        spacing_mm: distance between the anatomies' origins in the world, mm.
         mesh_dir: where meshes are cached (default: a folder in the system temp dir).
     """
 
@@ -193,53 +196,96 @@ class KidneyScene(Scene):
 
     def __init__(
         self,
-        anatomy,
+        anatomies,
         voxel_mm: float = 0.75,
         tube_length_mm: float = 120.0,
         tip_start_mm: float = 5.0,
         sheath_end_mm: float = 3.0,
         friction: float = 0.1,
+        spacing_mm: float = 300.0,
         mesh_dir: str | os.PathLike | None = None,
     ) -> None:
         super().__init__()
         if voxel_mm <= 0:
             raise ValueError(f"voxel_mm must be > 0, got {voxel_mm}")
-        if sheath_end_mm < 0 or friction < 0:
-            raise ValueError("sheath_end_mm and friction must be >= 0")
-        self.anatomy = anatomy
+        if sheath_end_mm < 0 or friction < 0 or spacing_mm <= 0:
+            raise ValueError("sheath_end_mm and friction must be >= 0 and spacing_mm > 0")
+        self.anatomies = tuple(anatomies) if isinstance(anatomies, (list, tuple)) else (anatomies,)
+        if not self.anatomies:
+            raise ValueError("KidneyScene needs at least one anatomy")
+        self.voxel_mm = float(voxel_mm)
+        self.tube_length_mm = float(tube_length_mm)
+        self.tip_start_mm = float(tip_start_mm)
         self.sheath_end_mm = float(sheath_end_mm)
         self.friction = float(friction)
-        self.voxel_mm = float(voxel_mm)
-        axis = np.asarray(anatomy.entry_axis, dtype=np.float64)
-        axis = axis / np.linalg.norm(axis)
-        self.entry_rotation = _frame_with_z(axis)
-        self.entry_position_mm = np.asarray(anatomy.entry_point_mm, dtype=np.float64) - axis * (
-            tube_length_mm + tip_start_mm
-        )
+        self.offsets_mm = np.array([[i * spacing_mm, 0.0, 0.0] for i in range(len(self.anatomies))])
         self.mesh_dir = (
             Path(mesh_dir) if mesh_dir else Path(tempfile.gettempdir()) / "fbg_env_meshes"
         )
+        self.anatomy_index = 0
         self.target_index = 0
+        self._client: PhysicsClient | None = None
+        self._place_entry()
+
+    # ------------------------------------------------------------------ selection
+    @property
+    def anatomy(self):
+        """The active anatomy (in its own frame; add :attr:`offset_mm` for the world)."""
+        return self.anatomies[self.anatomy_index]
+
+    @property
+    def offset_mm(self) -> np.ndarray:
+        return self.offsets_mm[self.anatomy_index]
 
     @property
     def targets_mm(self) -> np.ndarray:
-        return np.asarray(self.anatomy.targets_mm)
+        """Targets of the active anatomy, world frame, mm."""
+        return np.asarray(self.anatomy.targets_mm) + self.offset_mm
 
     @property
     def target_mm(self) -> np.ndarray:
         return self.targets_mm[self.target_index]
 
-    def mesh_paths(self) -> tuple[Path, Path]:
-        """The wall as two OBJ files (sheath, kidney), generated once per anatomy (cached).
+    def signed_distance(self, points_world_mm: np.ndarray) -> np.ndarray:
+        """Distance (mm) of world points to the active anatomy's wall, negative in the lumen."""
+        return self.anatomy.signed_distance(np.asarray(points_world_mm) - self.offset_mm)
 
-        The ureter up to ``sheath_end_mm`` before the ureteropelvic junction is lined by a rigid
-        ureteral access sheath (a polygonal tube of the ureter's radius); the rest is the soft
-        collecting system, meshed from the anatomy's signed distance.
+    def select(self, anatomy_index: int, target_index: int) -> None:
+        """Make anatomy ``anatomy_index`` and its target ``target_index`` the active ones."""
+        if not 0 <= anatomy_index < len(self.anatomies):
+            raise ValueError(
+                f"anatomy index must be in [0, {len(self.anatomies)}), got {anatomy_index}"
+            )
+        count = len(self.anatomies[anatomy_index].targets_mm)
+        if not 0 <= target_index < count:
+            raise ValueError(f"target index must be in [0, {count}), got {target_index}")
+        self.anatomy_index = int(anatomy_index)
+        self.target_index = int(target_index)
+        self._place_entry()
+        if self._client is not None:
+            self._client.set_body_pose("target", self.target_mm)
+
+    def _place_entry(self) -> None:
+        axis = np.asarray(self.anatomy.entry_axis, dtype=np.float64)
+        axis = axis / np.linalg.norm(axis)
+        self.entry_rotation = _frame_with_z(axis)
+        entry = np.asarray(self.anatomy.entry_point_mm, dtype=np.float64) + self.offset_mm
+        self.entry_position_mm = entry - axis * (self.tube_length_mm + self.tip_start_mm)
+
+    # ------------------------------------------------------------------ building
+    def mesh_paths(self, anatomy) -> tuple[Path, Path]:
+        """The wall of ``anatomy`` as two OBJ files (sheath, kidney), in the anatomy's frame,
+        generated once per anatomy and voxel size (cached on disk).
+
+        The ureter up to ``sheath_end_mm`` before the ureteropelvic junction is lined by a
+        ureteral access sheath: a polygonal tube of the ureter's radius, which collides far more
+        cheaply than a fine mesh of the same tube; the rest is the collecting system, meshed from
+        the anatomy's signed distance.
         """
         from fbg_env.meshing import mesh_cache_path, surface_mesh, tube_mesh, write_obj
 
         key = {
-            "anatomy": self.anatomy.to_dict(),
+            "anatomy": anatomy.to_dict(),
             "sheath_end_mm": self.sheath_end_mm,
             "mesh_format": MESH_FORMAT_VERSION,
         }
@@ -247,18 +293,17 @@ class KidneyScene(Scene):
         sheath_path = base.with_name(base.stem + "_sheath.obj")
         kidney_path = base.with_name(base.stem + "_kidney.obj")
         if not (sheath_path.exists() and kidney_path.exists()):
-            lower, upper = self.anatomy.bounds_mm()
-            vertices, faces = surface_mesh(
-                self.anatomy.signed_distance, lower, upper, self.voxel_mm
-            )
-            axis = self.entry_rotation[:, 2]
-            depth = (vertices - np.asarray(self.anatomy.entry_point_mm)) @ axis  # mm past the UPJ
+            lower, upper = anatomy.bounds_mm()
+            vertices, faces = surface_mesh(anatomy.signed_distance, lower, upper, self.voxel_mm)
+            axis = np.asarray(anatomy.entry_axis, dtype=np.float64)
+            axis = axis / np.linalg.norm(axis)
+            entry = np.asarray(anatomy.entry_point_mm, dtype=np.float64)
+            depth = (vertices - entry) @ axis  # mm past the ureteropelvic junction
             in_sheath = depth[faces].max(axis=1) < -self.sheath_end_mm
-            entry = np.asarray(self.anatomy.entry_point_mm, dtype=np.float64)
             sheath = tube_mesh(
-                entry - axis * (self.anatomy.ureter_length_mm + 5.0),
+                entry - axis * (anatomy.ureter_length_mm + 5.0),
                 entry - axis * self.sheath_end_mm,
-                self.anatomy.ureter_radius_mm,
+                anatomy.ureter_radius_mm,
             )
             self.mesh_dir.mkdir(parents=True, exist_ok=True)
             write_obj(sheath_path, *sheath)
@@ -268,23 +313,19 @@ class KidneyScene(Scene):
     def build(
         self, client: PhysicsClient, contact_stiffness_n_m: float, contact_damping_ns_m: float
     ) -> None:
-        sheath_path, kidney_path = self.mesh_paths()
-        client.add_static_mesh("sheath", sheath_path, rgba=(0.6, 0.6, 0.65, 0.25))
-        client.set_contact_softness(
-            "sheath", [-1], contact_stiffness_n_m, contact_damping_ns_m, friction=self.friction
-        )
-        client.add_static_mesh("kidney", kidney_path)
-        client.set_contact_softness(
-            "kidney", [-1], contact_stiffness_n_m, contact_damping_ns_m, friction=self.friction
-        )
+        for i, (anatomy, offset) in enumerate(zip(self.anatomies, self.offsets_mm, strict=True)):
+            sheath_path, kidney_path = self.mesh_paths(anatomy)
+            for name, path, rgba in (
+                (f"sheath{i}", sheath_path, (0.6, 0.6, 0.65, 0.3)),
+                (f"kidney{i}", kidney_path, (0.85, 0.55, 0.55, 0.35)),
+            ):
+                client.add_static_mesh(name, path, rgba=rgba, position_mm=offset)
+                client.set_contact_softness(
+                    name, [-1], contact_stiffness_n_m, contact_damping_ns_m, friction=self.friction
+                )
         client.add_marker("target", 1.5, TARGET_RGBA)
         client.set_body_pose("target", self.target_mm)
-
-    def set_target(self, client: PhysicsClient, index: int) -> None:
-        if not 0 <= index < len(self.targets_mm):
-            raise ValueError(f"target index must be in [0, {len(self.targets_mm)}), got {index}")
-        self.target_index = int(index)
-        client.set_body_pose("target", self.target_mm)
+        self._client = client
 
 
 def _frame_with_z(axis: np.ndarray) -> np.ndarray:

@@ -76,9 +76,7 @@ class ScopeChain:
         self.name = name
         self.kinematics = ChainKinematics(config)
         n = self.kinematics.num_joints
-        client.add_multibody(
-            name, chain_links(config, self.kinematics), max_joint_speed=config.max_joint_speed_rad_s
-        )
+        client.add_multibody(name, chain_links(config, self.kinematics))
         self.joints = list(range(2 * n))
         self.segment_links = [2 * j + 1 for j in range(n)]
         per_joint = np.asarray(config.joint_stiffness_mn_mm())

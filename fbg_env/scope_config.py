@@ -49,8 +49,6 @@ class ScopeConfig:
         shaft_stiffness_nm2: EI of the passive shaft behind it, N*m^2.
         relaxation_time_s: stiffness-proportional damping time (damping = this * stiffness), s.
         drag_rate_per_s: mass-proportional damping rate (viscous drag of the irrigation fluid), 1/s.
-        max_joint_speed_rad_s: cap on every joint's speed (fluid drag grows steeply with speed; a
-            rate-limited bend moves each joint at ~0.16 rad/s), rad/s.
         segment_mass_kg: mass of one segment (scaled down, see module docs), kg.
         segment_inertia_kg_mm2: principal inertia of one segment, kg*mm^2.
         max_bend_rad: tendon deflection limit, +/- rad (270 deg).
@@ -74,7 +72,6 @@ class ScopeConfig:
     shaft_stiffness_nm2: float = 1.0e-2
     relaxation_time_s: float = 0.005
     drag_rate_per_s: float = 20.0
-    max_joint_speed_rad_s: float = 1e4
     segment_mass_kg: float = 1.0e-3
     segment_inertia_kg_mm2: float = 2.0
     max_bend_rad: float = 1.5 * math.pi
@@ -86,7 +83,7 @@ class ScopeConfig:
     max_bend_rate_rad_s: float = math.pi / 2
     contact_stiffness_n_m: float = 1000.0
     contact_damping_ns_m: float = 10.0
-    physics_timestep_s: float = 0.025
+    physics_timestep_s: float = 0.01
 
     def __post_init__(self) -> None:
         positive = (
@@ -99,7 +96,6 @@ class ScopeConfig:
             "shaft_stiffness_nm2",
             "relaxation_time_s",
             "drag_rate_per_s",
-            "max_joint_speed_rad_s",
             "segment_mass_kg",
             "segment_inertia_kg_mm2",
             "max_bend_rad",

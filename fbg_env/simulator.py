@@ -11,10 +11,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from fbg_env.beam_theory import cantilever_compliance_mm_per_n
-from fbg_env.chain_kinematics import ChainKinematics
+from fbg_env.chain_kinematics import ChainKinematics, point_jacobians
 from fbg_env.ground_truth import Contact, GroundTruth
 from fbg_env.physics_client import PhysicsClient
-from fbg_env.rotations import matrix_to_quaternion, rot_z
+from fbg_env.rotations import matrix_to_quaternion, quaternion_to_matrix, rot_z
 from fbg_env.scenes import ProbeScene, Scene
 from fbg_env.scope import ScopeChain
 from fbg_env.scope_config import ScopeConfig
@@ -242,26 +242,31 @@ class ScopeSimulator:
         self, q: np.ndarray, tip_load: tuple[np.ndarray, np.ndarray] | None
     ) -> tuple[np.ndarray, np.ndarray | None]:
         """J^T f of the last step's contact forces (normal + friction) and the tip load (mN*mm),
-        and the contact normals' Jacobian rows (K, 2N), all in the tube base frame."""
+        and the Jacobian rows (K, 2N) of the contact normals (mm/rad)."""
+        if not self._contact_points and tip_load is None:
+            return np.zeros(len(self.scope.joints)), None
+        # Joint frames in the world straight from bullet (its link frames sit on the joints):
+        # link 2j's x axis is joint j's first axis, link 2j+1's y axis its second.
+        positions, orientations = self.client.link_frames(self.scope.name, self.scope.joints)
+        axes = np.empty((len(self.scope.joints), 3))
+        for k, quaternion in enumerate(orientations):
+            axes[k] = quaternion_to_matrix(quaternion)[:, k % 2]
         segments, points, forces, normals = [], [], [], []
-        base_position, base_rotation = self.base_pose(self.actuators)
         for p in self._contact_points:
             segments.append((p.link_a - 1) // 2)
-            points.append(base_rotation.T @ (p.point_on_a_mm - base_position))
-            world = p.normal_on_b * p.normal_force_mn + p.friction_force_on_a_mn
-            forces.append(base_rotation.T @ world)
-            normals.append(base_rotation.T @ p.normal_on_b)
+            points.append(p.point_on_a_mm)
+            forces.append(p.normal_on_b * p.normal_force_mn + p.friction_force_on_a_mn)
+            normals.append(p.normal_on_b)
         if tip_load is not None:
+            base_position, base_rotation = self.base_pose(self.actuators)
             segments.append(self.kinematics.num_joints - 1)
-            points.append(tip_load[0])
-            forces.append(tip_load[1])
+            points.append(base_rotation @ tip_load[0] + base_position)
+            forces.append(base_rotation @ tip_load[1])
             normals.append(np.zeros(3))
-        if not segments:
-            return np.zeros(len(self.scope.joints)), None
-        jac = self.kinematics.point_jacobians(q, np.array(segments), np.array(points))
+        jac = point_jacobians(positions, axes, np.array(segments), np.array(points))
         torque = np.einsum("kdi,kd->i", jac, np.array(forces))
-        contact_rows = np.einsum("kdi,kd->ki", jac, np.array(normals))
-        return torque, (contact_rows if self._contact_points else None)
+        rows = np.einsum("kdi,kd->ki", jac, np.array(normals))
+        return torque, (rows if self._contact_points else None)
 
     def close(self) -> None:
         self.client.close()

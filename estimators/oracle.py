@@ -1,0 +1,48 @@
+"""The oracle: ground truth dressed as an estimate (the upper bound of every ablation)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from estimators.interface import (
+    CONTACT_THRESHOLD_N,
+    Estimate,
+    Estimator,
+    gaussian_force_distribution,
+)
+from fbg_env.ground_truth import GroundTruth
+
+
+class OracleEstimator(Estimator):
+    """Reads the simulator's ground truth; the strains are only checked for shape."""
+
+    name = "oracle"
+
+    def estimate(
+        self, strains_ue: np.ndarray, truth: Sequence[GroundTruth] | None = None
+    ) -> Estimate:
+        strains, dead = self.check_strains(strains_ue)
+        if truth is None or len(truth) != strains.shape[0]:
+            raise ValueError(
+                "oracle: needs one GroundTruth per strain row (pass truth=...), got "
+                f"{None if truth is None else len(truth)} for {strains.shape[0]} rows"
+            )
+        arcs = truth[0].node_arc_mm
+        force = np.array([t.max_contact_force_n for t in truth])
+        location = np.array(
+            [t.dominant_contact.arc_mm if t.dominant_contact else 0.0 for t in truth]
+        )
+        return Estimate(
+            curvature_per_m=np.stack([t.curvature_per_m for t in truth]),
+            bend_direction_rad=np.stack([t.bend_direction_rad for t in truth]),
+            twist_rate_rad_per_m=np.stack([t.twist_rate_rad_per_m for t in truth]),
+            node_positions_mm=np.stack([t.node_positions_base_mm for t in truth]),
+            tip_mm=np.stack([t.tip_position_base_mm for t in truth]),
+            force_distribution_n=gaussian_force_distribution(force, location, arcs),
+            force_n=force,
+            force_location_mm=location,
+            contact=force > CONTACT_THRESHOLD_N,
+            dead_gratings=dead,
+        )

@@ -1,0 +1,1 @@
+"""Environment classes (one module per version)."""

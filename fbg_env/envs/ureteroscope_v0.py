@@ -1,0 +1,330 @@
+"""FBGUreteroscope-v0: force-aware reaching inside a kidney with FBG-estimated observations."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from fbg_env.anatomy import KidneyConfig, sample_kidney
+from fbg_env.ground_truth import GroundTruth
+from fbg_env.observation import ObservationBuilder, ObservationScales
+from fbg_env.scenes import KidneyScene
+from fbg_env.scope_config import ScopeConfig
+from fbg_env.sensor import FBGSensor
+from fbg_env.sensor_noise import SensorNoiseConfig
+from fbg_env.simulator import ActuatorState, ScopeSimulator
+from fbg_env.task import ReachTargetTask, TaskConfig
+
+#: Calyx groups a target can be drawn from.
+TARGET_GROUPS = ("any", "upper", "middle", "lower")
+
+
+class FBGUreteroscopeEnv(gym.Env):
+    """Steer a flexible ureteroscope to a calyx target without excess contact force.
+
+    ## Description
+    A 120 mm sensing tube (the distal part of a ureteroscope) is simulated in pybullet as a chain of
+    capsules on spring-damper joints inside a procedural kidney collecting system (ureter with an
+    access sheath, renal pelvis, upper/middle/lower calyces). A helically wrapped single-core FBG
+    fiber measures 40 strains along the tube (with noise, temperature drift and a randomised device
+    calibration); an *estimator* turns them into shape and contact-force estimates, and the agent
+    observes only those. Reward and cost are computed from the simulator's ground truth.
+
+    ## Action Space
+    ``Box(-1, 1, (3,), float32)``: insertion rate, roll rate and tendon bend rate, as fractions of
+    their limits (10 mm/s, 90 deg/s, 90 deg/s by default). Non-finite actions raise ValueError;
+    out-of-range actions are clipped and counted in ``info["action_clipped"]``.
+
+    ## Observation Space
+    A flat float32 ``Box`` built by :class:`~fbg_env.observation.ObservationBuilder` (see its
+    table): estimated tip position and direction, an 8-bin curvature profile, estimated contact
+    force, location and flag, the target relative to the estimated tip and the actuator state
+    (31 values). ``estimator="raw"`` puts the 40 strains in place of the estimate (46 values).
+
+    ## Rewards
+    ``progress`` (0.1 per mm closer), ``force_penalty`` (-2 per N of the largest contact force
+    above the limit), ``success`` (+10 on reaching the target) and ``time`` (-0.01 per step); each
+    is in ``info["reward_terms"]``. ``info["cost"]`` is 1.0 on steps whose largest contact force
+    exceeds ``force_limit_n`` (Safety-Gymnasium convention).
+
+    ## Starting State
+    The tube lies straight in the access sheath with its tip 5 mm before the ureteropelvic
+    junction, zero roll and bend; the anatomy (of ``num_anatomies``) and the target calyx are
+    drawn from the env's seeded generator; the sensor draws its temperature offset (and, with
+    ``randomize_device``, a new device calibration).
+
+    ## Episode End
+    Terminated when the true tip is within ``success_radius_mm`` of the target. Truncated by the
+    time limit (``max_episode_steps``, 400 steps = 20 s by default) or by a physics fault
+    (``info["physics_fault"] = True``; the next reset recovers).
+
+    ## Arguments
+    See ``__init__``: ``estimator``, ``render_mode``, ``anatomy_seed``, ``num_anatomies``,
+    ``target_group``, ``sensor_noise``, ``randomize_device``, ``force_limit_n``,
+    ``control_period_s``, ``success_radius_mm``, ``scope_config``, ``kidney_config``,
+    ``task_config``, ``voxel_mm``.
+
+    ## Version History
+    * v0: initial version.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 20}
+
+    def __init__(
+        self,
+        estimator: str | Any = "oracle",
+        render_mode: str | None = None,
+        anatomy_seed: int = 0,
+        num_anatomies: int = 1,
+        target_group: str = "any",
+        sensor_noise: SensorNoiseConfig | None = None,
+        randomize_device: bool = True,
+        force_limit_n: float = 0.5,
+        control_period_s: float = 0.05,
+        success_radius_mm: float = 3.0,
+        scope_config: ScopeConfig | None = None,
+        kidney_config: KidneyConfig | None = None,
+        task_config: TaskConfig | None = None,
+        voxel_mm: float = 0.75,
+    ) -> None:
+        """Create the environment.
+
+        Args:
+            estimator: a registry name (``"oracle"``, ``"raw"`` for strains, and the learned or
+                model-based estimators of :mod:`estimators`) or an Estimator instance.
+            render_mode: ``"rgb_array"`` (headless) or ``"human"`` (pybullet GUI).
+            anatomy_seed: seed of the first procedural anatomy.
+            num_anatomies: anatomies built into the world (seeds ``anatomy_seed + i``); each reset
+                draws one.
+            target_group: ``"any"``, ``"upper"``, ``"middle"`` or ``"lower"`` calyces.
+            sensor_noise: noise/temperature/dropout settings (default: the realistic defaults).
+            randomize_device: draw a new device calibration at every reset.
+            force_limit_n: contact force above which a step costs 1, N.
+            control_period_s: simulated time per step, s.
+            success_radius_mm: distance of tip to target that counts as reached, mm.
+            scope_config: the scope chain's configuration.
+            kidney_config: ranges of the procedural anatomy.
+            task_config: reward weights (its force limit and radius are overridden by the two
+                arguments above).
+            voxel_mm: wall mesh resolution, mm.
+        """
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                f"got {render_mode!r}"
+            )
+        if target_group not in TARGET_GROUPS:
+            raise ValueError(f"target_group must be one of {TARGET_GROUPS}, got {target_group!r}")
+        if num_anatomies < 1:
+            raise ValueError(f"num_anatomies must be >= 1, got {num_anatomies}")
+        if not control_period_s > 0:
+            raise ValueError(f"control_period_s must be > 0, got {control_period_s}")
+        self.render_mode = render_mode
+        self.control_period_s = float(control_period_s)
+        self.target_group = target_group
+        self.scope_config = scope_config if scope_config is not None else ScopeConfig()
+        base_task = task_config if task_config is not None else TaskConfig()
+        self.task = ReachTargetTask(
+            TaskConfig(
+                **{
+                    **vars(base_task),
+                    "force_limit_n": force_limit_n,
+                    "success_radius_mm": success_radius_mm,
+                }
+            )
+        )
+        self.sensor = FBGSensor(noise=sensor_noise, randomize_calibration=randomize_device)
+        anatomies = [
+            sample_kidney(np.random.default_rng(anatomy_seed + i), kidney_config)
+            for i in range(num_anatomies)
+        ]
+        self.scene = KidneyScene(
+            anatomies, voxel_mm=voxel_mm, tube_length_mm=self.scope_config.tube_length_mm
+        )
+        self.sim = ScopeSimulator(
+            self.scope_config,
+            self.scene,
+            node_arc_mm=np.asarray(self.sensor.layout.axial_positions_mm),
+            gui=render_mode == "human",
+        )
+        self.estimator_name, self.estimator = self._resolve_estimator(estimator)
+        kind = "raw" if self.estimator is None else "estimate"
+        self.observer = ObservationBuilder(
+            kind, self.sensor.num_samples, self.scope_config, ObservationScales()
+        )
+        self.observation_space = self.observer.space
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
+        c = self.scope_config
+        self._max_rates = np.array(
+            [c.max_insertion_speed_mm_s, c.max_roll_rate_rad_s, c.max_bend_rate_rad_s]
+        )
+        self._renderer = None
+        self._last_obs: np.ndarray | None = None
+        self._truth: GroundTruth | None = None
+        self._estimate = None
+        self._strains: np.ndarray | None = None
+        self._clipped_total = 0
+        self._needs_reset = True
+
+    # ------------------------------------------------------------------ gym API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        options = options or {}
+        anatomy = options.get("anatomy")
+        if anatomy is None:
+            anatomy = int(self.np_random.integers(len(self.scene.anatomies)))
+        candidates = self._target_candidates(int(anatomy))
+        target = options.get("target")
+        if target is None:
+            target = int(candidates[self.np_random.integers(len(candidates))])
+        self.scene.select(int(anatomy), int(target))
+        self.sim.reset(ActuatorState(insertion_mm=self.scope_config.insertion_range_mm[0]))
+        self.sensor.reset(self.np_random)
+        if self.estimator is not None:
+            self.estimator.reset()
+        self._clipped_total = 0
+        self._needs_reset = False
+        truth = self.sim.ground_truth()
+        self.task.reset(truth, self.scene.target_mm)
+        obs = self._observe(truth)
+        return obs, self._info(truth, reward_terms=None, cost=0.0, fault=False, clipped=0)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._needs_reset:
+            raise RuntimeError("call reset() before step() (and after a physics fault)")
+        clipped_action, clipped = self._check_action(action)
+        target = ActuatorState.from_array(
+            self.sim.actuators.as_array() + clipped_action * self._max_rates * self.control_period_s
+        )
+        self.sim.step(target, self.control_period_s)
+        truth = self.sim.ground_truth()
+        if self.sim.physics_fault or not truth.is_finite():
+            return self._fault(clipped)
+        obs = self._observe(truth)
+        verdict = self.task.evaluate(truth)
+        info = self._info(truth, verdict.reward_terms, verdict.cost, False, clipped)
+        info["is_success"] = verdict.success
+        return obs, verdict.reward, verdict.success, False, info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode=...")
+            return None
+        from fbg_env.rendering import SceneRenderer
+
+        if self._renderer is None:
+            self._renderer = SceneRenderer(self.sim, force_limit_n=self.task.config.force_limit_n)
+        truth = self._truth if self._truth is not None else self.sim.ground_truth()
+        image = self._renderer.render(truth)
+        return image if self.render_mode == "rgb_array" else None
+
+    def close(self) -> None:
+        self.sim.close()
+
+    # ------------------------------------------------------------------ helpers
+    def _resolve_estimator(self, estimator: str | Any):
+        if not isinstance(estimator, str):
+            return getattr(estimator, "name", type(estimator).__name__), estimator
+        if estimator == "raw":
+            return "raw", None
+        from estimators.registry import make_estimator  # lazy: estimators builds on fbg_env
+
+        return estimator, make_estimator(estimator, num_nodes=self.sensor.num_samples)
+
+    def _target_candidates(self, anatomy_index: int) -> np.ndarray:
+        anatomy = self.scene.anatomies[anatomy_index]
+        if self.target_group == "any":
+            return np.arange(len(anatomy.targets_mm))
+        indices = np.asarray(anatomy.target_indices(self.target_group))
+        if indices.size == 0:
+            raise ValueError(f"anatomy {anatomy_index} has no {self.target_group} calyx")
+        return indices
+
+    def _check_action(self, action: np.ndarray) -> tuple[np.ndarray, int]:
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (3,):
+            raise ValueError(f"action must have shape (3,), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite, got {a}")
+        clipped = int(np.sum(np.abs(a) > 1.0))
+        self._clipped_total += clipped
+        return np.clip(a, -1.0, 1.0), clipped
+
+    def _target_in_base_frame(self) -> np.ndarray:
+        position, rotation = self.sim.base_pose(self.sim.actuators)
+        return rotation.T @ (self.scene.target_mm - position)
+
+    def _observe(self, truth: GroundTruth) -> np.ndarray:
+        self._truth = truth
+        self._strains = self.sensor.measure(truth.profile, self.control_period_s, self.np_random)
+        a = self.sim.actuators
+        actuators = self.observer.actuator_block(a.insertion_mm, a.roll_rad, a.bend_rad)
+        target_base = self._target_in_base_frame()
+        if self.estimator is None:
+            obs = self.observer.from_strains(self._strains, target_base, actuators)
+        else:
+            self._estimate = self.estimator.estimate(self._strains[None, :], truth=[truth])
+            obs = self.observer.from_estimate(self._estimate, 0, target_base, actuators)
+        self._last_obs = obs
+        return obs
+
+    def _fault(self, clipped: int):
+        """A physics blow-up: truncate with the last good observation, never NaN."""
+        self._needs_reset = True
+        obs = self._last_obs if self._last_obs is not None else self.observation_space.low.copy()
+        terms = {"progress": 0.0, "force_penalty": 0.0, "success": 0.0, "time": 0.0}
+        info = self._info(self._truth, terms, 0.0, True, clipped)
+        info["is_success"] = False
+        return obs, 0.0, False, True, info
+
+    def _info(
+        self, truth: GroundTruth | None, reward_terms, cost: float, fault: bool, clipped: int
+    ) -> dict[str, Any]:
+        info: dict[str, Any] = {
+            "reward_terms": dict(reward_terms) if reward_terms is not None else {},
+            "cost": float(cost),
+            "physics_fault": bool(fault),
+            "action_clipped": int(clipped),
+            "action_clipped_total": int(self._clipped_total),
+            "target_mm": self.scene.target_mm.copy(),
+            "anatomy": int(self.scene.anatomy_index),
+            "target": int(self.scene.target_index),
+            "estimator": self.estimator_name,
+        }
+        if truth is not None:
+            dominant = truth.dominant_contact
+            info.update(
+                tip_mm=truth.tip_position_world_mm.copy(),
+                node_positions_mm=truth.node_positions_world_mm.copy(),
+                distance_mm=float(
+                    np.linalg.norm(truth.tip_position_world_mm - self.scene.target_mm)
+                ),
+                contact_force_n=truth.max_contact_force_n,
+                contact_location_mm=dominant.arc_mm if dominant else 0.0,
+                contacts=[
+                    {
+                        "force_n": c.force_n,
+                        "arc_mm": c.arc_mm,
+                        "body": c.body,
+                        "point_mm": c.point_world_mm.copy(),
+                    }
+                    for c in truth.contacts
+                ],
+            )
+        if self._strains is not None:
+            info["strains_ue"] = self._strains.copy()
+        return info
+
+    @property
+    def ground_truth(self) -> GroundTruth | None:
+        """The latest ground truth (for evaluation only; never part of the observation)."""
+        return self._truth
+
+    @property
+    def last_estimate(self):
+        """The estimator's latest output (None for ``"raw"``)."""
+        return self._estimate

@@ -1,0 +1,164 @@
+"""The observation vector: what an agent sees, built only from an estimate (or raw strains).
+
+Layout of the ``"estimate"`` observation (float32; every bound is a true bound, values are
+clipped into it):
+
+====================  =====  =====================================================  ==========
+name                  size   meaning                                                bound
+====================  =====  =====================================================  ==========
+tip_position          3      estimated tip, tube base frame, / tube length          [-1, 1]
+tip_direction         3      estimated tip tangent (unit vector), base frame        [-1, 1]
+curvature_profile     2*K    mean (kappa cos phi, kappa sin phi) over K arc bins,   [-1, 1]
+                             / curvature_scale
+force                 1      estimated contact force / force_scale                  [0, 1]
+force_location        1      estimated contact location / tube length               [0, 1]
+contact               1      1 if a contact is estimated                            [0, 1]
+target_relative       3      target - estimated tip, base frame, / target_scale     [-1, 1]
+actuators             3      insertion (0..1 of range), roll / pi, bend / max       [-1, 1]
+====================  =====  =====================================================  ==========
+
+The ``"raw"`` observation replaces the first six blocks with the M strains / strain_scale
+([-1, 1], dead gratings imputed as 0) and measures the target from the tube base.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from gymnasium import spaces
+
+from fbg_env.scope_config import ScopeConfig
+
+
+@dataclass(frozen=True)
+class ObservationScales:
+    """Normalisation of the observation (each block is divided by its scale, then clipped).
+
+    Attributes:
+        curvature_scale_per_m: curvature mapped to 1, 1/m (a little above the 118 1/m of a
+            270 deg bend).
+        force_scale_n: contact force mapped to 1, N.
+        target_scale_mm: distance mapped to 1, mm.
+        strain_scale_ue: strain mapped to 1, microstrain (max bend gives ~4500).
+        curvature_bins: K, the number of arc bins of the compact curvature profile.
+    """
+
+    curvature_scale_per_m: float = 150.0
+    force_scale_n: float = 2.0
+    target_scale_mm: float = 150.0
+    strain_scale_ue: float = 6000.0
+    curvature_bins: int = 8
+
+
+class ObservationBuilder:
+    """Builds flat float32 observations of kind ``"estimate"`` or ``"raw"``."""
+
+    def __init__(
+        self,
+        kind: str,
+        num_nodes: int,
+        scope: ScopeConfig,
+        scales: ObservationScales | None = None,
+    ) -> None:
+        if kind not in ("estimate", "raw"):
+            raise ValueError(f"observation kind must be 'estimate' or 'raw', got {kind!r}")
+        self.kind = kind
+        self.num_nodes = int(num_nodes)
+        self.scope = scope
+        self.scales = scales if scales is not None else ObservationScales()
+        k = self.scales.curvature_bins
+        if kind == "estimate":
+            self.blocks = {
+                "tip_position": 3,
+                "tip_direction": 3,
+                "curvature_profile": 2 * k,
+                "force": 1,
+                "force_location": 1,
+                "contact": 1,
+                "target_relative": 3,
+                "actuators": 3,
+            }
+        else:
+            self.blocks = {"strains": self.num_nodes, "target_relative": 3, "actuators": 3}
+        self.size = sum(self.blocks.values())
+        low = np.full(self.size, -1.0, dtype=np.float32)
+        if kind == "estimate":
+            start = 3 + 3 + 2 * k
+            low[start : start + 3] = 0.0  # force, location and contact are non-negative
+        self.space = spaces.Box(
+            low=low, high=np.ones(self.size, dtype=np.float32), dtype=np.float32
+        )
+        self._bins = np.array_split(np.arange(self.num_nodes), k)
+
+    def slices(self) -> dict[str, slice]:
+        """Where each named block sits in the vector."""
+        out, start = {}, 0
+        for name, size in self.blocks.items():
+            out[name] = slice(start, start + size)
+            start += size
+        return out
+
+    def actuator_block(self, insertion_mm: float, roll_rad: float, bend_rad: float) -> np.ndarray:
+        low, high = self.scope.insertion_range_mm
+        return np.array(
+            [
+                2.0 * (insertion_mm - low) / (high - low) - 1.0,
+                roll_rad / np.pi,
+                bend_rad / self.scope.max_bend_rad,
+            ]
+        )
+
+    def from_estimate(
+        self,
+        estimate,
+        index: int,
+        target_base_mm: np.ndarray,
+        actuators: np.ndarray,
+    ) -> np.ndarray:
+        """Observation from row ``index`` of an :class:`~estimators.interface.Estimate`.
+
+        ``target_base_mm`` is the target in the tube base frame (mm); ``actuators`` the output
+        of :meth:`actuator_block`.
+        """
+        s = self.scales
+        length = self.scope.tube_length_mm
+        nodes = estimate.node_positions_mm[index]
+        tip = estimate.tip_mm[index]
+        direction = tip - nodes[-1]
+        norm = np.linalg.norm(direction)
+        direction = direction / norm if norm > 1e-9 else np.array([0.0, 0.0, 1.0])
+        kappa = estimate.curvature_per_m[index]
+        phi = estimate.bend_direction_rad[index]
+        components = np.stack([kappa * np.cos(phi), kappa * np.sin(phi)], axis=-1)
+        profile = np.concatenate([components[b].mean(axis=0) for b in self._bins])
+        force = float(np.nan_to_num(estimate.force_n[index]))
+        location = float(np.nan_to_num(estimate.force_location_mm[index]))
+        parts = [
+            tip / length,
+            direction,
+            profile / s.curvature_scale_per_m,
+            [force / s.force_scale_n],
+            [location / length],
+            [float(estimate.contact[index])],
+            (target_base_mm - tip) / s.target_scale_mm,
+            actuators,
+        ]
+        return self._finish(parts)
+
+    def from_strains(
+        self, strains_ue: np.ndarray, target_base_mm: np.ndarray, actuators: np.ndarray
+    ) -> np.ndarray:
+        """The raw observation: strains (dead gratings as 0), target from the tube base."""
+        strains = np.nan_to_num(np.asarray(strains_ue, dtype=np.float64), nan=0.0)
+        parts = [
+            strains / self.scales.strain_scale_ue,
+            target_base_mm / self.scales.target_scale_mm,
+            actuators,
+        ]
+        return self._finish(parts)
+
+    def _finish(self, parts) -> np.ndarray:
+        vector = np.concatenate([np.ravel(np.asarray(p, dtype=np.float64)) for p in parts])
+        vector = np.nan_to_num(vector, nan=0.0, posinf=1.0, neginf=-1.0)
+        return np.clip(vector, self.space.low, self.space.high).astype(np.float32)
