@@ -17,6 +17,9 @@ from fbg_env.ground_truth import CurvatureProfile
 from fbg_env.rotations import rot_x, rot_y, rotation_log
 from fbg_env.scope_config import ScopeConfig
 
+#: Half-width (mm) of the linear step between two pieces of the chain's strain profile.
+PROFILE_EDGE_MM = 1e-3
+
 
 class ChainKinematics:
     """Forward kinematics of a :class:`ScopeConfig` chain in the tube base frame (mm)."""
@@ -115,11 +118,15 @@ class ChainKinematics:
         omega = rotation_log(rot_x(q[0::2]) @ rot_y(q[1::2]))  # (N, 3) rad
         u = omega * (1000.0 / self.piece_length_mm)[:, None]
         curvature = np.stack([u[:, 1], -u[:, 0]], axis=-1)
+        # Piecewise constant over each joint's piece: two knots per piece, PROFILE_EDGE_MM inside
+        # its ends, so linear interpolation steps between pieces.
+        ends = np.concatenate([[0.0], np.cumsum(self.piece_length_mm)])
+        knots = np.column_stack([ends[:-1] + PROFILE_EDGE_MM, ends[1:] - PROFILE_EDGE_MM]).ravel()
         return CurvatureProfile(
-            arc_mm=self.joint_arc_mm,
-            curvature_vector_per_m=curvature,
-            twist_rate_rad_per_m=u[:, 2],
-            axial_strain=np.zeros(self.num_joints),
+            arc_mm=knots,
+            curvature_vector_per_m=np.repeat(curvature, 2, axis=0),
+            twist_rate_rad_per_m=np.repeat(u[:, 2], 2),
+            axial_strain=np.zeros(2 * self.num_joints),
         )
 
     def segment_of_arc(self, arc_mm: float) -> int:

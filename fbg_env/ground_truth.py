@@ -90,6 +90,38 @@ class CurvatureProfile:
             axial_strain=np.full(2, float(axial_strain)),
         )
 
+    def average(
+        self, lower_mm: np.ndarray, upper_mm: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Mean of the profile over each interval ``[lower_mm, upper_mm]`` (K,) (exact for the
+        piecewise-linear profile; constant extension beyond the end knots).
+
+        Returns ``(curvature_vector_per_m (K, 2), twist_rate_rad_per_m (K,), axial_strain (K,))``.
+        """
+        lower = np.asarray(lower_mm, dtype=np.float64)
+        upper = np.asarray(upper_mm, dtype=np.float64)
+        if lower.shape != upper.shape or np.any(upper <= lower):
+            raise ValueError("average: need matching intervals with upper_mm > lower_mm")
+        values = np.column_stack(
+            [self.curvature_vector_per_m, self.twist_rate_rad_per_m, self.axial_strain]
+        )  # (J, 4)
+        # Knots extended by constant ends far outside, then the cumulative trapezoid integral.
+        span = max(float(np.max(np.abs(np.concatenate([lower, upper])))), 1.0) * 2 + 1.0
+        arcs = np.concatenate([[self.arc_mm[0] - span], self.arc_mm, [self.arc_mm[-1] + span]])
+        vals = np.vstack([values[:1], values, values[-1:]])
+        cumulative = np.concatenate(
+            [np.zeros((1, 4)), np.cumsum(0.5 * (vals[1:] + vals[:-1]) * np.diff(arcs)[:, None], 0)]
+        )
+
+        def integral(x: np.ndarray) -> np.ndarray:
+            index = np.clip(np.searchsorted(arcs, x, side="right") - 1, 0, len(arcs) - 2)
+            dx = x - arcs[index]
+            slope = (vals[index + 1] - vals[index]) / np.diff(arcs)[index][:, None]
+            return cumulative[index] + vals[index] * dx[:, None] + 0.5 * slope * dx[:, None] ** 2
+
+        mean = (integral(upper) - integral(lower)) / (upper - lower)[:, None]
+        return mean[:, :2], mean[:, 2], mean[:, 3]
+
     def sample(self, arc_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Linearly interpolate the profile at ``arc_mm`` (any shape; clamped at both ends).
 
@@ -139,7 +171,10 @@ class GroundTruth:
         node_arc_mm: (M,) arc positions of the sensing nodes along the tube, mm.
         node_positions_base_mm: (M, 3) node positions in the tube base frame, mm.
         node_positions_world_mm: (M, 3) node positions in the world frame, mm.
-        curvature_vector_per_m: (M, 2) curvature vector in the material frame, 1/m.
+        curvature_vector_per_m: (M, 2) curvature vector in the material frame, 1/m: the mean over
+            each node's cell (from halfway to the previous node to halfway to the next; the
+            first from the base, the last to the tip), so that integrating the node values cell
+            by cell reproduces the tube's total turning.
         curvature_per_m: (M,) curvature magnitude, 1/m.
         bend_direction_rad: (M,) bending-plane angle phi_b in the material frame, rad.
         twist_rate_rad_per_m: (M,) material twist rate, rad/m.

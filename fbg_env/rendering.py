@@ -37,10 +37,13 @@ from fbg_env.rotations import quaternion_to_matrix
 from fbg_env.scope import TUBE_RGBA
 
 __all__ = [
+    "DEFAULT_BEND_DEG",
     "DEFAULT_FORCE_LIMIT_N",
+    "DEFAULT_INSERTION_MM",
     "Camera",
     "SceneRenderer",
     "default_camera",
+    "drive_scope",
     "force_to_rgba",
     "render_kidney_png",
     "segment_forces_n",
@@ -48,6 +51,11 @@ __all__ = [
 
 #: Force (N) at and beyond which a segment is drawn fully red (the paper's 0.5 N sensing range).
 DEFAULT_FORCE_LIMIT_N = 0.5
+
+#: Defaults of :func:`render_kidney_png`: the bending section arcs through the pelvis toward the
+#: lateral calyces, touching the wall (seed 0).
+DEFAULT_BEND_DEG = 120.0
+DEFAULT_INSERTION_MM = 30.0
 
 #: Colour stops of the force colour map at 0, 1/2 and 1 of the force limit (RGB in [0, 1]).
 #: Red never decreases and blue never increases along the map.
@@ -212,7 +220,8 @@ def default_camera(
       ``e_ap``, so the lateral plane the calyces spread in (and a scope rolled toward ``e_lat``)
       lies in the image, with the entry axis pointing up.
     * Any other scene: the tube (base at the scene's entry point, along its z axis) and room for
-      its bend toward the entry frame's +-x, seen along the entry frame's -y.
+      its bend toward the entry frame's +-x, seen along the entry frame's -y with x up, so the
+      tube runs from left (base) to right (tip).
     """
     from fbg_env.scenes import KidneyScene
 
@@ -230,7 +239,8 @@ def default_camera(
     length = float(sim.config.tube_length_mm)
     reach = 0.3 * length
     local = np.array([[x, y, z] for x in (-reach, reach) for y in (-10, 10) for z in (0, length)])
-    return _fit_camera(local @ rotation.T + origin, rotation[:, 1], rotation[:, 2], aspect)
+    # Looking along -y with x up: the tube runs left (base) to right (tip), its +x bend upward.
+    return _fit_camera(local @ rotation.T + origin, -rotation[:, 1], rotation[:, 0], aspect)
 
 
 class SceneRenderer:
@@ -381,14 +391,54 @@ class SceneRenderer:
         )
 
 
-def _drive(sim, target, duration_s: float, chunk_s: float = 0.1) -> int:
-    """Step toward ``target`` for ``duration_s`` in chunks; returns chunks done before a fault."""
-    chunks = max(1, round(duration_s / chunk_s))
-    for done in range(chunks):
-        sim.step(target, chunk_s)
-        if sim.physics_fault:
-            return done
-    return chunks
+def drive_scope(
+    sim, target, pre_insertion_mm: float = 12.0, settle_s: float = 1.0, chunk_s: float = 0.1
+) -> bool:
+    """Reset ``sim`` and drive its scope to the :class:`~fbg_env.simulator.ActuatorState`
+    ``target``, robustly enough for a picture.
+
+    The scope is first inserted straight by ``pre_insertion_mm`` (its tip just past the end of the
+    access sheath in a kidney), then bent, rolled and advanced to the target together, each at its
+    rate limit (bending while advancing keeps the tip off the pelvis wall), and held for
+    ``settle_s``. Should the physics fault on the way, the run is replayed (same actions, same
+    trajectory) up to the last healthy ``chunk_s`` and stops there.
+
+    Returns:
+        True when the target was reached without a physics fault.
+    """
+    from fbg_env.simulator import ActuatorState
+
+    cfg = sim.config
+    start_mm = min(float(target.insertion_mm), float(pre_insertion_mm))
+    t_bend = max(
+        abs(target.roll_rad) / cfg.max_roll_rate_rad_s,
+        abs(target.bend_rad) / cfg.max_bend_rate_rad_s,
+        abs(target.insertion_mm - start_mm) / cfg.max_insertion_speed_mm_s,
+    )
+    plan = [
+        (ActuatorState(insertion_mm=start_mm), start_mm / cfg.max_insertion_speed_mm_s + 0.3),
+        (target, t_bend + settle_s),
+    ]
+
+    def run(limit: int | None) -> int:
+        sim.reset(relaxed=False)
+        total = 0
+        for goal, duration in plan:
+            chunks = max(1, round(duration / chunk_s))
+            if limit is not None:
+                chunks = min(chunks, limit - total)
+            for _ in range(chunks):
+                sim.step(goal, chunk_s)
+                if sim.physics_fault:
+                    return total
+                total += 1
+        return total
+
+    healthy = run(None)
+    if not sim.physics_fault:
+        return True
+    run(healthy)
+    return False
 
 
 def _inset(image: np.ndarray, inset: np.ndarray, border: int = 2) -> np.ndarray:
@@ -403,8 +453,8 @@ def _inset(image: np.ndarray, inset: np.ndarray, border: int = 2) -> np.ndarray:
 def render_kidney_png(
     out_path: str | os.PathLike,
     seed: int = 0,
-    bend_deg: float = 150.0,
-    insertion_mm: float = 35.0,
+    bend_deg: float = DEFAULT_BEND_DEG,
+    insertion_mm: float = DEFAULT_INSERTION_MM,
     roll_deg: float | None = None,
     width: int = 480,
     height: int = 360,
@@ -418,8 +468,8 @@ def render_kidney_png(
     The scope is first inserted straight by ``pre_insertion_mm`` (its tip just past the end of the
     access sheath), then bent, rolled and advanced to ``insertion_mm`` together, each at its rate
     limit (bending while advancing, as a urologist does, keeps the tip off the pelvis wall), and
-    left to settle for ``settle_s``. Should the physics fault on the way,
-    the run is replayed (deterministically) up to the last healthy step and drawn there.
+    left to settle for ``settle_s`` (see :func:`drive_scope`, which also survives a physics
+    fault).
 
     Args:
         out_path: PNG file to write (parent folders are created).
@@ -447,42 +497,13 @@ def render_kidney_png(
     anatomy = sample_kidney(np.random.default_rng(seed))
     sim = ScopeSimulator(scene=KidneyScene(anatomy))
     try:
-        cfg = sim.config
         roll = (
             float(np.deg2rad(roll_deg))
             if roll_deg is not None
             else float(anatomy.lateral_azimuth_rad)
         )
-        bend = float(np.deg2rad(bend_deg))
-        start_mm = min(float(insertion_mm), pre_insertion_mm)
-        straight = ActuatorState(insertion_mm=start_mm)
-        bent = ActuatorState(insertion_mm=insertion_mm, roll_rad=roll, bend_rad=bend)
-        t_insert = start_mm / cfg.max_insertion_speed_mm_s + 0.3
-        t_bend = max(
-            abs(roll) / cfg.max_roll_rate_rad_s,
-            abs(bend) / cfg.max_bend_rate_rad_s,
-            abs(insertion_mm - start_mm) / cfg.max_insertion_speed_mm_s,
-        )
-        plan = [(straight, t_insert), (bent, t_bend + settle_s)]
-
-        def run(limit: int | None) -> int:
-            sim.reset(relaxed=False)
-            total = 0
-            for target, duration in plan:
-                chunks = max(1, round(duration / 0.1))
-                if limit is not None:
-                    chunks = min(chunks, limit - total)
-                if chunks <= 0:
-                    break
-                done = _drive(sim, target, chunks * 0.1)
-                total += done
-                if sim.physics_fault or done < chunks:
-                    break
-            return total
-
-        healthy = run(None)
-        if sim.physics_fault:
-            run(healthy)  # same actions, same trajectory: stop one chunk before the fault
+        target = ActuatorState(insertion_mm, roll, float(np.deg2rad(bend_deg)))
+        drive_scope(sim, target, pre_insertion_mm=pre_insertion_mm, settle_s=settle_s)
         renderer = SceneRenderer(sim, width, height, force_limit_n=force_limit_n)
         truth = sim.ground_truth()
         image = renderer.render(truth)

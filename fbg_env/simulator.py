@@ -85,6 +85,14 @@ class ScopeSimulator:
                 f"node_arc_mm must be a 1-D array within [0, {self.config.tube_length_mm}] mm"
             )
         self.kinematics = ChainKinematics(self.config)
+        # Node values are averages over each node's cell (halfway to its neighbours, the first
+        # from the base, the last to the tip): integrating them cell by cell keeps the tube's
+        # total turning exact (see estimators.shape_integration).
+        middles = 0.5 * (self.node_arc_mm[1:] + self.node_arc_mm[:-1])
+        self._node_cells = (
+            np.concatenate([[0.0], middles]),
+            np.concatenate([middles, [self.config.tube_length_mm]]),
+        )
         self.client = PhysicsClient(self.config.physics_timestep_s, gui=gui)
         self.scope = ScopeChain(self.client, self.config)
         self.scene.build(
@@ -281,7 +289,7 @@ class ScopeSimulator:
             np.array([self.config.tube_length_mm]), positions, rotations
         )
         profile = self.kinematics.profile(q)
-        curvature, twist, axial = profile.sample(self.node_arc_mm)
+        curvature, twist, axial = profile.average(*self._node_cells)
         base_position, base_rotation = self.base_pose(self.actuators)
         to_world = lambda p: p @ base_rotation.T + base_position  # noqa: E731
         return GroundTruth(

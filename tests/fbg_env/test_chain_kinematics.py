@@ -43,7 +43,7 @@ def test_uniform_joint_bend_profile_is_constant_curvature(
 ) -> None:
     bend = np.radians(bend_deg)
     profile = kin.profile(_uniform_bend(kin, bend))
-    in_bend = kin.joint_arc_mm > kin.config.bending_start_mm
+    in_bend = profile.arc_mm > kin.config.bending_start_mm
     expected = bend / kin.config.bending_length_mm * 1000.0  # 1/m, along +x
     np.testing.assert_allclose(profile.curvature_vector_per_m[in_bend, 0], expected, rtol=1e-12)
     np.testing.assert_allclose(profile.curvature_vector_per_m[in_bend, 1], 0.0, atol=1e-9)
@@ -90,3 +90,15 @@ def test_bad_joint_vector_shape_is_rejected(kin: ChainKinematics) -> None:
     with pytest.raises(ValueError, match="arc_mm"):
         positions, rotations = kin.joint_frames(np.zeros(2 * kin.num_joints))
         kin.points_at(np.array([130.0]), positions, rotations)
+
+
+def test_profile_steps_between_pieces_and_averages_exactly(kin: ChainKinematics) -> None:
+    """Piecewise-constant pieces: the mean over [76, 84] mm straddling the shaft/bending boundary
+    at 80 mm is half the bending section's curvature."""
+    bend = 1.2
+    profile = kin.profile(_uniform_bend(kin, bend))
+    kappa = bend / kin.config.bending_length_mm * 1000.0
+    curvature, _, _ = profile.sample(np.array([79.0, 81.0]))
+    np.testing.assert_allclose(curvature[:, 0], [0.0, kappa], atol=1e-9)
+    mean, _, _ = profile.average(np.array([76.0]), np.array([84.0]))
+    assert mean[0, 0] == pytest.approx(kappa / 2, rel=1e-6)
