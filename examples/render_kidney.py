@@ -1,7 +1,7 @@
 """Render a sampled kidney with the scope bent inside it, coloured by contact force.
 
 Blue segments carry no contact force; yellow is half the force limit (0.5 N) and red at or above
-it. The inset (top left) is the endoscope view from the tube tip. Runs headless (pybullet DIRECT,
+it. The inset (top right) is the endoscope view from the tube tip. Runs headless (pybullet DIRECT,
 TinyRenderer)::
 
     python examples/render_kidney.py --out kidney.png --seed 0 --bend-deg 120 --insertion-mm 30

@@ -116,6 +116,11 @@ class PhysicsClient:
     def step(self) -> None:
         pb.stepSimulation(physicsClientId=self._id)
 
+    def refresh_contacts(self) -> None:
+        """Recompute contact points without stepping (after a restore or teleport); their
+        forces read zero until the next step."""
+        pb.performCollisionDetection(physicsClientId=self._id)
+
     def save_state(self) -> int:
         return pb.saveState(physicsClientId=self._id)
 

@@ -251,7 +251,8 @@ class SceneRenderer:
         width: image width, pixels.
         height: image height, pixels.
         force_limit_n: contact force drawn fully red, N.
-        camera: fixed scene camera (default: :func:`default_camera`).
+        camera: fixed scene camera (default: :func:`default_camera`, recomputed whenever the
+            scene's active anatomy changes).
         color_levels: force steps of the colour map (quantised so that recolouring, which is
             slow, only happens when a segment's colour visibly changes).
         wall_colors: recolour the kidney and sheath opaque and light (TinyRenderer has no alpha).
@@ -276,7 +277,9 @@ class SceneRenderer:
         self.height = int(height)
         self.force_limit_n = float(force_limit_n)
         self.color_levels = int(color_levels)
-        self.camera = camera if camera is not None else default_camera(sim, width, height)
+        self._fixed_camera = camera
+        self._camera_key: tuple | None = None
+        self._camera: Camera | None = camera
         self._colors: list[tuple[float, ...] | None] = [None] * len(sim.scope.segment_links)
         #: Number of ``set_link_color`` calls made so far (recolouring is the slow part).
         self.color_updates = 0
@@ -287,6 +290,23 @@ class SceneRenderer:
                     client.set_link_color(name, -1, _KIDNEY_RGBA)
                 elif name.startswith("sheath"):
                     client.set_link_color(name, -1, _SHEATH_RGBA)
+
+    @property
+    def camera(self) -> Camera:
+        """The scene camera (the default one follows the active anatomy of a kidney scene)."""
+        if self._fixed_camera is not None:
+            return self._fixed_camera
+        scene = self.sim.scene
+        key = (id(scene), getattr(scene, "anatomy_index", 0))
+        if self._camera is None or key != self._camera_key:
+            self._camera = default_camera(self.sim, self.width, self.height)
+            self._camera_key = key
+        return self._camera
+
+    @camera.setter
+    def camera(self, value: Camera | None) -> None:
+        self._fixed_camera = value
+        self._camera = value
 
     @property
     def num_segments(self) -> int:
@@ -442,11 +462,12 @@ def drive_scope(
 
 
 def _inset(image: np.ndarray, inset: np.ndarray, border: int = 2) -> np.ndarray:
-    """``inset`` pasted into the top-left corner of ``image`` with a dark frame."""
+    """``inset`` pasted into the top-right corner of ``image`` with a dark frame."""
     out = image.copy()
     h, w = inset.shape[:2]
-    out[: h + 2 * border, : w + 2 * border] = 40
-    out[border : border + h, border : border + w] = inset
+    width = out.shape[1]
+    out[: h + 2 * border, width - w - 2 * border :] = 40
+    out[border : border + h, width - w - border : width - border] = inset
     return out
 
 
@@ -480,7 +501,7 @@ def render_kidney_png(
             so the bend lies in the calyces' plane and in the image plane.
         width: image width, pixels.
         height: image height, pixels.
-        tip_view: paste the endoscope tip view as an inset in the top-left corner.
+        tip_view: paste the endoscope tip view as an inset in the top-right corner.
         force_limit_n: contact force drawn fully red, N.
         pre_insertion_mm: straight insertion before bending starts, mm.
         settle_s: time the actuators are held at the end, s.

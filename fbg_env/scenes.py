@@ -90,6 +90,7 @@ class ProbeScene(Scene):
         self._contact_compliance_mm_per_n = 0.0
         self._admittance = 0.0
         self._active = False
+        self._holding = False
         self._force_n = 0.0
         self._position = np.zeros(3)
         self._direction = np.array([1.0, 0.0, 0.0])
@@ -109,6 +110,7 @@ class ProbeScene(Scene):
 
     def reset(self) -> None:
         self._active = False
+        self._holding = False
         self._force_n = 0.0
         self._measured_force_n = 0.0
 
@@ -144,7 +146,13 @@ class ProbeScene(Scene):
         self._start = self._position.copy()
         self._force_n = float(force_n)
         self._active = True
+        self._holding = False
         client.set_body_pose("probe", self._position)
+
+    def hold(self) -> None:
+        """Stop the force loop: the probe stays where it is (a fixture the tube may press into
+        or leave, as in the paper's dynamic tests); its contact force is still measured."""
+        self._holding = True
 
     def release(self, client: PhysicsClient) -> None:
         self._active = False
@@ -164,6 +172,8 @@ class ProbeScene(Scene):
         points = client.contact_points("probe")
         measured = sum(p.normal_force_mn for p in points) / 1000.0
         self._measured_force_n = measured
+        if self._holding:
+            return
         travel = (self._position - self._start) @ self._direction
         step = np.clip(
             self._admittance * (self._force_n - measured), -self.max_step_mm, self.max_step_mm

@@ -26,6 +26,9 @@ from fbg_env.chain_kinematics import ChainKinematics
 from fbg_env.physics_client import LinkSpec, PhysicsClient
 from fbg_env.scope_config import ScopeConfig
 
+#: Stiffening of a joint bent past its mechanical limit (relative to its bending stiffness).
+LOCK_STIFFNESS_FACTOR = 20.0
+
 #: Colour of an unloaded tube segment.
 TUBE_RGBA = (0.15, 0.35, 0.85, 1.0)
 
@@ -86,6 +89,10 @@ class ScopeChain:
         # The tube is the rigid, high-friction side of every contact (see set_contact_softness).
         client.set_contact_softness(name, self.segment_links, None, None, friction=1.0)
         self._bend_joints = np.arange(2 * (n - config.num_bending_segments) + 1, 2 * n, 2)
+        self._push_limit_rad = config.max_push_moment_nm * 1e6 / self.stiffness[self._bend_joints]
+        # Mechanical limit of each joint: the scope's minimum bend radius over its piece.
+        pieces = np.repeat(self.kinematics.piece_length_mm, 2)
+        self._angle_limit = pieces / config.min_bend_radius_mm
         self._mass = np.eye(2 * n)
         self._system_inv = np.eye(2 * n)
         self._contact_torque = np.zeros(2 * n)
@@ -109,6 +116,15 @@ class ScopeChain:
         q_rest[self._bend_joints] = bend_rad / self.config.num_bending_segments
         return q_rest
 
+    def effective_rest_angles(self, q: np.ndarray, bend_rad: float) -> np.ndarray:
+        """Rest angles with the tendon drive's push limit: a bending joint held away from its
+        commanded angle feels at most ``max_push_moment_nm`` of net actuation moment."""
+        rest = self.rest_angles(bend_rad)
+        joints = self._bend_joints
+        reach = self._push_limit_rad
+        rest[joints] = q[joints] + np.clip(rest[joints] - q[joints], -reach, reach)
+        return rest
+
     # ------------------------------------------------------------------ dynamics
     def update_mass_matrix(self) -> None:
         """Recompute M and the implicit system at the current pose (once per control step)."""
@@ -125,19 +141,29 @@ class ScopeChain:
         q, qd = self.joint_state()
         h = self.config.physics_timestep_s
         bias = self.client.bias_forces(self.name, q, qd)
-        elastic = -self.stiffness * (q - self.rest_angles(bend_rad))
-        rhs = self._mass @ qd + h * (elastic - bias + self._contact_torque)
-        if self._contact_normals is None:
+        elastic = -self.stiffness * (q - self.effective_rest_angles(q, bend_rad))
+        # Beyond the mechanical bend limit (vertebrae / braid lock) a joint stiffens 20-fold.
+        excess = np.abs(q) - self._angle_limit
+        locked = excess > 0
+        lock_stiffness = np.where(locked, LOCK_STIFFNESS_FACTOR * self.stiffness, 0.0)
+        stop = -lock_stiffness * excess * np.sign(q)
+        rhs = self._mass @ qd + h * (elastic + stop - bias + self._contact_torque)
+        if self._contact_normals is None and not np.any(locked):
             velocity = self._system_inv @ rhs
         else:
             # Contacts stiffen the system in their normal directions: the last step's contact
             # force falls as the tube moves off the wall and rises as it pushes in.
-            jn = self._contact_normals
-            k_c = self.config.contact_stiffness_n_m
-            c_c = self.config.contact_damping_ns_m
-            system = self._system + (h * c_c + h * h * k_c) * (jn.T @ jn)
+            system = self._system.copy()
+            if self._contact_normals is not None:
+                jn = self._contact_normals
+                k_c = self.config.contact_stiffness_n_m
+                c_c = self.config.contact_damping_ns_m
+                system += (h * c_c + h * h * k_c) * (jn.T @ jn)
+            if np.any(locked):
+                system[np.diag_indices_from(system)] += h * h * lock_stiffness
             velocity = np.linalg.solve(system, rhs)
-        torque = elastic - self._damping @ velocity
+        # The lock spring is implicit too: its torque uses the new velocity (q + h v).
+        torque = elastic + stop - self._damping @ velocity - h * lock_stiffness * velocity
         self.client.set_joint_torques(self.name, self.joints, torque)
         return torque
 

@@ -22,6 +22,11 @@ Numbers and where they come from
   (fluid drag), and segment masses and inertias are set for fast, stable settling (~0.1 s after
   a step change) rather than to the tube's true 40 mg per segment: only equilibria and their slow
   evolution matter for the sensor and the task.
+* Actuator limits (our choice): a tendon drive does not push with unbounded force when the tip
+  is blocked, nor does an insertion drive. Beyond 0.01 N*m of net moment per bending joint
+  (~0.5-1 N at the 10-20 mm levers of the bending section) the tendon drive yields, and insertion
+  stalls above 1.5 N of axial resistance. Both keep contacts in the range where soft tissue (and
+  the simulation) behaves; the task's force limit (0.5 N) sits well inside them.
 * Contact (our choice): kidney mucosa is soft. A contact stiffness of 300 N/m lets a 0.5 N contact
   indent 1.7 mm, less than the tube radius, and keeps the force continuous in time.
 """
@@ -58,6 +63,10 @@ class ScopeConfig:
         max_insertion_speed_mm_s: insertion rate limit, mm/s.
         max_roll_rate_rad_s: roll rate limit, rad/s.
         max_bend_rate_rad_s: tendon bend rate limit, rad/s.
+        max_push_moment_nm: largest net moment the tendon drive exerts at a bending joint held
+            away from its commanded shape (the drive's series compliance yields beyond it), N*m.
+        max_insertion_force_n: insertion stalls while the walls resist the tube along the entry
+            axis with more than this (a friction drive slips), N.
         contact_stiffness_n_m: normal stiffness of tube-tissue contact, N/m.
         contact_damping_ns_m: normal damping of tube-tissue contact, N*s/m.
         physics_timestep_s: physics substep, s.
@@ -81,6 +90,8 @@ class ScopeConfig:
     max_insertion_speed_mm_s: float = 10.0
     max_roll_rate_rad_s: float = math.pi / 2
     max_bend_rate_rad_s: float = math.pi / 2
+    max_push_moment_nm: float = 0.01
+    max_insertion_force_n: float = 1.5
     contact_stiffness_n_m: float = 1000.0
     contact_damping_ns_m: float = 10.0
     physics_timestep_s: float = 0.01
@@ -104,6 +115,8 @@ class ScopeConfig:
             "max_roll_rate_rad_s",
             "max_bend_rate_rad_s",
             "contact_stiffness_n_m",
+            "max_push_moment_nm",
+            "max_insertion_force_n",
             "physics_timestep_s",
         )
         for f in fields(self):

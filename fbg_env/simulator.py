@@ -165,6 +165,9 @@ class ScopeSimulator:
         if relaxed:
             rest = self.scope.rest_angles(state.bend_rad)
             self.client.reset_joints(self.scope.name, self.scope.joints, rest, np.zeros_like(rest))
+        # restoreState keeps the contact points (and forces) of the last step before the restore;
+        # recompute them so nothing of the previous episode leaks into this one.
+        self.client.refresh_contacts()
 
     def step(self, target: ActuatorState, duration_s: float) -> ActuatorState:
         """Advance ``duration_s`` (rounded to whole substeps) moving the actuators toward
@@ -173,13 +176,27 @@ class ScopeSimulator:
         h = self.config.physics_timestep_s
         n = max(1, round(duration_s / h))
         start = self.actuators.as_array()
-        goal = self.rate_limit(target, n * h).as_array()
-        for i in range(1, n + 1):
-            state = ActuatorState.from_array(start + (goal - start) * (i / n))
-            self._substep(state)
+        increment = (self.rate_limit(target, n * h).as_array() - start) / n
+        for _ in range(n):
+            step = increment.copy()
+            if step[0] > 0 and self.axial_resistance_n() > self.config.max_insertion_force_n:
+                step[0] = 0.0  # the insertion drive slips against the wall
+            self._substep(ActuatorState.from_array(self.actuators.as_array() + step))
             if self.physics_fault:
                 break
         return self.actuators
+
+    def axial_resistance_n(self) -> float:
+        """Force (N) with which the contacts of the last step push the tube back along the
+        entry axis."""
+        if not self._contact_points:
+            return 0.0
+        axis = self.scene.entry_rotation[:, 2]
+        total = sum(
+            p.normal_on_b * p.normal_force_mn + p.friction_force_on_a_mn
+            for p in self._contact_points
+        )
+        return float(-(total @ axis)) / 1000.0
 
     def settle(self, duration_s: float) -> None:
         """Hold the actuators for ``duration_s`` (let the chain and probe reach equilibrium)."""

@@ -190,3 +190,22 @@ def test_example_script_writes_a_png(tmp_path: Path) -> None:
     image = iio.imread(out)
     assert image.shape[:2] == (90, 120)
     assert image[..., :3].astype(float).var() > 50.0
+
+
+def test_default_camera_follows_the_active_anatomy() -> None:
+    rng = np.random.default_rng(3)
+    scene = KidneyScene([sample_kidney(rng), sample_kidney(rng)])
+    if not hasattr(scene, "select"):
+        pytest.skip("single-anatomy KidneyScene")
+    sim = ScopeSimulator(scene=scene)
+    try:
+        renderer = SceneRenderer(sim, width=120, height=90)
+        first = renderer.camera
+        scene.select(1, 0)
+        second = renderer.camera
+        shift = np.subtract(second.target_mm, first.target_mm)
+        assert np.linalg.norm(shift - (scene.offsets_mm[1] - scene.offsets_mm[0])) < 60.0
+        sim.reset(relaxed=False)
+        assert _near(renderer.render(), TUBE_RGBA[:3], 0.08).sum() > 10
+    finally:
+        sim.close()

@@ -1,0 +1,303 @@
+"""KalmanSmoothedEstimator: smoothing, ramp tracking, reset, R from residuals, filterpy parity."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+
+import numpy as np
+import pytest
+
+from estimators.interface import Estimate, Estimator, gaussian_force_distribution
+from estimators.kalman import (
+    KalmanSmoothedEstimator,
+    ProcessNoise,
+    ResidualStats,
+    residual_variances,
+)
+from estimators.model_based import ModelBasedEstimator
+from fbg_env.fiber_layout import FiberLayout
+from fbg_env.ground_truth import CurvatureProfile, GroundTruth
+from fbg_env.sensor import FBGSensor
+from fbg_env.sensor_noise import SensorNoiseConfig
+
+M = 8
+ARCS = np.linspace(10.0, 110.0, M)
+TIP = 120.0
+SIGMA_C, SIGMA_F, SIGMA_L = 2.0, 0.05, 3.0
+
+
+class ScriptedBase(Estimator):
+    """Returns whatever was queued with :meth:`push` (a stand-in for a noisy estimator)."""
+
+    name = "scripted"
+    node_arc_mm = ARCS
+    tip_arc_mm = TIP
+
+    def __init__(self) -> None:
+        super().__init__(M)
+        self._next: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.resets = 0
+
+    def push(self, curvature_vector: np.ndarray, force: np.ndarray, location: np.ndarray) -> None:
+        c = np.asarray(curvature_vector, dtype=float)
+        self._next = (c[None] if c.ndim == 2 else c, np.atleast_1d(force), np.atleast_1d(location))
+
+    def reset(self) -> None:
+        self.resets += 1
+
+    def estimate(
+        self, strains_ue: np.ndarray, truth: Sequence[GroundTruth] | None = None
+    ) -> Estimate:
+        strains, dead = self.check_strains(strains_ue)
+        c, force, location = self._next
+        b = strains.shape[0]
+        c = np.broadcast_to(c, (b, M, 2))
+        kappa = np.hypot(c[..., 0], c[..., 1])
+        zeros = np.zeros((b, M))
+        return Estimate(
+            curvature_per_m=kappa,
+            bend_direction_rad=np.arctan2(c[..., 1], c[..., 0]),
+            twist_rate_rad_per_m=zeros,
+            node_positions_mm=np.zeros((b, M, 3)),
+            tip_mm=np.zeros((b, 3)),
+            force_distribution_n=gaussian_force_distribution(force, location, ARCS),
+            force_n=np.broadcast_to(force, (b,)).astype(float),
+            force_location_mm=np.broadcast_to(location, (b,)).astype(float),
+            contact=np.broadcast_to(force, (b,)) > 0.02,
+            dead_gratings=dead,
+        )
+
+
+def stats(scale: float = 1.0) -> ResidualStats:
+    return ResidualStats(
+        np.full((M, 2), (scale * SIGMA_C) ** 2), (scale * SIGMA_F) ** 2, (scale * SIGMA_L) ** 2, 100
+    )
+
+
+def run(filt: KalmanSmoothedEstimator, base: ScriptedBase, inputs: list[tuple]) -> list[Estimate]:
+    out = []
+    for c, f, loc in inputs:
+        base.push(c, f, loc)
+        out.append(filt.estimate(np.zeros((1, M))))
+    return out
+
+
+def noisy_constant(rng: np.random.Generator, steps: int) -> tuple[np.ndarray, list[tuple]]:
+    truth = np.stack([np.full(M, 30.0), np.linspace(-10, 10, M)], -1)
+    inputs = [
+        (
+            truth + SIGMA_C * rng.standard_normal((M, 2)),
+            0.3 + SIGMA_F * rng.standard_normal(),
+            60.0 + SIGMA_L * rng.standard_normal(),
+        )
+        for _ in range(steps)
+    ]
+    return truth, inputs
+
+
+def curvature_vectors(est: Estimate) -> np.ndarray:
+    return est.curvature_per_m[..., None] * np.stack(
+        [np.cos(est.bend_direction_rad), np.sin(est.bend_direction_rad)], -1
+    )
+
+
+def test_default_process_noise_smooths() -> None:
+    """The defaults allow the fastest bend rate changes, yet still remove most of the noise."""
+    base = ScriptedBase()
+    truth, inputs = noisy_constant(np.random.default_rng(0), 600)
+    out = run(KalmanSmoothedEstimator(base, stats()), base, inputs)[100:]
+    raw_c = np.stack([i[0] for i in inputs[100:]])
+    smooth_c = np.stack([curvature_vectors(e)[0] for e in out])
+    assert np.mean((smooth_c - truth) ** 2) < 0.5 * np.mean((raw_c - truth) ** 2)
+
+
+def test_constant_state_is_smoothed() -> None:
+    """With process noise set for a slowly varying state the variance drops below 0.3x."""
+    base = ScriptedBase()
+    filt = KalmanSmoothedEstimator(base, stats(), ProcessNoise(40.0, 2.0, 10.0))
+    truth, inputs = noisy_constant(np.random.default_rng(0), 600)
+    out = run(filt, base, inputs)[100:]
+    raw_c = np.stack([i[0] for i in inputs[100:]])
+    smooth_c = np.stack([curvature_vectors(e)[0] for e in out])
+    assert np.mean((smooth_c - truth) ** 2) < 0.3 * np.mean((raw_c - truth) ** 2)
+    raw_f = np.array([i[1] for i in inputs[100:]])
+    smooth_f = np.array([e.force_n[0] for e in out])
+    assert np.var(smooth_f) < 0.3 * np.var(raw_f)
+    raw_l = np.array([i[2] for i in inputs[100:]])
+    smooth_l = np.array([e.force_location_mm[0] for e in out])
+    assert np.var(smooth_l) < 0.3 * np.var(raw_l)
+    assert all(e.contact[0] for e in out)
+    # The shape is re-integrated from the smoothed curvature.
+    np.testing.assert_allclose(out[-1].node_positions_mm[0, 0, 2], ARCS[0], rtol=0.05)
+    assert np.all(np.isfinite(out[-1].force_distribution_n))
+
+
+def test_ramp_is_tracked_with_bounded_lag() -> None:
+    """A bend at the maximum rate (40 1/m/s) is followed without steady-state lag."""
+    base = ScriptedBase()
+    filt = KalmanSmoothedEstimator(base, stats(0.25), dt_s=0.05)
+    rng = np.random.default_rng(1)
+    rate = 40.0
+    times = np.arange(200) * 0.05
+    inputs = [
+        (
+            np.stack([np.full(M, rate * t), np.zeros(M)], -1) + 0.5 * rng.standard_normal((M, 2)),
+            0.0,
+            0.0,
+        )
+        for t in times
+    ]
+    out = run(filt, base, inputs)
+    errors = np.array(
+        [curvature_vectors(e)[0, :, 0].mean() - rate * t for e, t in zip(out, times, strict=True)]
+    )
+    assert np.max(np.abs(errors[20:])) < 1.0  # 1/m, i.e. < half a step of ramp (2 1/m)
+    assert abs(np.mean(errors[20:])) < 0.2  # no systematic lag
+
+
+def test_more_residual_variance_smooths_more() -> None:
+    truth, inputs = noisy_constant(np.random.default_rng(2), 400)
+    variances = []
+    for scale in (0.3, 1.0, 3.0):
+        base = ScriptedBase()
+        out = run(KalmanSmoothedEstimator(base, stats(scale)), base, inputs)[100:]
+        variances.append(np.mean((np.stack([curvature_vectors(e)[0] for e in out]) - truth) ** 2))
+    assert variances[0] > variances[1] > variances[2]
+
+
+def test_reset_clears_state_and_resets_the_base() -> None:
+    base = ScriptedBase()
+    filt = KalmanSmoothedEstimator(base, stats())
+    _, inputs = noisy_constant(np.random.default_rng(3), 30)
+    run(filt, base, inputs)
+    filt.reset()
+    assert base.resets == 2  # at construction and now
+    fresh = np.stack([np.full(M, -5.0), np.full(M, 7.0)], -1)
+    out = run(filt, base, [(fresh, 0.1, 42.0)])[0]
+    np.testing.assert_allclose(curvature_vectors(out)[0], fresh, atol=1e-12)
+    assert out.force_n[0] == pytest.approx(0.1)
+    assert out.force_location_mm[0] == pytest.approx(42.0)
+
+
+def test_numpy_core_matches_filterpy() -> None:
+    rng = np.random.default_rng(4)
+    _, inputs = noisy_constant(rng, 40)
+    # No contact for a while (location not updated), then contact again.
+    inputs = [(c, f if not 10 <= i < 20 else 0.0, loc) for i, (c, f, loc) in enumerate(inputs)]
+    results = {}
+    for backend in ("numpy", "filterpy"):
+        base = ScriptedBase()
+        filt = KalmanSmoothedEstimator(
+            base, stats(), ProcessNoise(50.0, 3.0, 20.0), backend=backend
+        )
+        results[backend] = run(filt, base, inputs)
+    for a, b in zip(results["numpy"], results["filterpy"], strict=True):
+        np.testing.assert_allclose(a.curvature_per_m, b.curvature_per_m, rtol=1e-10)
+        np.testing.assert_allclose(a.force_n, b.force_n, rtol=1e-10)
+        np.testing.assert_allclose(a.force_location_mm, b.force_location_mm, rtol=1e-10)
+
+
+def test_location_holds_while_there_is_no_contact() -> None:
+    base = ScriptedBase()
+    filt = KalmanSmoothedEstimator(base, stats())
+    c = np.ones((M, 2))
+    run(filt, base, [(c, 0.3, 50.0)] * 20)
+    out = run(filt, base, [(c, 0.0, 0.0)] * 5)
+    assert all(abs(e.force_location_mm[0] - 50.0) < 1.0 for e in out)
+
+
+def test_shape_only_base_keeps_force_nan_and_matches_on_a_constant_bend() -> None:
+    layout = FiberLayout()
+    model = ModelBasedEstimator(layout)
+    sensor = FBGSensor(layout, noise=SensorNoiseConfig.off())
+    sensor.reset(np.random.default_rng(0))
+    strains = sensor.measure(
+        CurvatureProfile.constant(120.0, 50.0, 0.3), 0.05, np.random.default_rng(0)
+    )
+    m = layout.num_samples
+    res = ResidualStats(np.full((m, 2), 0.25))
+    filt = KalmanSmoothedEstimator(model, res)
+    assert filt.name == "model+kalman"
+    for _ in range(5):
+        out = filt.estimate(strains)
+    base = model.estimate(strains)
+    assert np.all(np.isnan(out.force_n)) and np.all(np.isnan(out.force_location_mm))
+    assert not out.contact.any() and not out.has_force
+    np.testing.assert_allclose(out.curvature_per_m, base.curvature_per_m, rtol=1e-9)
+    np.testing.assert_allclose(out.tip_mm, base.tip_mm, atol=1e-6)
+
+
+def test_batch_rows_are_independent_and_batch_size_is_fixed() -> None:
+    base = ScriptedBase()
+    filt = KalmanSmoothedEstimator(base, stats())
+    c = np.stack([np.ones((M, 2)), 5 * np.ones((M, 2))])
+    base.push(c, np.array([0.1, 0.2]), np.array([10.0, 20.0]))
+    out = filt.estimate(np.zeros((2, M)))
+    np.testing.assert_allclose(curvature_vectors(out), c, atol=1e-12)
+    with pytest.raises(ValueError, match="batch size"):
+        filt.estimate(np.zeros((3, M)))
+
+
+@pytest.mark.parametrize("bad", [np.zeros(M + 1), np.zeros((2, M - 1)), np.full(M, -np.inf)])
+def test_bad_strains_raise(bad: np.ndarray) -> None:
+    base = ScriptedBase()
+    base.push(np.ones((M, 2)), 0.0, 0.0)
+    with pytest.raises(ValueError, match="strains"):
+        KalmanSmoothedEstimator(base, stats()).estimate(bad)
+
+
+def test_residual_variances_measure_the_noise() -> None:
+    class NoisyModel(ModelBasedEstimator):
+        """Model-based estimator; strains carry noise, the truth is the noise-free bend."""
+
+    layout = FiberLayout()
+    model = NoisyModel(layout)
+    rng = np.random.default_rng(5)
+    sensor = FBGSensor(layout, noise=SensorNoiseConfig(temperature_enabled=False))
+    sensor.reset(rng)
+    kappas = rng.uniform(0, 100, 50)
+    phis = rng.uniform(-np.pi, np.pi, 50)
+    strains = np.stack(
+        [
+            sensor.measure(CurvatureProfile.constant(120.0, k, p), 0.05, rng)
+            for k, p in zip(kappas, phis, strict=True)
+        ]
+    )
+    vectors = kappas[:, None] * np.stack([np.cos(phis), np.sin(phis)], -1)
+    truth = np.broadcast_to(vectors[:, None, :], (50, 40, 2))
+    res = residual_variances(model, strains, truth)
+    assert res.curvature_vector_var.shape == (40, 2)
+    assert np.all(res.curvature_vector_var > 0) and np.all(res.curvature_vector_var < 10.0)
+    assert np.isnan(res.force_var) and np.isnan(res.location_var)
+    assert res.num_samples == 50
+    # A scripted base with known noise gives back about sigma^2.
+    base = ScriptedBase()
+    n = 2000
+    noise = SIGMA_C * rng.standard_normal((n, M, 2))
+    base.push(noise, 0.5 + SIGMA_F * rng.standard_normal(n), 30 + SIGMA_L * rng.standard_normal(n))
+    res = residual_variances(
+        base, np.zeros((n, M)), np.zeros((n, M, 2)), np.full(n, 0.5), np.full(n, 30.0), batch_size=n
+    )
+    np.testing.assert_allclose(res.curvature_vector_var, SIGMA_C**2, rtol=0.15)
+    assert res.force_var == pytest.approx(SIGMA_F**2, rel=0.15)
+    assert res.location_var == pytest.approx(SIGMA_L**2, rel=0.15)
+
+
+def test_residual_stats_file_roundtrip_and_errors(tmp_path) -> None:
+    res = ResidualStats(np.arange(2 * M, dtype=float).reshape(M, 2), float("nan"), 4.0, 7)
+    path = tmp_path / "residuals_x.json"
+    res.save(path)
+    loaded = ResidualStats.load(path)
+    np.testing.assert_array_equal(loaded.curvature_vector_var, res.curvature_vector_var)
+    assert np.isnan(loaded.force_var) and loaded.location_var == 4.0 and loaded.num_samples == 7
+    path.write_text("{not json")
+    with pytest.raises(ValueError, match="JSON"):
+        ResidualStats.load(path)
+    data = res.to_dict()
+    data["format_version"] = 99
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="format_version"):
+        ResidualStats.load(path)
+    with pytest.raises(ValueError, match="nodes"):
+        KalmanSmoothedEstimator(ScriptedBase(), ResidualStats(np.ones((M + 1, 2))))
