@@ -116,6 +116,11 @@ class PhysicsClient:
     def step(self) -> None:
         pb.stepSimulation(physicsClientId=self._id)
 
+    def set_timestep(self, timestep_s: float) -> None:
+        """Change the physics substep (s)."""
+        self.timestep_s = float(timestep_s)
+        pb.setPhysicsEngineParameter(fixedTimeStep=self.timestep_s, physicsClientId=self._id)
+
     def refresh_contacts(self) -> None:
         """Recompute contact points without stepping (after a restore or teleport); their
         forces read zero until the next step."""

@@ -42,6 +42,13 @@ class Scene:
     def before_substep(self, client: PhysicsClient, timestep_s: float) -> None:
         """Drive the scene's actuated bodies for one physics substep."""
 
+    def snapshot(self) -> object:
+        """The scene's own moving state (to roll a step back)."""
+        return None
+
+    def restore(self, client: PhysicsClient, snapshot: object) -> None:
+        """Undo to a :meth:`snapshot`."""
+
 
 FreeSpaceScene = Scene
 
@@ -153,6 +160,30 @@ class ProbeScene(Scene):
         """Stop the force loop: the probe stays where it is (a fixture the tube may press into
         or leave, as in the paper's dynamic tests); its contact force is still measured."""
         self._holding = True
+
+    def snapshot(self) -> object:
+        return (
+            self._position.copy(),
+            self._start.copy(),
+            self._direction.copy(),
+            self._active,
+            self._force_n,
+            self._measured_force_n,
+            self._holding,
+        )
+
+    def restore(self, client: PhysicsClient, snapshot: object) -> None:
+        (
+            position,
+            start,
+            direction,
+            self._active,
+            self._force_n,
+            self._measured_force_n,
+            self._holding,
+        ) = snapshot  # type: ignore[misc]
+        self._position, self._start, self._direction = position.copy(), start.copy(), direction
+        client.set_body_pose("probe", self._position if self._active else self._parked)
 
     def release(self, client: PhysicsClient) -> None:
         self._active = False

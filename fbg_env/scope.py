@@ -84,8 +84,7 @@ class ScopeChain:
         self.segment_links = [2 * j + 1 for j in range(n)]
         per_joint = np.asarray(config.joint_stiffness_mn_mm())
         self.stiffness = np.repeat(per_joint, 2)  # (2N,)
-        h = config.physics_timestep_s
-        self._spring_damping = (config.relaxation_time_s + h) * self.stiffness
+        self.timestep_s = config.physics_timestep_s
         # The tube is the rigid, high-friction side of every contact (see set_contact_softness).
         client.set_contact_softness(name, self.segment_links, None, None, friction=1.0)
         self._bend_joints = np.arange(2 * (n - config.num_bending_segments) + 1, 2 * n, 2)
@@ -104,6 +103,24 @@ class ScopeChain:
 
     def set_base_pose(self, position_mm: np.ndarray, orientation_xyzw: np.ndarray) -> None:
         self.client.set_base_pose(self.name, position_mm, orientation_xyzw)
+
+    def set_timestep(self, timestep_s: float) -> None:
+        """Use substeps of ``timestep_s`` (s) from now on (the client's step must match)."""
+        self.timestep_s = float(timestep_s)
+        self.update_mass_matrix()
+
+    def snapshot(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """Joint state and the lagged contact terms, to roll a step back."""
+        q, qd = self.joint_state()
+        return q, qd, self._contact_torque.copy(), self._contact_normals
+
+    def restore(
+        self, snapshot: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]
+    ) -> None:
+        q, qd, torque, normals = snapshot
+        self.client.reset_joints(self.name, self.joints, q, qd)
+        self._contact_torque = torque.copy()
+        self._contact_normals = normals
 
     def reset_dynamics(self) -> None:
         """Forget the lagged contact torque (after a state restore)."""
@@ -129,9 +146,10 @@ class ScopeChain:
     def update_mass_matrix(self) -> None:
         """Recompute M and the implicit system at the current pose (once per control step)."""
         q, _ = self.joint_state()
-        h = self.config.physics_timestep_s
+        h = self.timestep_s
         self._mass = self.client.mass_matrix(self.name, q)
-        damping = np.diag(self._spring_damping) + self.config.drag_rate_per_s * self._mass
+        spring_damping = (self.config.relaxation_time_s + h) * self.stiffness
+        damping = np.diag(spring_damping) + self.config.drag_rate_per_s * self._mass
         self._damping = damping
         self._system = self._mass + h * damping  # damping holds h*K: the implicit spring
         self._system_inv = np.linalg.inv(self._system)
@@ -139,7 +157,7 @@ class ScopeChain:
     def apply_spring_torques(self, bend_rad: float) -> np.ndarray:
         """Compute and set this substep's joint torques for tendon bend ``bend_rad``."""
         q, qd = self.joint_state()
-        h = self.config.physics_timestep_s
+        h = self.timestep_s
         bias = self.client.bias_forces(self.name, q, qd)
         elastic = -self.stiffness * (q - self.effective_rest_angles(q, bend_rad))
         # Beyond the mechanical bend limit (vertebrae / braid lock) a joint stiffens 20-fold.

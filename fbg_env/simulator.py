@@ -14,7 +14,7 @@ from fbg_env.beam_theory import cantilever_compliance_mm_per_n
 from fbg_env.chain_kinematics import ChainKinematics, point_jacobians
 from fbg_env.ground_truth import Contact, GroundTruth
 from fbg_env.physics_client import PhysicsClient
-from fbg_env.rotations import matrix_to_quaternion, quaternion_to_matrix, rot_z
+from fbg_env.rotations import matrix_to_quaternion, quaternions_to_matrices, rot_z
 from fbg_env.scenes import ProbeScene, Scene
 from fbg_env.scope import ScopeChain
 from fbg_env.scope_config import ScopeConfig
@@ -22,6 +22,11 @@ from fbg_env.scope_config import ScopeConfig
 #: Largest joint speed (rad/s) and angle (rad) a healthy chain ever reaches; beyond is a blow-up.
 _FAULT_JOINT_SPEED = 1e3
 _FAULT_JOINT_ANGLE = 1.5
+#: Joint speed (rad/s) that triggers a refined redo of the control step: rate-limited actuation
+#: moves a joint at ~0.2 rad/s and contact transients at a few rad/s.
+_REFINE_JOINT_SPEED = 15.0
+#: How many times shorter the substeps of a refined redo are.
+REFINE = 4
 
 
 @dataclass(frozen=True)
@@ -105,6 +110,9 @@ class ScopeSimulator:
         self.substeps = 0
         self.physics_fault = False
         self._contact_points: list = []
+        self._max_joint_speed = 0.0
+        #: Control steps that had to be redone with refined substeps (a robustness statistic).
+        self.refined_steps = 0
         #: A constant world-frame load (N) applied at the tube tip every substep (tests, probes).
         self.tip_load_n = np.zeros(3)
 
@@ -155,6 +163,7 @@ class ScopeSimulator:
         self.substeps = 0
         self.physics_fault = False
         self._contact_points = []
+        self._max_joint_speed = 0.0
         state = self.clamp(
             actuators
             if actuators is not None
@@ -175,16 +184,58 @@ class ScopeSimulator:
         """
         h = self.config.physics_timestep_s
         n = max(1, round(duration_s / h))
+        goal = self.rate_limit(target, n * h)
+        snapshot = self._snapshot()
+        self._run_substeps(goal, n, h)
+        if self.physics_fault or self._unsettled():
+            # A contact-rich moment the default substep cannot resolve: redo this control step
+            # with substeps REFINE times shorter (stable where the default is not).
+            self._restore(snapshot)
+            self._set_timestep(h / REFINE)
+            self._run_substeps(goal, n * REFINE, h / REFINE)
+            self._set_timestep(h)
+            self.refined_steps += 1
+        return self.actuators
+
+    def _run_substeps(self, goal: ActuatorState, n: int, h: float) -> None:
         start = self.actuators.as_array()
-        increment = (self.rate_limit(target, n * h).as_array() - start) / n
+        increment = (goal.as_array() - start) / n
         for _ in range(n):
             step = increment.copy()
             if step[0] > 0 and self.axial_resistance_n() > self.config.max_insertion_force_n:
                 step[0] = 0.0  # the insertion drive slips against the wall
-            self._substep(ActuatorState.from_array(self.actuators.as_array() + step))
-            if self.physics_fault:
-                break
-        return self.actuators
+            self._substep(ActuatorState.from_array(self.actuators.as_array() + step), h)
+            if self.physics_fault or self._unsettled():
+                return
+
+    def _unsettled(self) -> bool:
+        """Joint speeds no rate-limited actuation produces: the start of a numerical blow-up."""
+        return self._max_joint_speed > _REFINE_JOINT_SPEED
+
+    def _set_timestep(self, h: float) -> None:
+        self.client.set_timestep(h)
+        self.scope.set_timestep(h)
+
+    def _snapshot(self) -> tuple:
+        return (
+            self.scope.snapshot(),
+            self.scene.snapshot(),
+            self.actuators,
+            self.time_s,
+            self.substeps,
+            list(self._contact_points),
+        )
+
+    def _restore(self, snapshot: tuple) -> None:
+        scope, scene, actuators, time_s, substeps, contacts = snapshot
+        self.scope.restore(scope)
+        self.scene.restore(self.client, scene)
+        self.actuators, self.time_s, self.substeps = actuators, time_s, substeps
+        self._contact_points = contacts
+        self._place_base(actuators)
+        self.client.refresh_contacts()
+        self.physics_fault = False
+        self._max_joint_speed = 0.0
 
     def axial_resistance_n(self) -> float:
         """Force (N) with which the contacts of the last step push the tube back along the
@@ -202,18 +253,19 @@ class ScopeSimulator:
         """Hold the actuators for ``duration_s`` (let the chain and probe reach equilibrium)."""
         self.step(self.actuators, duration_s)
 
-    def _substep(self, state: ActuatorState) -> None:
+    def _substep(self, state: ActuatorState, h: float) -> None:
         self.actuators = state
         self._place_base(state)
         if self.substeps % self.mass_matrix_every == 0:
             self.scope.update_mass_matrix()
         self.scope.apply_spring_torques(state.bend_rad)
-        self.scene.before_substep(self.client, self.config.physics_timestep_s)
+        self.scene.before_substep(self.client, h)
         tip_load = self._apply_tip_load() if np.any(self.tip_load_n) else None
         self.client.step()
         self.substeps += 1
-        self.time_s += self.config.physics_timestep_s
+        self.time_s += h
         q, qd = self.scope.joint_state()
+        self._max_joint_speed = float(np.max(np.abs(qd)))
         self._contact_points = [
             p for p in self.client.contact_points(self.scope.name) if p.normal_force_mn > 0
         ]
@@ -273,9 +325,10 @@ class ScopeSimulator:
         # Joint frames in the world straight from bullet (its link frames sit on the joints):
         # link 2j's x axis is joint j's first axis, link 2j+1's y axis its second.
         positions, orientations = self.client.link_frames(self.scope.name, self.scope.joints)
-        axes = np.empty((len(self.scope.joints), 3))
-        for k, quaternion in enumerate(orientations):
-            axes[k] = quaternion_to_matrix(quaternion)[:, k % 2]
+        frames = quaternions_to_matrices(orientations)
+        axes = np.where(
+            (np.arange(len(frames)) % 2 == 0)[:, None], frames[:, :, 0], frames[:, :, 1]
+        )
         segments, points, forces, normals = [], [], [], []
         for p in self._contact_points:
             segments.append((p.link_a - 1) // 2)

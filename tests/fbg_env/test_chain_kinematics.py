@@ -102,3 +102,19 @@ def test_profile_steps_between_pieces_and_averages_exactly(kin: ChainKinematics)
     np.testing.assert_allclose(curvature[:, 0], [0.0, kappa], atol=1e-9)
     mean, _, _ = profile.average(np.array([76.0]), np.array([84.0]))
     assert mean[0, 0] == pytest.approx(kappa / 2, rel=1e-6)
+
+
+def test_batched_quaternions_match_single_conversion() -> None:
+    from fbg_env.rotations import (
+        matrix_to_quaternion,
+        quaternion_to_matrix,
+        quaternions_to_matrices,
+        rot_x,
+        rot_y,
+    )
+
+    rng = np.random.default_rng(5)
+    mats = rot_x(rng.normal(size=6)) @ rot_y(rng.normal(size=6))
+    quats = np.array([matrix_to_quaternion(m) for m in mats])
+    np.testing.assert_allclose(quaternions_to_matrices(quats), mats, atol=1e-12)
+    np.testing.assert_allclose(quaternion_to_matrix(quats[0]), mats[0], atol=1e-12)

@@ -1,0 +1,101 @@
+"""The ``fbg`` command line: one entry point, one subcommand per job.
+
+Subcommands import their modules lazily, so ``fbg --help`` is instant and a subcommand only pays
+for what it uses. Run ``fbg <subcommand> --help`` for its options.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
+    return value
+
+
+def _render(argv: Sequence[str]) -> int:
+    parser = argparse.ArgumentParser(
+        prog="fbg render",
+        description="Render a procedural kidney with the bent scope inside (headless) to a PNG.",
+    )
+    parser.add_argument("--out", type=Path, default=Path("kidney.png"), help="PNG to write")
+    parser.add_argument("--seed", type=int, default=0, help="anatomy seed")
+    parser.add_argument("--bend-deg", type=float, default=None, help="tendon bend, deg (+-270)")
+    parser.add_argument("--insertion-mm", type=float, default=None, help="insertion, mm")
+    parser.add_argument("--width", type=_positive_int, default=480, help="image width, px")
+    parser.add_argument("--height", type=_positive_int, default=360, help="image height, px")
+    args = parser.parse_args(list(argv))
+    from fbg_env import rendering
+
+    bend = rendering.DEFAULT_BEND_DEG if args.bend_deg is None else args.bend_deg
+    if abs(bend) > 270:
+        parser.error(f"--bend-deg must be within +-270, got {bend}")
+    insertion = rendering.DEFAULT_INSERTION_MM if args.insertion_mm is None else args.insertion_mm
+    path = rendering.render_kidney_png(
+        args.out,
+        seed=args.seed,
+        bend_deg=bend,
+        insertion_mm=insertion,
+        width=args.width,
+        height=args.height,
+    )
+    print(f"wrote {path}")
+    return 0
+
+
+def _dataset(argv: Sequence[str]) -> int:
+    from estimators.datasets import main_dataset
+
+    return main_dataset(list(argv))
+
+
+def _train_estimator(argv: Sequence[str]) -> int:
+    from estimators.training import main_train
+
+    return main_train(list(argv))
+
+
+def _evaluate_estimators(argv: Sequence[str]) -> int:
+    from estimators.evaluation import main_evaluate
+
+    return main_evaluate(list(argv))
+
+
+def _bench(argv: Sequence[str]) -> int:
+    from benchmarks_entry import main_bench  # type: ignore[import-not-found]
+
+    return main_bench(list(argv))
+
+
+SUBCOMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
+    "render": (_render, "render the kidney and the bent scope to a PNG (headless)"),
+    "dataset": (_dataset, "generate a simulated strain data set (static / dynamic / kidney)"),
+    "train-estimator": (_train_estimator, "train an FC / LSTM / Conv1D estimator"),
+    "evaluate-estimators": (_evaluate_estimators, "tables of estimator accuracy (paper format)"),
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Dispatch ``fbg <subcommand> [options]``."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    width = max(len(name) for name in SUBCOMMANDS)
+    listing = "\n".join(f"  {name:<{width}}  {text}" for name, (_, text) in SUBCOMMANDS.items())
+    usage = f"usage: fbg <subcommand> [options]\n\nsubcommands:\n{listing}\n"
+    if not args or args[0] in ("-h", "--help"):
+        print(usage)
+        return 0
+    name, rest = args[0], args[1:]
+    if name not in SUBCOMMANDS:
+        print(f"fbg: unknown subcommand {name!r}\n\n{usage}", file=sys.stderr)
+        return 2
+    return SUBCOMMANDS[name][0](rest)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

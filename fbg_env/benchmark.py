@@ -1,0 +1,149 @@
+"""Throughput measurements of the simulator and the environment (scripts in ``benchmarks/``).
+
+Machines here are shared and noisy: every figure is reported together with a ratio measured in
+the same run (a control step against the bare ``stepSimulation`` calls it contains), and nothing
+here is asserted by tests.
+"""
+
+from __future__ import annotations
+
+import cProfile
+import io
+import pstats
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from fbg_env.anatomy import sample_kidney
+from fbg_env.scenes import KidneyScene
+from fbg_env.simulator import ActuatorState, ScopeSimulator
+
+
+@dataclass(frozen=True)
+class Throughput:
+    """One measurement: ``count`` operations in ``seconds``."""
+
+    label: str
+    count: int
+    seconds: float
+
+    @property
+    def per_second(self) -> float:
+        return self.count / self.seconds if self.seconds > 0 else float("nan")
+
+    @property
+    def microseconds_each(self) -> float:
+        return 1e6 * self.seconds / self.count if self.count else float("nan")
+
+
+def _time(label: str, count: int, body: Callable[[], None]) -> Throughput:
+    start = time.perf_counter()
+    body()
+    return Throughput(label, count, time.perf_counter() - start)
+
+
+def scripted_actions(rng: np.random.Generator, steps: int) -> np.ndarray:
+    """A plausible operator: advance, bend toward a calyx, roll a little; random wobble on top."""
+    t = np.arange(steps)
+    plan = np.stack(
+        [np.where(t < steps // 2, 0.6, -0.2), 0.3 * np.sin(t / 15.0), 0.8 * np.cos(t / 40.0)],
+        axis=1,
+    )
+    return np.clip(plan + rng.normal(0.0, 0.2, size=plan.shape), -1.0, 1.0)
+
+
+class _TimedStep:
+    """Wraps ``PhysicsClient.step`` to add up the time spent inside ``stepSimulation``."""
+
+    def __init__(self, step: Callable[[], None]) -> None:
+        self._step = step
+        self.seconds = 0.0
+        self.calls = 0
+
+    def __call__(self) -> None:
+        start = time.perf_counter()
+        self._step()
+        self.seconds += time.perf_counter() - start
+        self.calls += 1
+
+
+def simulator_throughput(
+    steps: int = 400, seed: int = 0, control_period_s: float = 0.05
+) -> dict[str, Throughput]:
+    """Control steps/s and physics substeps/s of the default chain in a kidney under scripted
+    operator actions, and the time spent in the bare ``stepSimulation`` calls inside them."""
+    sim = ScopeSimulator(scene=KidneyScene(sample_kidney(np.random.default_rng(seed))))
+    sim.reset()
+    actions = scripted_actions(np.random.default_rng(seed), steps)
+    rates = np.array(
+        [
+            sim.config.max_insertion_speed_mm_s,
+            sim.config.max_roll_rate_rad_s,
+            sim.config.max_bend_rate_rad_s,
+        ]
+    )
+    timed = _TimedStep(sim.client.step)
+    sim.client.step = timed  # type: ignore[method-assign]
+
+    def control() -> None:
+        for action in actions:
+            target = ActuatorState.from_array(
+                sim.actuators.as_array() + action * rates * control_period_s
+            )
+            sim.step(target, control_period_s)
+            sim.ground_truth()
+            if sim.physics_fault:
+                sim.reset()
+
+    control_run = _time("control step (chain + contacts + ground truth)", steps, control)
+    sim.close()
+    return {
+        "control": control_run,
+        "substep": Throughput("physics substep (all of it)", timed.calls, control_run.seconds),
+        "bare": Throughput("bare stepSimulation", timed.calls, timed.seconds),
+    }
+
+
+def env_throughput(estimator: str, steps: int = 400, seed: int = 0) -> Throughput:
+    """Env steps/s with ``estimator`` in the loop, scripted operator actions."""
+    import gymnasium as gym
+
+    import fbg_env  # noqa: F401  (registers the id)
+
+    env = gym.make("FBGUreteroscope-v0", estimator=estimator)
+    env.reset(seed=seed)
+    actions = scripted_actions(np.random.default_rng(seed), steps)
+
+    def run() -> None:
+        for action in actions:
+            _, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                env.reset()
+
+    result = _time(f"env step ({estimator})", steps, run)
+    env.close()
+    return result
+
+
+def env_profile(estimator: str = "oracle", steps: int = 200, top: int = 12) -> str:
+    """cProfile of env steps: where the time goes (sorted by own time)."""
+    import gymnasium as gym
+
+    import fbg_env  # noqa: F401
+
+    env = gym.make("FBGUreteroscope-v0", estimator=estimator)
+    env.reset(seed=0)
+    actions = scripted_actions(np.random.default_rng(0), steps)
+    profiler = cProfile.Profile()
+    profiler.enable()
+    for action in actions:
+        _, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            env.reset()
+    profiler.disable()
+    env.close()
+    out = io.StringIO()
+    pstats.Stats(profiler, stream=out).sort_stats("tottime").print_stats(top)
+    return out.getvalue()

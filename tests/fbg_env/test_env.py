@@ -1,0 +1,169 @@
+"""FBGUreteroscope-v0 through the Gymnasium API."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import fbg_env
+from estimators.registry import available_estimators
+from fbg_env.envs.ureteroscope_v0 import FBGUreteroscopeEnv
+
+ESTIMATOR_CHOICES = [*available_estimators(), "raw"]
+
+
+@pytest.fixture(scope="module")
+def env():
+    environment = gym.make("FBGUreteroscope-v0", estimator="oracle")
+    yield environment
+    environment.close()
+
+
+def test_import_registers_ids_idempotently() -> None:
+    assert "FBGUreteroscope-v0" in fbg_env.ENV_IDS
+    fbg_env.register_envs()  # a second registration is a no-op, not a warning or error
+    assert "FBGUreteroscope-v0" in gym.registry
+
+
+@pytest.mark.parametrize("env_id", fbg_env.ENV_IDS)
+@pytest.mark.parametrize("estimator", ESTIMATOR_CHOICES)
+def test_gymnasium_check_env_passes_without_warnings(env_id: str, estimator: str) -> None:
+    environment = gym.make(env_id, estimator=estimator)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        # The "human" mode needs a display (pybullet GUI): its render check is skipped here and
+        # rgb_array rendering is checked below.
+        check_env(environment.unwrapped, skip_render_check=True)
+    environment.close()
+
+
+def test_stable_baselines3_check_env_passes() -> None:
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    environment = gym.make("FBGUreteroscope-v0", estimator="oracle")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sb3_check_env(environment.unwrapped, warn=True)
+    environment.close()
+
+
+def test_rgb_array_render_is_an_image() -> None:
+    environment = gym.make("FBGUreteroscope-v0", render_mode="rgb_array")
+    environment.reset(seed=1)
+    frame = environment.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    assert frame.std() > 5.0
+    environment.close()
+
+
+def test_spaces_and_observation_bounds(env) -> None:
+    obs, info = env.reset(seed=3)
+    assert env.action_space.shape == (3,)
+    assert obs.dtype == np.float32 and obs.shape == env.observation_space.shape
+    assert np.all(np.isfinite(env.observation_space.low))
+    assert np.all(np.isfinite(env.observation_space.high))
+    assert env.observation_space.contains(obs)
+    assert set(info) >= {"reward_terms", "cost", "tip_mm", "contacts", "target_mm"}
+
+
+def _rollout(seed: int, steps: int, actions: np.ndarray):
+    environment = gym.make("FBGUreteroscope-v0", estimator="oracle")
+    record = []
+    obs, info = environment.reset(seed=seed)
+    record.append((obs, 0.0, info))
+    for action in actions[:steps]:
+        obs, reward, terminated, truncated, info = environment.step(action)
+        record.append((obs, reward, info))
+        if terminated or truncated:
+            obs, info = environment.reset()
+            record.append((obs, 0.0, info))
+    environment.close()
+    environment.close()  # closing twice is fine
+    return record
+
+
+def _assert_equal_info(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for key in a:
+        if isinstance(a[key], dict):
+            _assert_equal_info(a[key], b[key])
+        elif isinstance(a[key], list):
+            assert len(a[key]) == len(b[key])
+            for x, y in zip(a[key], b[key], strict=True):
+                _assert_equal_info(x, y)
+        else:
+            np.testing.assert_array_equal(a[key], b[key])
+
+
+def test_same_seed_and_actions_give_identical_trajectories() -> None:
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(200, 3))
+    first, second = _rollout(7, 200, actions), _rollout(7, 200, actions)
+    assert len(first) == len(second)
+    for (o1, r1, i1), (o2, r2, i2) in zip(first, second, strict=True):
+        np.testing.assert_array_equal(o1, o2)
+        assert r1 == r2
+        _assert_equal_info(i1, i2)
+
+
+def test_random_rollout_of_2000_steps_stays_finite(env) -> None:
+    rng = np.random.default_rng(1)
+    obs, _ = env.reset(seed=1)
+    for _ in range(2000):
+        obs, reward, terminated, truncated, info = env.step(rng.uniform(-1, 1, 3))
+        assert np.all(np.isfinite(obs)) and np.isfinite(reward)
+        assert np.isfinite(info["contact_force_n"])
+        if terminated or truncated:
+            obs, _ = env.reset()
+
+
+def test_scripted_advance_and_bend_touches_a_wall_and_costs(env) -> None:
+    env.reset(seed=0, options={"anatomy": 0, "target": 0})
+    costs, forces = [], []
+    for step in range(160):
+        action = np.array([1.0, 0.0, 1.0 if step > 40 else 0.0])
+        _, _, terminated, truncated, info = env.step(action)
+        costs.append(info["cost"])
+        forces.append(info["contact_force_n"])
+        assert not info["physics_fault"]
+        if terminated or truncated:
+            break
+    forces = np.array(forces)
+    assert forces.max() > 0.0  # it touched the wall
+    limit = env.unwrapped.task.config.force_limit_n
+    np.testing.assert_array_equal(np.array(costs) == 1.0, forces > limit)
+    assert max(costs) == 1.0
+
+
+def test_bad_actions_and_arguments_raise_clear_errors(env) -> None:
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([np.nan, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(4))
+    # Out-of-range actions are clipped and counted (the raw env: the passive checker would warn).
+    _, _, _, _, info = env.unwrapped.step(np.array([3.0, -2.0, 0.5]))
+    assert info["action_clipped"] == 2
+    with pytest.raises(ValueError, match="valid names"):
+        gym.make("FBGUreteroscope-v0", estimator="nope")
+    with pytest.raises(ValueError, match="render_mode"):
+        FBGUreteroscopeEnv(render_mode="vr")
+    with pytest.raises(ValueError, match="target_group"):
+        FBGUreteroscopeEnv(target_group="renal")
+
+
+def test_subprocess_vector_env_from_string_id() -> None:
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    vec = make_vec_env("fbg_env:FBGUreteroscope-v0", n_envs=2, seed=0, vec_env_cls=SubprocVecEnv)
+    obs = vec.reset()
+    assert obs.shape == (2, *vec.observation_space.shape)
+    for _ in range(5):
+        obs, rewards, _, infos = vec.step(np.zeros((2, 3), dtype=np.float32))
+    assert np.all(np.isfinite(obs)) and rewards.shape == (2,)
+    assert all("cost" in info for info in infos)
+    vec.close()
