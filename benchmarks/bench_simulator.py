@@ -15,12 +15,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--steps", type=int, default=400, help="control steps to time")
     args = parser.parse_args()
-    result = simulator_throughput(steps=args.steps)
-    control, substep, bare = result["control"], result["substep"], result["bare"]
-    print(f"control steps/s            {control.per_second:10.1f}")
-    print(f"physics substeps/s         {substep.per_second:10.1f}  ({substep.count} substeps)")
-    print(f"bare stepSimulation/s      {bare.per_second:10.1f}")
-    print(f"control step / its bare stepSimulation calls: {control.seconds / bare.seconds:.2f}x")
+    for scene in ("free", "kidney"):
+        result = simulator_throughput(steps=args.steps, scene=scene)
+        control, substep, bare = result["control"], result["substep"], result["bare"]
+        print(f"[{scene}]")
+        print(f"  control steps/s            {control.per_second:10.1f}")
+        print(
+            f"  physics substeps/s         {substep.per_second:10.1f}  ({substep.count} substeps)"
+        )
+        print(f"  bare stepSimulation/s      {bare.per_second:10.1f}")
+        print(
+            f"  control step / its bare stepSimulation calls: {control.seconds / bare.seconds:.2f}x"
+        )
 
 
 if __name__ == "__main__":

@@ -70,11 +70,15 @@ class _TimedStep:
 
 
 def simulator_throughput(
-    steps: int = 400, seed: int = 0, control_period_s: float = 0.05
+    steps: int = 400, seed: int = 0, control_period_s: float = 0.05, scene: str = "kidney"
 ) -> dict[str, Throughput]:
-    """Control steps/s and physics substeps/s of the default chain in a kidney under scripted
-    operator actions, and the time spent in the bare ``stepSimulation`` calls inside them."""
-    sim = ScopeSimulator(scene=KidneyScene(sample_kidney(np.random.default_rng(seed))))
+    """Control steps/s and physics substeps/s of the default chain in a kidney (or free space)
+    under scripted operator actions, and the time spent in the bare ``stepSimulation`` calls
+    inside them."""
+    if scene not in ("kidney", "free"):
+        raise ValueError(f"scene must be 'kidney' or 'free', got {scene!r}")
+    world = KidneyScene(sample_kidney(np.random.default_rng(seed))) if scene == "kidney" else None
+    sim = ScopeSimulator(scene=world)
     sim.reset()
     actions = scripted_actions(np.random.default_rng(seed), steps)
     rates = np.array(

@@ -1,0 +1,74 @@
+"""The ``fbg`` command line and the example scripts, run as a user would."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from agents.cli import SUBCOMMANDS, main
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run(
+        [sys.executable, *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT, env=env
+    )
+
+
+def test_help_lists_every_subcommand(capsys) -> None:
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    for name in SUBCOMMANDS:
+        assert name in out
+
+
+def test_unknown_subcommand_fails_clearly(capsys) -> None:
+    assert main(["fly"]) == 2
+    assert "unknown subcommand 'fly'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", sorted(SUBCOMMANDS))
+def test_every_subcommand_has_help(name: str) -> None:
+    result = _run("-m", "agents.cli", name, "--help", timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert "usage" in result.stdout.lower()
+
+
+def test_render_rejects_an_impossible_bend() -> None:
+    result = _run("-m", "agents.cli", "render", "--bend-deg", "400")
+    assert result.returncode != 0 and "bend-deg" in result.stderr
+
+
+def test_render_writes_a_png(tmp_path: Path) -> None:
+    out = tmp_path / "k.png"
+    result = _run(
+        "-m", "agents.cli", "render", "--out", str(out), "--width", "160", "--height", "120"
+    )
+    assert result.returncode == 0, result.stderr
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_random_agent_example_runs() -> None:
+    result = _run("examples/random_agent.py", "--steps", "20")
+    assert result.returncode == 0, result.stderr
+    assert "return" in result.stdout
+
+
+def test_record_episode_example_writes_a_gif(tmp_path: Path) -> None:
+    out = tmp_path / "ep.gif"
+    result = _run("examples/record_episode.py", "--out", str(out), "--steps", "6", "--every", "3")
+    assert result.returncode == 0, result.stderr
+    assert out.read_bytes()[:6] in (b"GIF89a", b"GIF87a")
+
+
+def test_plot_strains_example_writes_a_png(tmp_path: Path) -> None:
+    out = tmp_path / "s.png"
+    result = _run("examples/plot_strains.py", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
