@@ -105,12 +105,12 @@ def integrate_shape(
     batch, m = kappa.shape
     lengths = np.broadcast_to(np.column_stack([before, after]).ravel(), (batch, 2 * m))
     steps, rotations = _helix_step(np.repeat(u, 2, axis=1), lengths)
-    positions = np.empty((batch, m, 3))
-    frame = np.broadcast_to(np.eye(3), (batch, 3, 3)).copy()
-    point = np.zeros((batch, 3))
-    for i in range(2 * m):
-        point = point + np.einsum("bij,bj->bi", frame, steps[:, i])
-        frame = frame @ rotations[:, i]
-        if i % 2 == 0:
-            positions[:, i // 2] = point
-    return positions, point
+    # Frame before step i: R_0 R_1 ... R_{i-1}, by a log-depth inclusive prefix product.
+    prefix = rotations.copy()
+    offset = 1
+    while offset < 2 * m:
+        prefix[:, offset:] = prefix[:, :-offset] @ prefix[:, offset:]
+        offset *= 2
+    frames = np.concatenate([np.broadcast_to(np.eye(3), (batch, 1, 3, 3)), prefix[:, :-1]], 1)
+    points = np.cumsum(np.einsum("bnij,bnj->bni", frames, steps), axis=1)
+    return points[:, 0::2].copy(), points[:, -1].copy()
