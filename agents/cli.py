@@ -68,9 +68,32 @@ def _evaluate_estimators(argv: Sequence[str]) -> int:
 
 
 def _bench(argv: Sequence[str]) -> int:
-    from benchmarks_entry import main_bench  # type: ignore[import-not-found]
+    parser = argparse.ArgumentParser(
+        prog="fbg bench",
+        description="Simulator and env throughput, as ratios from one run (benchmarks/ has the "
+        "same measurements as scripts).",
+    )
+    parser.add_argument("--steps", type=_positive_int, default=300, help="control steps per run")
+    parser.add_argument("--estimators", nargs="+", default=["oracle", "raw"])
+    parser.add_argument("--profile", action="store_true", help="print where env time goes")
+    args = parser.parse_args(list(argv))
+    from fbg_env.benchmark import env_profile, env_throughput, sensor_share, simulator_throughput
 
-    return main_bench(list(argv))
+    for scene in ("free", "kidney"):
+        result = simulator_throughput(steps=args.steps, scene=scene)
+        control, bare = result["control"], result["bare"]
+        print(
+            f"[{scene}] control steps/s {control.per_second:.1f}, physics substeps/s "
+            f"{result['substep'].per_second:.1f}, control step / bare stepSimulation "
+            f"{control.seconds / bare.seconds:.2f}x"
+        )
+    for name in args.estimators:
+        print(f"env steps/s with {name}: {env_throughput(name, steps=args.steps).per_second:.1f}")
+    sensor_s, step_s = sensor_share(steps=args.steps)
+    print(f"sensor model: {100 * sensor_s / step_s:.1f} % of an env step")
+    if args.profile:
+        print(env_profile("oracle", steps=min(args.steps, 200)))
+    return 0
 
 
 SUBCOMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
@@ -78,6 +101,7 @@ SUBCOMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
     "dataset": (_dataset, "generate a simulated strain data set (static / dynamic / kidney)"),
     "train-estimator": (_train_estimator, "train an FC / LSTM / Conv1D estimator"),
     "evaluate-estimators": (_evaluate_estimators, "tables of estimator accuracy (paper format)"),
+    "bench": (_bench, "simulator / env throughput and where the time goes"),
 }
 
 

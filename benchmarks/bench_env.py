@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from fbg_env.benchmark import env_profile, env_throughput, simulator_throughput
+from fbg_env.benchmark import env_profile, env_throughput, sensor_share, simulator_throughput
 
 
 def main() -> None:
@@ -27,6 +27,11 @@ def main() -> None:
     print(
         f"{'(simulator only)':<16}{physics['control'].per_second:>12.1f}"
         f"{physics['control'].seconds / physics['bare'].seconds:>21.2f}x"
+    )
+    sensor_s, step_s = sensor_share(steps=args.steps)
+    print(
+        f"FBG sensor model: {1e6 * sensor_s:.1f} us per measurement = "
+        f"{100 * sensor_s / step_s:.1f} % of an oracle env step"
     )
     if args.profile:
         print(env_profile("oracle", steps=min(args.steps, 200)))

@@ -95,6 +95,15 @@ def make_estimator(name: str, num_nodes: int = 40, dt_s: float = 0.05, **kwargs)
         residuals = ResidualStats(np.full((num_nodes, 2), 1e-9), 1e-9, 1e-9, 0)
     else:
         residuals = ResidualStats.load(residuals_path(base_name))
-    smoothed = KalmanSmoothedEstimator(base, residuals, dt_s=dt_s)
+    from fbg_env.fiber_layout import FiberLayout
+
+    layout = kwargs.get("layout") or FiberLayout(num_samples=num_nodes)
+    smoothed = KalmanSmoothedEstimator(
+        base,
+        residuals,
+        dt_s=dt_s,
+        node_arc_mm=np.asarray(layout.axial_positions_mm),
+        tip_arc_mm=layout.tube_length_mm,
+    )
     smoothed.name = name
     return smoothed

@@ -151,3 +151,24 @@ def env_profile(estimator: str = "oracle", steps: int = 200, top: int = 12) -> s
     out = io.StringIO()
     pstats.Stats(profiler, stream=out).sort_stats("tottime").print_stats(top)
     return out.getvalue()
+
+
+def sensor_share(steps: int = 200, repeats: int = 2000) -> tuple[float, float]:
+    """(sensor measurement time, env step time) in s, oracle env with scripted actions: the
+    share of a control step the FBG sensor model costs."""
+    import gymnasium as gym
+
+    import fbg_env  # noqa: F401
+
+    env = gym.make("FBGUreteroscope-v0", estimator="oracle")
+    env.reset(seed=0)
+    step = env_throughput("oracle", steps=steps)
+    inner = env.unwrapped
+    profile = inner.sim.ground_truth().profile
+    rng = np.random.default_rng(0)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        inner.sensor.measure(profile, 0.05, rng)
+    per_measurement = (time.perf_counter() - start) / repeats
+    env.close()
+    return per_measurement, step.seconds / step.count

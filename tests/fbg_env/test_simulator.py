@@ -211,3 +211,40 @@ def test_bad_arguments_raise_clear_errors(free_sim: ScopeSimulator) -> None:
         ScopeConfig(segment_length_mm=3.0)
     with pytest.raises(ValueError, match="tube_radius_mm"):
         ScopeConfig(tube_radius_mm=-2.0)
+
+
+def _random_actuation_in_the_kidney(steps: int, seed: int) -> None:
+    """Uniform random rate commands, control steps of 0.05 s: finite ground truth, every node
+    centre within one tube radius of the lumen, finite contact forces."""
+    from fbg_env.anatomy import sample_kidney
+    from fbg_env.scenes import KidneyScene
+
+    rng = np.random.default_rng(seed)
+    sim = ScopeSimulator(scene=KidneyScene(sample_kidney(np.random.default_rng(0))))
+    sim.reset(relaxed=False)
+    cfg = sim.config
+    rates = np.array(
+        [cfg.max_insertion_speed_mm_s, cfg.max_roll_rate_rad_s, cfg.max_bend_rate_rad_s]
+    )
+    worst_escape = -np.inf
+    for _ in range(steps):
+        action = rng.uniform(-1.0, 1.0, 3)
+        sim.step(ActuatorState.from_array(sim.actuators.as_array() + action * rates * 0.05), 0.05)
+        assert not sim.physics_fault
+        truth = sim.ground_truth()
+        assert truth.is_finite()
+        worst_escape = max(
+            worst_escape, float(sim.scene.signed_distance(truth.node_positions_world_mm).max())
+        )
+        assert all(np.isfinite(c.force_n) for c in truth.contacts)
+    sim.close()
+    assert worst_escape < cfg.tube_radius_mm
+
+
+def test_random_actuation_inside_the_kidney_stays_sane() -> None:
+    _random_actuation_in_the_kidney(1_000, seed=7)
+
+
+@pytest.mark.expensive
+def test_10000_random_actuation_steps_inside_the_kidney_stay_sane() -> None:
+    _random_actuation_in_the_kidney(10_000, seed=2024)
