@@ -27,12 +27,10 @@ Units: mm, N, rad, 1/m, rad/m, microstrain (µε), s.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import multiprocessing as mp
 import os
-import tempfile
 import time
 import zipfile
 import zlib
@@ -43,6 +41,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from fbg_env.atomic_files import atomic_write
 
 #: Version of the on-disk format; :meth:`StrainDataset.load` refuses any other.
 FORMAT_VERSION = 1
@@ -282,27 +282,14 @@ class StrainDataset:
             metadata_json = json.dumps(self.metadata, allow_nan=False)
         except (TypeError, ValueError) as error:
             raise ValueError(f"StrainDataset.save: metadata is not JSON-safe ({error})") from error
-        handle, tmp_name = tempfile.mkstemp(
-            prefix=f".{target.name}.", suffix=".tmp", dir=target.parent
+        return atomic_write(
+            target,
+            lambda stream: np.savez_compressed(
+                stream,
+                **self._rows(),
+                **{_NODE_ARC_KEY: self.node_arc_mm, _METADATA_KEY: np.array(metadata_json)},
+            ),
         )
-        try:
-            with os.fdopen(handle, "wb") as stream:
-                np.savez_compressed(
-                    stream,
-                    **self._rows(),
-                    **{_NODE_ARC_KEY: self.node_arc_mm, _METADATA_KEY: np.array(metadata_json)},
-                )
-                stream.flush()
-                os.fsync(stream.fileno())
-            umask = os.umask(0)
-            os.umask(umask)
-            os.chmod(tmp_name, 0o666 & ~umask)  # mkstemp makes 0600; keep the usual mode
-            os.replace(tmp_name, target)
-        except BaseException:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp_name)
-            raise
-        return target
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> StrainDataset:

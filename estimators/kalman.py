@@ -42,7 +42,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,6 +58,7 @@ from estimators.interface import (
     gaussian_force_distribution,
 )
 from estimators.shape_integration import integrate_shape
+from fbg_env.atomic_files import atomic_write
 from fbg_env.ground_truth import GroundTruth
 
 #: Smallest measurement variance used (a perfect validation residual would give R = 0).
@@ -148,16 +148,7 @@ class ResidualStats:
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write as JSON atomically (temporary file in the same folder, then rename)."""
-        target = Path(path)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=target.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w") as handle:
-                json.dump(self.to_dict(), handle, indent=1)
-            os.replace(tmp, target)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        atomic_write(path, lambda stream: json.dump(self.to_dict(), stream, indent=1), binary=False)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> ResidualStats:

@@ -17,12 +17,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from fbg_env.atomic_files import atomic_write
 
 __all__ = ["mesh_cache_path", "read_obj", "surface_mesh", "tube_mesh", "write_obj"]
 
@@ -277,22 +278,16 @@ def write_obj(
         raise ValueError(f"faces: expected integer (F, 3), got {faces.dtype} {faces.shape}")
     if faces.size and (faces.min() < 0 or faces.max() >= vertices.shape[0]):
         raise ValueError("faces: indices out of range of vertices")
-    target = Path(path)
-    handle, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(handle, "w", encoding="ascii") as stream:
-            if comment:
-                stream.write("".join(f"# {line}\n" for line in comment.splitlines()))
-            np.savetxt(stream, vertices, fmt="v %.6f %.6f %.6f")
-            np.savetxt(stream, faces.astype(np.int64) + 1, fmt="f %d %d %d")
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(tmp_name, target)
-    except BaseException:
-        if os.path.exists(tmp_name):
-            os.unlink(tmp_name)
-        raise
-    return target
+
+    def write(stream) -> None:
+        if comment:
+            stream.write("".join(f"# {line}\n" for line in comment.splitlines()))
+        np.savetxt(stream, vertices, fmt="v %.6f %.6f %.6f")
+        np.savetxt(stream, faces.astype(np.int64) + 1, fmt="f %d %d %d")
+
+    if not Path(path).parent.is_dir():
+        raise FileNotFoundError(f"write_obj: folder {Path(path).parent} does not exist")
+    return atomic_write(path, write, binary=False)
 
 
 def read_obj(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
