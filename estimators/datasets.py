@@ -416,6 +416,9 @@ class _Settings:
     max_roll_rad: float = 0.0
     bend_speed_fraction: float = 1.0
     turn_back_force_n: float = 0.0
+    # device calibration spread (per-grating transfer error, relative; angle error, rad)
+    transfer_std_rel: float | None = None
+    angle_std_rad: float | None = None
 
 
 class _Generator:
@@ -428,8 +431,13 @@ class _Generator:
         from fbg_env.simulator import ScopeSimulator
 
         self.settings = settings
+        spread = {}
+        if settings.transfer_std_rel is not None:
+            spread["transfer_std_rel"] = settings.transfer_std_rel
+        if settings.angle_std_rad is not None:
+            spread["angle_std_rad"] = settings.angle_std_rad
         self.sensor = FBGSensor(
-            noise=SensorNoiseConfig.from_dict(settings.noise), randomize_calibration=True
+            noise=SensorNoiseConfig.from_dict(settings.noise), randomize_calibration=True, **spread
         )
         if settings.kind == "kidney":
             scene = KidneyScene(
@@ -811,6 +819,8 @@ def generate_static(
     contact_threshold_n: float = DEFAULT_CONTACT_THRESHOLD_N,
     chunk_size: int = 16,
     mp_context: str = "spawn",
+    transfer_std_rel: float | None = None,
+    angle_std_rad: float | None = None,
 ) -> StrainDataset:
     """The paper's static set (Sec. IV-B): one settled, noisy measurement per random setup.
 
@@ -831,6 +841,9 @@ def generate_static(
         contact_threshold_n: label ``contact`` is ``force_n`` above this, N.
         chunk_size: samples per worker task.
         mp_context: multiprocessing start method of the pool ("spawn", "fork", "forkserver").
+        transfer_std_rel: per-device strain-transfer error spread (relative; None: the sensor's
+            default 8 %), for robustness sets outside the training range.
+        angle_std_rad: per-device grating angle error spread, rad (None: the default 3 deg).
             With "spawn" (the default: safe with torch and a connected pybullet in the parent)
             a calling script needs the ``if __name__ == "__main__":`` guard.
 
@@ -853,6 +866,8 @@ def generate_static(
         settle_tip_tol_mm=float(settle_tip_tol_mm),
         control_period_s=0.0,
         contact_probability=float(contact_probability),
+        transfer_std_rel=transfer_std_rel,
+        angle_std_rad=angle_std_rad,
     )
     rows, infos, timing = _generate(
         settings, num_samples, seed, workers, progress, chunk_size, mp_context, "sample"

@@ -14,7 +14,7 @@ from estimators.interface import Estimator
 from estimators.pretrained_files import checkpoint_path, residuals_path
 
 KALMAN_SUFFIX = "+kalman"
-LEARNED_KINDS = ("fc", "lstm", "conv1d")
+LEARNED_KINDS = ("fc", "lstm", "conv1d", "conv1d_components")
 
 
 def _oracle(num_nodes: int, **_: object) -> Estimator:

@@ -1,0 +1,161 @@
+"""The paper's metrics (Tables I and II) for any estimator on a labelled strain data set.
+
+Per sample:
+
+* tip position error (mm): Euclidean distance of the estimated tip to the true one;
+* shape error (mm): mean over the M sensing nodes of the Euclidean node position error;
+* force magnitude error (mN): |estimated - true| contact force, over all samples (no contact is a
+  true force of 0);
+* force location error (mm): |estimated - true| contact location, over the samples with a true
+  contact only; an estimate that reports no contact there has location 0 (the data sets'
+  convention), so a missed contact costs its whole arc position.
+
+Each is reported as mean and std (population std, ``ddof=0``) over the samples. Estimators without
+force (the model-based one) get NaN force metrics, shown as "NA" by :func:`format_table`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from estimators.interface import Estimate, Estimator
+
+#: Metric keys in table order, with the paper's column titles.
+METRICS: dict[str, str] = {
+    "tip_position_error_mm": "Tip position error (mm)",
+    "shape_error_mm": "Shape error (mm)",
+    "force_magnitude_error_mN": "Force magnitude error (mN)",
+    "force_location_error_mm": "Force location error (mm)",
+}
+
+
+def _summary(values: np.ndarray) -> dict[str, float]:
+    values = np.asarray(values, dtype=np.float64)
+    if values.size == 0 or not np.all(np.isfinite(values)):
+        return {"mean": math.nan, "std": math.nan, "count": int(values.size)}
+    return {"mean": float(values.mean()), "std": float(values.std()), "count": int(values.size)}
+
+
+def sample_errors(
+    estimate: Estimate, truth: Any, rows: np.ndarray | slice
+) -> dict[str, np.ndarray]:
+    """Per-sample errors of ``estimate`` against ``truth`` (a StrainDataset-like object) rows.
+
+    Returns tip (B,) mm, shape (B,) mm, force magnitude (B,) mN, force location (B,) mm (NaN
+    where the true sample has no contact) and the true contact mask (B,).
+    """
+    tip = np.linalg.norm(estimate.tip_mm - truth.tip_mm[rows], axis=-1)
+    shape = np.linalg.norm(estimate.node_positions_mm - truth.node_positions_mm[rows], axis=-1)
+    force = 1000.0 * np.abs(estimate.force_n - truth.force_n[rows])
+    contact = np.asarray(truth.contact[rows], dtype=bool)
+    location = np.where(
+        contact, np.abs(estimate.force_location_mm - truth.force_location_mm[rows]), np.nan
+    )
+    return {
+        "tip_position_error_mm": tip,
+        "shape_error_mm": shape.mean(axis=-1),
+        "force_magnitude_error_mN": force,
+        "force_location_error_mm": location,
+        "contact": contact,
+        "estimated_contact": np.asarray(estimate.contact, dtype=bool),
+    }
+
+
+def evaluate(
+    estimator: Estimator, dataset: Any, batch_size: int = 1024, temporal: bool = False
+) -> dict[str, Any]:
+    """The paper's metrics of ``estimator`` on ``dataset`` (a StrainDataset).
+
+    Args:
+        estimator: any :class:`Estimator` that needs no ground truth (not the oracle).
+        dataset: rows with ``strains_ue`` (µε) and the true ``tip_mm``, ``node_positions_mm``,
+            ``force_n`` (N), ``force_location_mm`` (mm), ``contact``; for ``temporal`` also
+            ``sequence_id`` and ``time_index``.
+        batch_size: rows per ``estimate`` call (independent rows; ignored when ``temporal``).
+        temporal: for stateful estimators (``+kalman``): each sequence is fed one row at a time in
+            time order after ``estimator.reset()``.
+
+    Returns:
+        ``{metric: {"mean", "std", "count"}}`` for the four :data:`METRICS`, plus
+        ``"force_magnitude_error_contact_mN"`` (true-contact samples only),
+        ``"contact_accuracy"`` (fraction of samples whose contact flag is right, NaN without
+        force), ``"num_samples"`` and ``"num_contact"``.
+    """
+    n = len(dataset)
+    if n == 0:
+        raise ValueError("evaluate: the data set is empty")
+    if batch_size < 1:
+        raise ValueError(f"evaluate: batch_size must be >= 1, got {batch_size}")
+    parts: list[dict[str, np.ndarray]] = []
+    has_force = True
+    estimator.reset()
+    if temporal:
+        order = np.lexsort((dataset.time_index, dataset.sequence_id))
+        previous = None
+        for row in order:
+            if dataset.sequence_id[row] != previous:
+                estimator.reset()
+                previous = dataset.sequence_id[row]
+            estimate = estimator.estimate(dataset.strains_ue[row : row + 1])
+            has_force &= estimate.has_force
+            parts.append(sample_errors(estimate, dataset, slice(row, row + 1)))
+    else:
+        for start in range(0, n, batch_size):
+            rows = slice(start, min(start + batch_size, n))
+            estimate = estimator.estimate(dataset.strains_ue[rows])
+            has_force &= estimate.has_force
+            parts.append(sample_errors(estimate, dataset, rows))
+    errors = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+    contact = errors["contact"]
+    result: dict[str, Any] = {
+        "tip_position_error_mm": _summary(errors["tip_position_error_mm"]),
+        "shape_error_mm": _summary(errors["shape_error_mm"]),
+        "force_magnitude_error_mN": _summary(errors["force_magnitude_error_mN"]),
+        "force_location_error_mm": _summary(errors["force_location_error_mm"][contact]),
+        "force_magnitude_error_contact_mN": _summary(errors["force_magnitude_error_mN"][contact]),
+        "contact_accuracy": float(np.mean(errors["estimated_contact"] == contact))
+        if has_force
+        else math.nan,
+        "num_samples": int(n),
+        "num_contact": int(contact.sum()),
+    }
+    if not has_force:
+        for key in ("force_magnitude_error_mN", "force_location_error_mm"):
+            result[key] = {"mean": math.nan, "std": math.nan, "count": result[key]["count"]}
+        result["force_magnitude_error_contact_mN"] = {
+            "mean": math.nan,
+            "std": math.nan,
+            "count": int(contact.sum()),
+        }
+    return result
+
+
+def _cell(metric: Any, digits: int) -> str:
+    if not isinstance(metric, Mapping):
+        return "NA"
+    mean, std = metric.get("mean"), metric.get("std")
+    if mean is None or std is None or not (math.isfinite(mean) and math.isfinite(std)):
+        return "NA"
+    return f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def format_table(rows: Mapping[str, Mapping[str, Any]], digits: int = 2) -> str:
+    """A Markdown table like the paper's: one row per estimator name, "mean ± std" cells.
+
+    ``rows`` maps a name (e.g. "Conv1D") to an :func:`evaluate` result; missing or non-finite
+    metrics (estimators without force) print as "NA".
+    """
+    header = "| | " + " | ".join(METRICS.values()) + " |"
+    rule = "|---|" + "---|" * len(METRICS)
+    lines = [header, rule]
+    for name, metrics in rows.items():
+        cells = [_cell(metrics.get(key), digits) for key in METRICS]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+__all__ = ["METRICS", "evaluate", "format_table", "sample_errors"]

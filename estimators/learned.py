@@ -1,0 +1,218 @@
+"""The learned estimators (paper III): fc / lstm / conv1d networks behind the Estimator interface.
+
+Pipeline of :meth:`LearnedEstimator.estimate` for (B, M) strains (µε):
+
+1. :meth:`~estimators.interface.Estimator.check_strains` (shape, no inf); dead gratings (NaN) are
+   imputed as their training mean (0 after the per-node z-score) and flagged in
+   ``Estimate.dead_gratings``.
+2. Forward pass of the network (eval mode, ``torch.inference_mode``, CPU).
+3. Un-scaling: curvature (1/m) and bending direction (rad) from the min-max heads (``paper``), or
+   from the curvature vector ``(kappa cos phi_b, kappa sin phi_b)`` (``components``:
+   ``kappa = |c|``, ``phi_b = atan2(c_y, c_x)``). The networks predict no twist: the twist rate is
+   reported as 0 (as for the model-based estimator) and the shape integrated without it.
+4. Shape: :func:`~estimators.shape_integration.integrate_shape` from the node arcs of the sensor
+   layout (``layout.axial_positions_mm``) to the tip (``layout.tube_length_mm``).
+5. Force: distribution = head output times F_max (N); magnitude from its own head (N); location =
+   arc (mm) of the node where the distribution peaks (the paper's argmax). At or below
+   :data:`~estimators.interface.CONTACT_THRESHOLD_N` there is no contact: location 0 (the data
+   sets' convention) and ``contact`` False.
+
+Units: µε, 1/m, rad, mm, N.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from estimators.checkpoints import load_checkpoint
+from estimators.interface import CONTACT_THRESHOLD_N, Estimate, Estimator
+from estimators.networks import ShapeForceNet, build_network
+from estimators.normalization import Normalization
+from estimators.shape_integration import integrate_shape
+from fbg_env.fiber_layout import FiberLayout
+from fbg_env.ground_truth import GroundTruth
+
+#: Folder of the checkpoints shipped with the package: ``{fc,lstm,conv1d}.pt``.
+PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
+
+
+def pretrained_path(kind: str) -> Path:
+    """Path of the shipped checkpoint of ``kind`` ("fc", "lstm", "conv1d")."""
+    return PRETRAINED_DIR / f"{kind}.pt"
+
+
+class LearnedEstimator(Estimator):
+    """A trained :class:`~estimators.networks.ShapeForceNet` behind the Estimator interface.
+
+    Args:
+        checkpoint: a file written by :func:`estimators.checkpoints.save_checkpoint` (e.g. by
+            :func:`estimators.training.train_estimator`).
+        expected_layout: if given, the checkpoint must have been trained for this sensor layout
+            (ValueError naming the differing fields otherwise).
+
+    Raises:
+        FileNotFoundError: no such checkpoint.
+        ValueError: corrupt checkpoint, other format version, layout mismatch, or weights that do
+            not fit the recorded network.
+    """
+
+    name = "learned"
+
+    def __init__(
+        self, checkpoint: str | os.PathLike[str], expected_layout: FiberLayout | None = None
+    ) -> None:
+        content = load_checkpoint(checkpoint, expected_layout)
+        spec = content["network"]
+        where = f"LearnedEstimator({checkpoint})"
+        try:
+            network = build_network(
+                spec["kind"], int(spec["num_nodes"]), spec["head"], **spec["hyperparameters"]
+            )
+            network.load_state_dict(content["model_state"], strict=True)
+            normalization = Normalization.from_dict(content["normalization"])
+        except (RuntimeError, ValueError, KeyError, TypeError) as error:
+            raise ValueError(
+                f"{where}: the checkpoint does not fit its network ({error})"
+            ) from error
+        self._setup(
+            network, normalization, FiberLayout.from_dict(content["layout"]), str(spec["kind"])
+        )
+        self.checkpoint_path = Path(checkpoint)
+        self.metrics: dict[str, Any] = dict(content.get("metrics", {}))
+
+    @classmethod
+    def from_parts(
+        cls,
+        network: ShapeForceNet,
+        normalization: Normalization,
+        layout: FiberLayout,
+        kind: str = "learned",
+    ) -> LearnedEstimator:
+        """An estimator around an in-memory network (used during training)."""
+        estimator = cls.__new__(cls)
+        estimator._setup(network, normalization, layout, kind)
+        estimator.checkpoint_path = None
+        estimator.metrics = {}
+        return estimator
+
+    def _setup(
+        self, network: ShapeForceNet, normalization: Normalization, layout: FiberLayout, kind: str
+    ) -> None:
+        super().__init__(layout.num_samples)
+        if network.num_nodes != layout.num_samples:
+            raise ValueError(
+                f"LearnedEstimator: network has {network.num_nodes} nodes, layout "
+                f"{layout.num_samples}"
+            )
+        if normalization.strains.num_nodes != layout.num_samples:
+            raise ValueError(
+                f"LearnedEstimator: normalisation has {normalization.strains.num_nodes} nodes, "
+                f"layout {layout.num_samples}"
+            )
+        self.network = network.eval()
+        for parameter in self.network.parameters():
+            parameter.requires_grad_(False)
+        self.normalization = normalization
+        self.layout = layout
+        self.kind = kind
+        self.head = network.head
+        self.node_arc_mm = np.array(layout.axial_positions_mm, dtype=np.float64)
+        self.tip_arc_mm = float(layout.tube_length_mm)
+
+    # ------------------------------------------------------------------ stages
+    def forward_scaled(self, z_scores: np.ndarray) -> dict[str, np.ndarray]:
+        """Network outputs (scaled units, float32 numpy) of (B, M) z-scored float32 strains."""
+        with torch.inference_mode():
+            out = self.network(torch.from_numpy(np.ascontiguousarray(z_scores, np.float32)))
+        return {k: v.numpy() for k, v in out.items()}
+
+    def predict(self, strains_ue: np.ndarray) -> dict[str, np.ndarray]:
+        """Everything but the shape: curvature (B, M) 1/m, direction (B, M) rad, force
+        distribution (B, M) N, force (B,) N, location (B,) mm, contact (B,), dead (B, M)."""
+        strains, _ = self.check_strains(strains_ue)
+        z, dead = self.normalization.strains.transform(strains)
+        out = self.forward_scaled(z)
+        norm = self.normalization
+        if self.head == "paper":
+            kappa = np.maximum(norm.curvature.inverse(out["curvature"]), 0.0)
+            phi = norm.direction.inverse(out["direction"])
+        else:
+            vector = norm.components.inverse(out["components"])
+            kappa = np.hypot(vector[..., 0], vector[..., 1])
+            phi = np.arctan2(vector[..., 1], vector[..., 0])
+        distribution = out["force_distribution"].astype(np.float64) * norm.force_scale_n
+        force = np.maximum(norm.force.inverse(out["force_magnitude"]), 0.0)
+        contact = force > CONTACT_THRESHOLD_N
+        location = np.where(contact, self.node_arc_mm[np.argmax(distribution, axis=1)], 0.0)
+        return {
+            "curvature_per_m": kappa,
+            "bend_direction_rad": phi,
+            "force_distribution_n": distribution,
+            "force_n": force,
+            "force_location_mm": location,
+            "contact": contact,
+            "dead_gratings": dead,
+        }
+
+    # ------------------------------------------------------------------ Estimator API
+    def estimate(
+        self, strains_ue: np.ndarray, truth: Sequence[GroundTruth] | None = None
+    ) -> Estimate:
+        """Shape and force of (B, M) or (M,) strains in µε; ``truth`` is ignored."""
+        p = self.predict(strains_ue)
+        kappa, phi = p["curvature_per_m"], p["bend_direction_rad"]
+        twist = np.zeros_like(kappa)
+        nodes, tip = integrate_shape(kappa, phi, twist, self.node_arc_mm, self.tip_arc_mm)
+        return Estimate(
+            curvature_per_m=kappa,
+            bend_direction_rad=phi,
+            twist_rate_rad_per_m=twist,
+            node_positions_mm=nodes,
+            tip_mm=tip,
+            force_distribution_n=p["force_distribution_n"],
+            force_n=p["force_n"],
+            force_location_mm=p["force_location_mm"],
+            contact=p["contact"],
+            dead_gratings=p["dead_gratings"],
+        )
+
+
+def learned_factory(kind: str) -> Callable[..., Estimator]:
+    """Registry factory for ``kind``: ``factory(num_nodes=40, checkpoint=None, layout=None)``.
+
+    ``kind`` names the shipped checkpoint ``pretrained/<kind>.pt`` ("fc", "lstm", "conv1d", or a
+    variant such as "conv1d_components"). ``checkpoint`` overrides that path; ``layout``
+    (a FiberLayout), if given, must match the checkpoint's. Other keyword arguments are ignored,
+    like the other registry factories do.
+    """
+
+    def factory(
+        num_nodes: int = 40,
+        checkpoint: str | os.PathLike[str] | None = None,
+        layout: FiberLayout | None = None,
+        **_: Any,
+    ) -> Estimator:
+        path = pretrained_path(kind) if checkpoint is None else Path(checkpoint)
+        if checkpoint is None and not path.is_file():
+            raise FileNotFoundError(
+                f"no pretrained {kind} checkpoint at {path}; train one with "
+                f"`fbg train-estimator --kind {kind.split('_')[0]} --data DATA --out {path}`"
+            )
+        estimator = LearnedEstimator(path, expected_layout=layout)
+        if estimator.num_nodes != num_nodes:
+            raise ValueError(
+                f"{kind}: the checkpoint {path} has {estimator.num_nodes} nodes, "
+                f"num_nodes={num_nodes} was asked"
+            )
+        return estimator
+
+    return factory
+
+
+__all__ = ["PRETRAINED_DIR", "LearnedEstimator", "learned_factory", "pretrained_path"]

@@ -1,0 +1,184 @@
+"""``fbg evaluate-estimators``: the paper's accuracy tables for every estimator, plus a plot.
+
+Static rows are the held-out 20 % of the static set (the split the pretrained networks were
+trained beside); dynamic (and robustness) sets are used whole. ``+kalman`` estimators run through
+each sequence in time order.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from estimators.evaluation import METRICS, evaluate, format_table
+from estimators.pretrained_files import SPLIT_SEED, VALIDATION_FRACTION
+from estimators.registry import KALMAN_SUFFIX, available_estimators, make_estimator
+from fbg_env.atomic_files import atomic_write
+
+_DISPLAY = {
+    "model": "Model",
+    "fc": "FC",
+    "lstm": "LSTM",
+    "conv1d": "Conv1D",
+    "conv1d_components": "Conv1D (kappa cos/sin head)",
+    "oracle": "Oracle",
+}
+
+
+def display_name(name: str) -> str:
+    base = name.removesuffix(KALMAN_SUFFIX)
+    label = _DISPLAY.get(base, base)
+    return label + (" + Kalman" if name.endswith(KALMAN_SUFFIX) else "")
+
+
+def evaluate_all(names: Sequence[str], dataset: Any) -> dict[str, dict[str, Any]]:
+    """:func:`~estimators.evaluation.evaluate` for each estimator name on ``dataset``."""
+    results = {}
+    for name in names:
+        estimator = make_estimator(name, num_nodes=dataset.strains_ue.shape[1])
+        results[name] = evaluate(estimator, dataset, temporal=name.endswith(KALMAN_SUFFIX))
+    return results
+
+
+def _csv_rows(set_name: str, results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    rows = []
+    for name, metrics in results.items():
+        row: dict[str, Any] = {"set": set_name, "estimator": name}
+        for key in METRICS:
+            row[f"{key}_mean"] = metrics[key]["mean"]
+            row[f"{key}_std"] = metrics[key]["std"]
+        row["contact_accuracy"] = metrics["contact_accuracy"]
+        row["num_samples"] = metrics["num_samples"]
+        rows.append(row)
+    return rows
+
+
+def plot_examples(
+    names: Sequence[str], dataset: Any, out: Path, count: int = 4, seed: int = 0
+) -> Path:
+    """Estimated vs true shape (x-z plane of the tube base frame) and force distribution for
+    ``count`` samples with contact."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rng = np.random.default_rng(seed)
+    touching = np.flatnonzero(dataset.contact)
+    rows = np.sort(rng.choice(touching, size=min(count, touching.size), replace=False))
+    estimates = {
+        name: make_estimator(name, num_nodes=dataset.strains_ue.shape[1]).estimate(
+            dataset.strains_ue[rows]
+        )
+        for name in names
+        if not name.endswith(KALMAN_SUFFIX)
+    }
+    fig, axes = plt.subplots(2, len(rows), figsize=(3.6 * len(rows), 6.4), squeeze=False)
+    arcs = dataset.node_arc_mm
+    for column, row in enumerate(rows):
+        shape_ax, force_ax = axes[0, column], axes[1, column]
+        truth = dataset.node_positions_mm[row]
+        shape_ax.plot(truth[:, 0], truth[:, 2], "ko", ms=3, label="truth")
+        force_ax.bar(
+            dataset.force_location_mm[row],
+            dataset.force_n[row],
+            width=2.0,
+            color="k",
+            label=f"truth {1000 * dataset.force_n[row]:.0f} mN",
+        )
+        for name, estimate in estimates.items():
+            shape_ax.plot(
+                estimate.node_positions_mm[column, :, 0],
+                estimate.node_positions_mm[column, :, 2],
+                "-",
+                label=display_name(name),
+            )
+            if estimate.has_force:
+                force_ax.plot(
+                    arcs, estimate.force_distribution_n[column], "-", label=display_name(name)
+                )
+        shape_ax.set_aspect("equal")
+        shape_ax.set_title(f"sample {row}")
+        shape_ax.set_xlabel("x (mm)")
+        force_ax.set_xlabel("arc (mm)")
+        shape_ax.grid(alpha=0.3)
+        force_ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("z (mm)")
+    axes[1, 0].set_ylabel("force (N)")
+    axes[0, 0].legend(fontsize=7)
+    axes[1, 0].legend(fontsize=7)
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=100)
+    plt.close(fig)
+    return atomic_write(out, lambda stream: stream.write(buffer.getvalue()))
+
+
+def main_evaluate(argv: Sequence[str] | None = None) -> int:
+    """``fbg evaluate-estimators --static S.npz [--dynamic D.npz] [--robust R.npz] ...``"""
+    from estimators.datasets import StrainDataset
+
+    parser = argparse.ArgumentParser(
+        prog="fbg evaluate-estimators",
+        description="Accuracy tables (paper format) of every estimator on held-out data.",
+    )
+    parser.add_argument("--static", type=Path, required=True, help="static data set (.npz)")
+    parser.add_argument("--dynamic", type=Path, default=None, help="dynamic data set (.npz)")
+    parser.add_argument(
+        "--robust",
+        type=Path,
+        default=None,
+        help="data set with calibration/temperature outside the training range",
+    )
+    parser.add_argument(
+        "--estimators",
+        nargs="+",
+        default=None,
+        help="names (default: every available one but the oracle)",
+    )
+    parser.add_argument("--out", type=Path, default=Path("results/estimators"))
+    args = parser.parse_args(None if argv is None else list(argv))
+    valid = available_estimators()
+    names = args.estimators or [n for n in valid if not n.startswith("oracle")]
+    unknown = [n for n in names if n not in valid]
+    if unknown:
+        parser.error(f"unknown estimator(s) {unknown}; valid names: {', '.join(valid)}")
+    static = StrainDataset.load(args.static)
+    _, held_out = static.split(VALIDATION_FRACTION, np.random.default_rng(SPLIT_SEED))
+    sets = {"static": held_out}
+    if args.dynamic is not None:
+        sets["dynamic"] = StrainDataset.load(args.dynamic)
+    if args.robust is not None:
+        sets["robust"] = StrainDataset.load(args.robust)
+    csv_rows: list[dict[str, Any]] = []
+    for set_name, dataset in sets.items():
+        results = evaluate_all(names, dataset)
+        table = format_table({display_name(n): r for n, r in results.items()})
+        title = f"{set_name} ({len(dataset)} samples, {int(dataset.contact.sum())} with contact)"
+        print(f"\n## {title}\n\n{table}")
+        atomic_write(
+            args.out / f"estimators_{set_name}.md",
+            lambda s, t=table, h=title: s.write(f"## {h}\n\n{t}\n"),
+            binary=False,
+        )
+        csv_rows += _csv_rows(set_name, results)
+
+    def write_csv(stream) -> None:
+        writer = csv.DictWriter(stream, fieldnames=list(csv_rows[0]))
+        writer.writeheader()
+        for row in csv_rows:
+            writer.writerow(
+                {k: ("" if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()}
+            )
+
+    atomic_write(args.out / "estimators.csv", write_csv, binary=False)
+    plot = plot_examples(names, held_out, args.out / "estimators.png")
+    print(f"\nwrote {args.out}/estimators_*.md, estimators.csv and {plot}")
+    return 0

@@ -1,0 +1,117 @@
+"""The paper's metrics: zero for a perfect estimator, exactly a known offset, NA without force."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import pytest
+from synthetic_strains import make_dataset
+
+from estimators.evaluation import evaluate, format_table
+from estimators.interface import Estimate, Estimator
+
+
+class LookupEstimator(Estimator):
+    """Finds each strain row in the data set and returns its truth plus fixed offsets."""
+
+    name = "lookup"
+
+    def __init__(
+        self,
+        data,
+        position_offset=(0, 0, 0),
+        force_offset=0.0,
+        location_offset=0.0,
+        with_force=True,
+    ):
+        super().__init__(data.num_nodes)
+        self.data = data
+        self.rows = {row.tobytes(): i for i, row in enumerate(data.strains_ue)}
+        self.offset = np.asarray(position_offset, dtype=float)
+        self.force_offset = force_offset
+        self.location_offset = location_offset
+        self.with_force = with_force
+        self.resets = 0
+
+    def reset(self) -> None:
+        self.resets += 1
+
+    def estimate(self, strains_ue, truth: Sequence | None = None) -> Estimate:
+        rows = [self.rows[np.asarray(r, np.float32).tobytes()] for r in np.atleast_2d(strains_ue)]
+        d = self.data
+        force = d.force_n[rows] + self.force_offset
+        if not self.with_force:
+            force = np.full(len(rows), np.nan)
+        return Estimate(
+            curvature_per_m=d.curvature_per_m[rows],
+            bend_direction_rad=d.bend_direction_rad[rows],
+            twist_rate_rad_per_m=d.twist_rate_rad_per_m[rows],
+            node_positions_mm=d.node_positions_mm[rows] + self.offset,
+            tip_mm=d.tip_mm[rows] + self.offset,
+            force_distribution_n=np.zeros((len(rows), d.num_nodes)),
+            force_n=force,
+            force_location_mm=d.force_location_mm[rows] + self.location_offset,
+            contact=d.contact[rows],
+            dead_gratings=np.zeros((len(rows), d.num_nodes), dtype=bool),
+        )
+
+
+@pytest.fixture(scope="module")
+def data():
+    return make_dataset(50, seed=11)
+
+
+def test_perfect_estimator_scores_zero(data) -> None:
+    metrics = evaluate(LookupEstimator(data), data, batch_size=16)
+    for key in (
+        "tip_position_error_mm",
+        "shape_error_mm",
+        "force_magnitude_error_mN",
+        "force_location_error_mm",
+    ):
+        assert metrics[key]["mean"] == 0.0 and metrics[key]["std"] == 0.0, key
+    assert metrics["num_samples"] == 50
+    assert (
+        metrics["force_location_error_mm"]["count"] == metrics["num_contact"] == data.contact.sum()
+    )
+    assert metrics["contact_accuracy"] == 1.0
+
+
+def test_known_offsets_are_reported_exactly(data) -> None:
+    estimator = LookupEstimator(data, (3.0, -4.0, 0.0), force_offset=0.012, location_offset=-2.5)
+    metrics = evaluate(estimator, data, batch_size=7)
+    np.testing.assert_allclose(metrics["tip_position_error_mm"]["mean"], 5.0)
+    np.testing.assert_allclose(metrics["shape_error_mm"]["mean"], 5.0)
+    np.testing.assert_allclose(metrics["force_magnitude_error_mN"]["mean"], 12.0)
+    np.testing.assert_allclose(metrics["force_location_error_mm"]["mean"], 2.5)
+    for key in ("tip_position_error_mm", "shape_error_mm", "force_location_error_mm"):
+        assert metrics[key]["std"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_temporal_mode_resets_per_sequence(data) -> None:
+    estimator = LookupEstimator(data)
+    metrics = evaluate(estimator, data, temporal=True)
+    assert estimator.resets == 1 + data.num_sequences
+    assert metrics["tip_position_error_mm"]["mean"] == 0.0
+
+
+def test_table_has_the_paper_columns_and_na_without_force(data) -> None:
+    rows = {
+        "Model": evaluate(LookupEstimator(data, (1, 0, 0), with_force=False), data),
+        "Conv1D": evaluate(LookupEstimator(data, (0, 2, 0), force_offset=0.001), data),
+    }
+    table = format_table(rows)
+    lines = table.splitlines()
+    assert lines[0] == (
+        "| | Tip position error (mm) | Shape error (mm) | Force magnitude error (mN) | "
+        "Force location error (mm) |"
+    )
+    assert lines[2] == "| Model | 1.00 ± 0.00 | 1.00 ± 0.00 | NA | NA |"
+    assert lines[3] == "| Conv1D | 2.00 ± 0.00 | 2.00 ± 0.00 | 1.00 ± 0.00 | 0.00 ± 0.00 |"
+    assert np.isnan(rows["Model"]["contact_accuracy"])
+
+
+def test_empty_data_set_is_an_error(data) -> None:
+    with pytest.raises(ValueError, match="empty"):
+        evaluate(LookupEstimator(data), data.subset(np.zeros(len(data), dtype=bool)))

@@ -1,0 +1,160 @@
+"""Training: the loss falls, seeds reproduce weights, resuming continues bit-for-bit, CLI errors."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from synthetic_strains import make_dataset
+
+from estimators.checkpoints import load_checkpoint
+from estimators.learned import LearnedEstimator
+from estimators.normalization import Normalization
+from estimators.training import (
+    TrainConfig,
+    latest_path,
+    main_train,
+    make_targets,
+    train_estimator,
+)
+
+# One thread: on a loaded machine two spinning OpenMP threads make tiny steps ~5x slower.
+TINY = TrainConfig(
+    kind="fc",
+    hyperparameters={"hidden_sizes": [16, 16]},
+    batch_size=32,
+    max_epochs=3,
+    seed=1,
+    num_threads=1,
+)
+
+
+@pytest.fixture(scope="module")
+def data():
+    return make_dataset(200, seed=2)
+
+
+def weights(path: Path) -> dict[str, torch.Tensor]:
+    return load_checkpoint(path)["model_state"]
+
+
+def assert_same_weights(a: Path, b: Path) -> None:
+    wa, wb = weights(a), weights(b)
+    assert wa.keys() == wb.keys()
+    for key in wa:
+        torch.testing.assert_close(wa[key], wb[key], rtol=0, atol=0)
+
+
+def test_loss_falls_and_the_checkpoint_is_usable(data, tmp_path: Path) -> None:
+    config = dataclasses.replace(
+        TINY, kind="conv1d", hyperparameters={"channels": [8, 16, 16]}, max_epochs=12, lr=5e-3
+    )
+    result = train_estimator(data, config, tmp_path / "c.pt", progress=False)
+    assert result.best_val_loss < 0.5 * result.initial_val_loss
+    assert result.epochs_run == 12 and len(result.history) == 12 and result.start_epoch == 0
+    assert result.num_train + result.num_val == len(data) and result.num_val == 40
+    assert not latest_path(tmp_path / "c.pt").exists()
+    estimator = LearnedEstimator(tmp_path / "c.pt")
+    assert estimator.metrics["tip_position_error_mm"]["mean"] == pytest.approx(
+        result.metrics["tip_position_error_mm"]["mean"]
+    )
+    assert np.isfinite(estimator.estimate(data.strains_ue[:5]).tip_mm).all()
+
+
+def test_same_seed_same_weights_other_seed_other_weights(data, tmp_path: Path) -> None:
+    train_estimator(data, TINY, tmp_path / "a.pt", progress=False)
+    train_estimator(data, TINY, tmp_path / "b.pt", progress=False)
+    assert_same_weights(tmp_path / "a.pt", tmp_path / "b.pt")
+    train_estimator(data, dataclasses.replace(TINY, seed=2), tmp_path / "c.pt", progress=False)
+    wa, wc = weights(tmp_path / "a.pt"), weights(tmp_path / "c.pt")
+    assert any(not torch.equal(wa[k], wc[k]) for k in wa)
+
+
+def test_resume_continues_from_the_saved_epoch(data, tmp_path: Path) -> None:
+    four = dataclasses.replace(
+        TINY, max_epochs=4, kind="lstm", hyperparameters={"hidden_size": 4, "num_layers": 1}
+    )
+    train_estimator(data, four, tmp_path / "full.pt", progress=False)
+    two = dataclasses.replace(four, max_epochs=2)
+    first = train_estimator(data, two, tmp_path / "part.pt", progress=False, keep_latest=True)
+    assert first.epochs_run == 2 and latest_path(tmp_path / "part.pt").is_file()
+    assert load_checkpoint(latest_path(tmp_path / "part.pt"))["epoch"] == 2
+    second = train_estimator(data, four, tmp_path / "part.pt", progress=False)
+    assert second.start_epoch == 2 and second.epochs_run == 4
+    assert [h["epoch"] for h in second.history] == [1, 2, 3, 4]
+    assert_same_weights(tmp_path / "full.pt", tmp_path / "part.pt")
+
+
+def test_resume_refuses_another_config(data, tmp_path: Path) -> None:
+    train_estimator(data, TINY, tmp_path / "x.pt", progress=False, keep_latest=True)
+    with pytest.raises(ValueError, match=r"lr: 0\.002 -> 0\.01"):
+        train_estimator(data, dataclasses.replace(TINY, lr=0.01), tmp_path / "x.pt", progress=False)
+    result = train_estimator(
+        data, dataclasses.replace(TINY, lr=0.01), tmp_path / "x.pt", resume=False, progress=False
+    )
+    assert result.start_epoch == 0
+
+
+def test_targets_follow_the_paper(data) -> None:
+    norm = Normalization.fit(data)
+    t = make_targets(data, norm, "paper")
+    row = int(np.flatnonzero(data.contact)[0])
+    peak = int(torch.argmax(t["force_distribution"][row]))
+    arcs = data.node_arc_mm
+    assert abs(arcs[peak] - data.force_location_mm[row]) <= 0.5 * np.diff(arcs).mean() + 1e-9
+    assert float(t["force_distribution"].max()) <= 1.0 and float(t["curvature"].min()) >= 0.0
+    no_contact = ~data.contact
+    assert torch.all(t["force_distribution"][torch.from_numpy(no_contact)] == 0)
+    components = make_targets(data, norm, "components")["components"]
+    assert components.shape == (len(data), data.num_nodes, 2) and components.abs().max() <= 1
+
+
+def test_config_validation() -> None:
+    with pytest.raises(ValueError, match="kind"):
+        TrainConfig(kind="transformer")
+    with pytest.raises(ValueError, match="hidden"):
+        TrainConfig(kind="fc", hyperparameters={"hidden": [3]})
+    with pytest.raises(ValueError, match="val_fraction"):
+        TrainConfig(val_fraction=1.0)
+    with pytest.raises(ValueError, match="unknown keys"):
+        TrainConfig.from_dict({"kind": "fc", "epochs": 3})
+    assert TrainConfig.from_dict(TINY.to_dict()) == TINY
+
+
+def test_cli_trains_and_reports_clear_errors(data, tmp_path: Path, capsys) -> None:
+    path = data.save(tmp_path / "d.npz")
+    out = tmp_path / "cli.pt"
+    assert (
+        main_train(
+            [
+                "--kind",
+                "fc",
+                "--data",
+                str(path),
+                "--out",
+                str(out),
+                "--epochs",
+                "1",
+                "--seed",
+                "3",
+                "--no-progress",
+                "--threads",
+                "1",
+            ]
+        )
+        == 0
+    )
+    assert '"epochs_run": 1' in capsys.readouterr().out and out.is_file()
+    with pytest.raises(SystemExit) as exit_info:
+        main_train(["--kind", "fc", "--data", str(tmp_path / "none.npz"), "--out", str(out)])
+    assert exit_info.value.code == 2
+    assert "no such file" in capsys.readouterr().err
+    (tmp_path / "junk.npz").write_bytes(b"junk")
+    with pytest.raises(SystemExit):
+        main_train(["--kind", "fc", "--data", str(tmp_path / "junk.npz"), "--out", str(out)])
+    assert "corrupt" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main_train(["--kind", "gru", "--data", str(path), "--out", str(out)])
