@@ -39,7 +39,7 @@ def fit_residuals(name: str, data_path: str | Path, out: str | Path | None = Non
     from estimators.registry import make_estimator
 
     dataset = StrainDataset.load(data_path)
-    _, validation = dataset.split(VALIDATION_FRACTION, np.random.default_rng(SPLIT_SEED))
+    _, validation = dataset.split(1.0 - VALIDATION_FRACTION, np.random.default_rng(SPLIT_SEED))
     estimator = make_estimator(name, num_nodes=validation.strains_ue.shape[1])
     stats = residual_variances(
         estimator,

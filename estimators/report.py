@@ -151,7 +151,7 @@ def main_evaluate(argv: Sequence[str] | None = None) -> int:
     if unknown:
         parser.error(f"unknown estimator(s) {unknown}; valid names: {', '.join(valid)}")
     static = StrainDataset.load(args.static)
-    _, held_out = static.split(VALIDATION_FRACTION, np.random.default_rng(SPLIT_SEED))
+    _, held_out = static.split(1.0 - VALIDATION_FRACTION, np.random.default_rng(SPLIT_SEED))
     sets = {"static": held_out}
     if args.dynamic is not None:
         sets["dynamic"] = StrainDataset.load(args.dynamic)
