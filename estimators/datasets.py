@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from fbg_env.atomic_files import atomic_write
+from fbg_env.cli_args import non_negative_int, positive_int
 
 #: Version of the on-disk format; :meth:`StrainDataset.load` refuses any other.
 FORMAT_VERSION = 1
@@ -1008,26 +1009,6 @@ def generate_kidney(
 
 
 # ---------------------------------------------------------------------- CLI
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
-    return value
-
-
 _DEFAULT_COUNTS = {"static": 6224, "dynamic": 20, "kidney": 8}
 _DEFAULT_SEEDS = {"static": 0, "dynamic": 1, "kidney": 2}
 
@@ -1042,19 +1023,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", required=True, type=Path, help="output file (.npz)")
     parser.add_argument(
         "--samples",
-        type=_positive_int,
+        type=positive_int,
         default=None,
         help="samples (static) or trajectories (dynamic, kidney); default "
         + ", ".join(f"{k} {v}" for k, v in _DEFAULT_COUNTS.items()),
     )
     parser.add_argument(
         "--seed",
-        type=_non_negative_int,
+        type=non_negative_int,
         default=None,
         help="root seed; default " + ", ".join(f"{k} {v}" for k, v in _DEFAULT_SEEDS.items()),
     )
     parser.add_argument(
-        "--workers", type=_positive_int, default=None, help="worker processes (default: all cores)"
+        "--workers", type=positive_int, default=None, help="worker processes (default: all cores)"
     )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return parser

@@ -52,6 +52,7 @@ from estimators.interface import gaussian_force_distribution
 from estimators.learned import LearnedEstimator
 from estimators.networks import HEADS, KINDS, ShapeForceNet, build_network, resolve_hyperparameters
 from estimators.normalization import Normalization, wrap_angle
+from fbg_env.cli_args import non_negative_int, positive_int
 from fbg_env.fiber_layout import FiberLayout
 
 #: Config fields that may change when resuming (they do not alter the epochs already run).
@@ -492,26 +493,6 @@ def train_estimator(
 
 
 # ---------------------------------------------------------------------- CLI
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The ``fbg train-estimator`` argument parser."""
     defaults = TrainConfig()
@@ -524,16 +505,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", required=True, type=Path, help="output checkpoint (.pt)")
     parser.add_argument("--head", choices=HEADS, default="paper", help="shape head variant")
     parser.add_argument(
-        "--epochs", type=_positive_int, default=defaults.max_epochs, help="maximum epochs"
+        "--epochs", type=positive_int, default=defaults.max_epochs, help="maximum epochs"
     )
     parser.add_argument(
-        "--patience", type=_positive_int, default=defaults.patience, help="early-stop patience"
+        "--patience", type=positive_int, default=defaults.patience, help="early-stop patience"
     )
-    parser.add_argument("--seed", type=_non_negative_int, default=defaults.seed, help="seed")
-    parser.add_argument("--batch-size", type=_positive_int, default=defaults.batch_size)
+    parser.add_argument("--seed", type=non_negative_int, default=defaults.seed, help="seed")
+    parser.add_argument("--batch-size", type=positive_int, default=defaults.batch_size)
     parser.add_argument("--lr", type=float, default=defaults.lr, help="Adam learning rate")
     parser.add_argument(
-        "--threads", type=_positive_int, default=defaults.num_threads, help="torch CPU threads"
+        "--threads", type=positive_int, default=defaults.num_threads, help="torch CPU threads"
     )
     parser.add_argument("--no-resume", action="store_true", help="ignore a <out>.latest.pt")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
