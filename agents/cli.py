@@ -11,12 +11,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
-    return value
+from fbg_env.cli_args import positive_int
 
 
 def _render(argv: Sequence[str]) -> int:
@@ -28,8 +23,8 @@ def _render(argv: Sequence[str]) -> int:
     parser.add_argument("--seed", type=int, default=0, help="anatomy seed")
     parser.add_argument("--bend-deg", type=float, default=None, help="tendon bend, deg (+-270)")
     parser.add_argument("--insertion-mm", type=float, default=None, help="insertion, mm")
-    parser.add_argument("--width", type=_positive_int, default=480, help="image width, px")
-    parser.add_argument("--height", type=_positive_int, default=360, help="image height, px")
+    parser.add_argument("--width", type=positive_int, default=480, help="image width, px")
+    parser.add_argument("--height", type=positive_int, default=360, help="image height, px")
     args = parser.parse_args(list(argv))
     from fbg_env import rendering
 
@@ -67,13 +62,19 @@ def _evaluate_estimators(argv: Sequence[str]) -> int:
     return main_evaluate(list(argv))
 
 
+def _ablate(argv: Sequence[str]) -> int:
+    from agents.ablation import main_ablate
+
+    return main_ablate(list(argv))
+
+
 def _bench(argv: Sequence[str]) -> int:
     parser = argparse.ArgumentParser(
         prog="fbg bench",
         description="Simulator and env throughput, as ratios from one run (benchmarks/ has the "
         "same measurements as scripts).",
     )
-    parser.add_argument("--steps", type=_positive_int, default=300, help="control steps per run")
+    parser.add_argument("--steps", type=positive_int, default=300, help="control steps per run")
     parser.add_argument("--estimators", nargs="+", default=["oracle", "raw"])
     parser.add_argument("--profile", action="store_true", help="print where env time goes")
     args = parser.parse_args(list(argv))
@@ -101,6 +102,7 @@ SUBCOMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
     "dataset": (_dataset, "generate a simulated strain data set (static / dynamic / kidney)"),
     "train-estimator": (_train_estimator, "train an FC / LSTM / Conv1D estimator"),
     "evaluate-estimators": (_evaluate_estimators, "tables of estimator accuracy (paper format)"),
+    "ablate": (_ablate, "every controller under every estimator: success, force, CIs"),
     "bench": (_bench, "simulator / env throughput and where the time goes"),
 }
 

@@ -1,0 +1,96 @@
+"""The ablation sweep on a tiny grid: reports, resume, paired seeds and argument errors."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from agents import ablation
+from agents.ablation import build_cells, main_ablate, run_ablation
+
+GRID = {"estimators": ["oracle", "model"], "seeds": [3, 4], "max_steps": 5}
+
+
+def test_tiny_sweep_reports_and_resume(tmp_path: Path) -> None:
+    result = run_ablation(out_dir=tmp_path, workers=1, **GRID)
+    assert len(result["computed"]) == 4
+    rows = {r["estimator"]: r for r in result["rows"]}
+    assert set(rows) == {"oracle", "model"} and rows["oracle"]["episodes"] == 2
+    assert rows["oracle"]["tip_error_mm"] == pytest.approx(0.0, abs=1e-6)
+    assert 0.0 <= rows["model"]["over_limit_fraction"] <= 1.0
+    # paired: the same anatomy/target per seed for every estimator
+    by_seed: dict[int, set] = {}
+    for r in result["records"]:
+        by_seed.setdefault(r["seed"], set()).add((r["anatomy"], r["target"]))
+    assert all(len(v) == 1 for v in by_seed.values())
+    md = (tmp_path / "ablation.md").read_text()
+    assert "| scripted | oracle | 2 |" in md and "| scripted | model | 2 |" in md
+    with open(tmp_path / "ablation.csv", newline="") as handle:
+        table = list(csv.DictReader(handle))
+    assert len(table) == 2 and "success_lo" in table[0]
+    assert (tmp_path / "ablation.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    cells = sorted((tmp_path / "cells").glob("*.json"))
+    assert len(cells) == 4
+    stamps = {p.name: os.stat(p).st_mtime_ns for p in cells}
+    removed = cells[1]
+    removed.unlink()
+    again = run_ablation(out_dir=tmp_path, workers=1, **GRID)
+    assert again["computed"] == [removed.stem]
+    for p in cells:
+        if p != removed:
+            assert os.stat(p).st_mtime_ns == stamps[p.name]  # untouched
+    assert json.loads(removed.read_text())["seed"] in (3, 4)
+    # a corrupt cell file is recomputed, not trusted
+    removed.write_text("{not json")
+    assert run_ablation(out_dir=tmp_path, workers=1, **GRID)["computed"] == [removed.stem]
+
+
+def test_scripted_skips_raw() -> None:
+    cells = build_cells(["raw", "oracle"], ["scripted", "policy.zip"], [0])
+    pairs = {(c.controller, c.estimator) for c in cells}
+    assert ("scripted", "raw") not in pairs and ("policy.zip", "raw") in pairs
+
+
+def test_bad_arguments(tmp_path: Path, capsys) -> None:
+    with pytest.raises(SystemExit):
+        main_ablate(["--estimators", "nope", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert "unknown estimator" in err and "oracle" in err
+    with pytest.raises(SystemExit):
+        main_ablate(["--episodes", "-1", "--out", str(tmp_path)])
+    assert "non-negative" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main_ablate(["--policy", str(tmp_path / "missing.zip"), "--out", str(tmp_path)])
+    with pytest.raises(ValueError, match="valid names"):
+        run_ablation(["nope"], out_dir=tmp_path)
+    with pytest.raises(ValueError, match="episodes"):
+        run_ablation(["oracle"], episodes=-1, out_dir=tmp_path)
+
+
+def test_cli_entry_and_bootstrap(tmp_path: Path, capsys) -> None:
+    from agents.cli import SUBCOMMANDS
+
+    assert "ablate" in SUBCOMMANDS
+    code = main_ablate(
+        [
+            "--estimators",
+            "oracle",
+            "--seeds",
+            "0",
+            "--max-steps",
+            "3",
+            "--workers",
+            "1",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert code == 0 and "| scripted | oracle | 1 |" in capsys.readouterr().out
+    mean, low, high, n = ablation.bootstrap_ci([0.0, 1.0, 1.0, 0.0])
+    assert mean == 0.5 and 0.0 <= low <= mean <= high <= 1.0 and n == 4
+    assert ablation.bootstrap_ci([float("nan")])[3] == 0
