@@ -505,7 +505,9 @@ def main_ablate(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--max-steps", type=_positive_int, default=None, help="cap on steps per episode"
     )
-    parser.add_argument("--out", type=Path, default=Path("results/ablation"), help="output directory")
+    parser.add_argument(
+        "--out", type=Path, default=Path("results/ablation"), help="output directory"
+    )
     parser.add_argument(
         "--policy",
         action="append",
