@@ -35,6 +35,8 @@ from typing import Any
 
 import numpy as np
 
+from fbg_env.cli_args import non_negative_int, positive_int
+
 ENV_ID = "fbg_env:FBGUreteroscope-v0"
 SCRIPTED = "scripted"
 #: Metrics aggregated per (controller, estimator), in table order.
@@ -444,23 +446,6 @@ def run_ablation(
 
 
 # ---------------------------------------------------------------------------- CLI
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    value = _non_negative_int(text)
-    if value == 0:
-        raise argparse.ArgumentTypeError("expected a positive integer, got 0")
-    return value
-
-
 def main_ablate(argv: Sequence[str] | None = None) -> int:
     """``fbg ablate``: run the estimator ablation and print its table."""
     from estimators.registry import available_estimators
@@ -484,7 +469,7 @@ def main_ablate(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument(
         "--episodes",
-        type=_non_negative_int,
+        type=non_negative_int,
         default=None,
         help="episodes per cell group (default 20; 3 with --quick)",
     )
@@ -495,15 +480,15 @@ def main_ablate(argv: Sequence[str] | None = None) -> int:
         default=None,
         help="explicit episode seeds (overrides --episodes)",
     )
-    parser.add_argument("--anatomies", type=_positive_int, default=1, help="num_anatomies")
+    parser.add_argument("--anatomies", type=positive_int, default=1, help="num_anatomies")
     parser.add_argument(
         "--workers",
-        type=_positive_int,
+        type=positive_int,
         default=min(2, os.cpu_count() or 1),
         help="worker processes",
     )
     parser.add_argument(
-        "--max-steps", type=_positive_int, default=None, help="cap on steps per episode"
+        "--max-steps", type=positive_int, default=None, help="cap on steps per episode"
     )
     parser.add_argument(
         "--out", type=Path, default=Path("results/ablation"), help="output directory"

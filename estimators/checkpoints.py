@@ -20,15 +20,14 @@ format version or a sensor layout different from the expected one.
 
 from __future__ import annotations
 
-import contextlib
 import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from fbg_env.atomic_files import atomic_write
 from fbg_env.fiber_layout import FiberLayout
 
 #: Version of the checkpoint format; :func:`load_checkpoint` refuses any other.
@@ -55,24 +54,8 @@ def _package_version() -> str:
 
 
 def atomic_torch_save(obj: Any, path: str | os.PathLike[str]) -> Path:
-    """``torch.save(obj)`` to ``path`` via a temp file in the same folder and ``os.replace``."""
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    handle, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    umask = os.umask(0)
-    os.umask(umask)
-    try:
-        os.chmod(tmp_name, 0o666 & ~umask)  # mkstemp makes 0600; a shipped file must be readable
-        with os.fdopen(handle, "wb") as stream:
-            torch.save(obj, stream)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(tmp_name, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp_name)
-        raise
-    return target
+    """``torch.save(obj)`` to ``path`` atomically (:func:`fbg_env.atomic_files.atomic_write`)."""
+    return atomic_write(path, lambda stream: torch.save(obj, stream))
 
 
 def save_checkpoint(
