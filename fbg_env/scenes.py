@@ -50,6 +50,7 @@ class Scene:
         """Undo to a :meth:`snapshot`."""
 
 
+#: Alias: the base scene is free space.
 FreeSpaceScene = Scene
 
 

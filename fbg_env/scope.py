@@ -14,8 +14,11 @@ step (and of any applied load), solve
 and hand ``tau`` to pybullet, whose semi-implicit Euler step then reproduces ``v+`` when the
 contacts act as they did on the last step. At rest the torque is exactly the spring torque
 ``-K (q - q_rest)``, so contact forces at equilibrium are those of the elastic chain. ``t_c`` is
-computed from the reported contact points (normal and friction forces), not from the velocity
-change, so bullet's joint-speed cap (a steep fluid drag) does not leak into it.
+computed from the reported contact points (normal and friction forces), and the contacts'
+normal stiffness ``h^2 k_c J_n^T J_n`` (and damping) is added to the system so that the lagged
+contact force falls as the tube moves off a wall and rises as it pushes in. Joints bent past the
+scope's minimum bend radius stiffen (an implicit lock spring), and the tendon drive's net push is
+capped (:meth:`ScopeChain.effective_rest_angles`).
 """
 
 from __future__ import annotations
