@@ -68,6 +68,12 @@ def _ablate(argv: Sequence[str]) -> int:
     return main_ablate(list(argv))
 
 
+def _train_agent(argv: Sequence[str]) -> int:
+    from agents.training import main_train_agent
+
+    return main_train_agent(list(argv))
+
+
 def _bench(argv: Sequence[str]) -> int:
     parser = argparse.ArgumentParser(
         prog="fbg bench",
@@ -103,6 +109,7 @@ SUBCOMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
     "train-estimator": (_train_estimator, "train an FC / LSTM / Conv1D estimator"),
     "evaluate-estimators": (_evaluate_estimators, "tables of estimator accuracy (paper format)"),
     "ablate": (_ablate, "every controller under every estimator: success, force, CIs"),
+    "train-agent": (_train_agent, "train an SB3 PPO / SAC agent (resumable, Lagrangian cost)"),
     "bench": (_bench, "simulator / env throughput and where the time goes"),
 }
 

@@ -1,0 +1,201 @@
+"""Agent training: a tiny PPO run, resume, the Lagrangian wrapper and argument errors."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from agents.constrained import LagrangianCostWrapper
+from agents.training import (
+    AgentTrainConfig,
+    evaluate_policy_stats,
+    latest_checkpoint,
+    main_train_agent,
+    train_agent,
+)
+
+
+def _tiny(total: int, **overrides) -> AgentTrainConfig:
+    settings = {
+        "algo": "ppo",
+        "estimator": "oracle",
+        "total_timesteps": total,
+        "n_envs": 1,
+        "seed": 0,
+        "net_arch": [16],
+        "n_steps": 64,
+        "batch_size": 32,
+        "n_epochs": 1,
+        "eval_every": 64,
+        "eval_episodes": 1,
+        "checkpoint_every": 64,
+        "max_episode_steps": 32,
+    }
+    settings.update(overrides)
+    return AgentTrainConfig(**settings)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("ppo")
+    train_agent(_tiny(128), out, progress=False)
+    return out
+
+
+def test_tiny_ppo_run_writes_a_loadable_model(tiny_run: Path) -> None:
+    from stable_baselines3 import PPO
+
+    model_path = tiny_run / "model.zip"
+    assert model_path.exists()
+    assert (tiny_run / "learning_curve.png").exists()
+    model = PPO.load(model_path, device="cpu")
+    assert model.num_timesteps == 128
+    env = gym.make("fbg_env:FBGUreteroscope-v0", estimator="oracle")
+    try:
+        obs, _ = env.reset(seed=0)
+        action, _ = model.predict(obs, deterministic=True)
+        assert env.action_space.contains(np.asarray(action, dtype=np.float32))
+    finally:
+        env.close()
+    with (tiny_run / "learning_curve.csv").open(newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert {r["source"] for r in rows} == {"train", "eval"}
+    train_steps = [r["timesteps"] for r in rows if r["source"] == "train"]
+    assert len(set(train_steps)) == len(train_steps)
+    for r in rows:
+        assert 0.0 <= float(r["cost_rate"]) <= 1.0
+        assert 0.0 <= float(r["success_rate"]) <= 1.0
+
+
+def test_resume_continues_the_timestep_count(tmp_path: Path) -> None:
+    from stable_baselines3 import PPO
+
+    train_agent(_tiny(64), tmp_path, progress=False)
+    assert latest_checkpoint(tmp_path).name == "agent_64_steps.zip"
+    train_agent(_tiny(192), tmp_path, progress=False)
+    assert PPO.load(tmp_path / "model.zip", device="cpu").num_timesteps == 192
+    assert latest_checkpoint(tmp_path).name == "agent_192_steps.zip"
+
+
+def test_evaluate_policy_stats(tiny_run: Path) -> None:
+    stats = evaluate_policy_stats(tiny_run / "model.zip", "oracle", 1, seed=0, max_episode_steps=8)
+    assert stats["mean_episode_steps"] <= 8
+    assert 0.0 <= stats["cost_rate"] <= 1.0
+    assert stats["max_contact_force_n"] >= stats["mean_contact_force_n"] >= 0.0
+
+
+class _CostlyEnv(gym.Env):
+    """Reward 1 and cost ``cost`` every step; episodes of 5 steps."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def __init__(self, cost: float) -> None:
+        self.cost, self.t = cost, 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.zeros(1, np.float32), 1.0, self.t >= 5, False, {"cost": self.cost}
+
+
+def test_lagrangian_wrapper_penalises_and_lambda_grows_over_budget() -> None:
+    env = LagrangianCostWrapper(_CostlyEnv(1.0), cost_limit=0.2, lambda_init=0.5, lambda_lr=0.1)
+    env.reset(seed=0)
+    for _ in range(5):
+        _, reward, terminated, _, info = env.step(np.zeros(1))
+        assert info["lagrange_lambda"] == pytest.approx(0.5)
+        assert reward == pytest.approx(1.0 - 0.5 * 1.0)
+        assert info["reward_unpenalised"] == 1.0
+    assert terminated
+    # lambda <- 0.5 + 0.1 * (1.0 - 0.2)
+    assert env.lagrange_lambda == pytest.approx(0.58)
+    env.reset()
+    _, reward, *_ = env.step(np.zeros(1))
+    assert reward == pytest.approx(1.0 - 0.58)
+
+
+def test_lagrangian_lambda_shrinks_under_budget_and_stays_non_negative() -> None:
+    env = LagrangianCostWrapper(_CostlyEnv(0.0), cost_limit=0.5, lambda_init=0.02, lambda_lr=0.1)
+    env.reset(seed=0)
+    for _ in range(5):
+        _, reward, *_ = env.step(np.zeros(1))
+        assert reward == 1.0
+    assert env.lagrange_lambda == 0.0
+    fixed = LagrangianCostWrapper(_CostlyEnv(1.0), lambda_init=2.0, lambda_lr=0.0)
+    fixed.reset()
+    for _ in range(5):
+        fixed.step(np.zeros(1))
+    assert fixed.lagrange_lambda == 2.0
+    with pytest.raises(ValueError, match="lambda_lr"):
+        LagrangianCostWrapper(_CostlyEnv(0.0), lambda_lr=-1.0)
+
+
+def test_cost_penalty_run_records_lambda(tmp_path: Path) -> None:
+    config = _tiny(64, cost_penalty=0.3, lagrangian=True, eval_every=0, checkpoint_every=0)
+    train_agent(config, tmp_path, progress=False)
+    with (tmp_path / "learning_curve.csv").open(newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert rows and all(float(r["lagrange_lambda"]) >= 0 for r in rows)
+    # no checkpoints: a longer rerun continues from the final model; a finished one returns
+    from stable_baselines3 import PPO
+
+    config.total_timesteps = 128
+    path = train_agent(config, tmp_path, progress=False)
+    assert PPO.load(path, device="cpu").num_timesteps == 128
+    before = path.stat().st_mtime_ns
+    train_agent(config, tmp_path, progress=False)
+    assert path.stat().st_mtime_ns == before
+
+
+def test_bad_arguments_fail_clearly(capsys, tmp_path: Path) -> None:
+    with pytest.raises(SystemExit):
+        main_train_agent(["--estimator", "nope", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert "unknown estimator 'nope'" in err and "conv1d" in err and "raw" in err
+    with pytest.raises(SystemExit):
+        main_train_agent(["--timesteps", "0"])
+    assert "positive integer" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main_train_agent(["--algo", "dqn"])
+    with pytest.raises(ValueError, match="unknown estimator"):
+        train_agent(_tiny(64, estimator="bogus"), tmp_path)
+    with pytest.raises(ValueError, match="total_timesteps"):
+        train_agent(_tiny(0), tmp_path)
+
+
+def test_tiny_sac_run_saves_and_resumes_with_its_replay_buffer(tmp_path: Path) -> None:
+    from stable_baselines3 import SAC
+
+    config = _tiny(48, algo="sac", learning_starts=16, buffer_size=1000, checkpoint_every=48)
+    config.eval_every = 0
+    train_agent(config, tmp_path, progress=False)
+    assert (tmp_path / "checkpoints" / "agent_replay_buffer_48_steps.pkl").exists()
+    config.total_timesteps = 64
+    train_agent(config, tmp_path, progress=False)
+    model = SAC.load(tmp_path / "model.zip", device="cpu")
+    assert model.num_timesteps == 64
+
+
+def test_saved_model_runs_in_the_ablation(tiny_run: Path, tmp_path: Path) -> None:
+    from agents.ablation import run_ablation
+
+    result = run_ablation(
+        ["oracle"], controllers=[str(tiny_run / "model.zip")], episodes=1, out_dir=tmp_path,
+        max_steps=5,
+    )  # fmt: skip
+    assert [r["controller"] for r in result["rows"]] == ["policy:model"]
+    assert result["records"][0]["steps"] == 5
+
+
+def test_resuming_with_another_estimator_fails_clearly(tiny_run: Path) -> None:
+    with pytest.raises(ValueError, match="estimator='oracle'"):
+        train_agent(_tiny(512, estimator="model"), tiny_run, progress=False)
