@@ -25,7 +25,6 @@ import csv
 import json
 import math
 import os
-import tempfile
 import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -35,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from fbg_env.atomic_files import atomic_write
 from fbg_env.cli_args import non_negative_int, positive_int
 
 ENV_ID = "fbg_env:FBGUreteroscope-v0"
@@ -170,15 +170,7 @@ def run_episode(cell: Cell) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------- files
 def _write_json_atomic(path: Path, record: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as handle:
-            json.dump(record, handle, allow_nan=True, indent=1)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, lambda s: json.dump(record, s, allow_nan=True, indent=1), binary=False)
 
 
 def _run_and_store(cell: Cell, path: str) -> dict[str, Any]:
@@ -268,23 +260,21 @@ def write_reports(rows: Sequence[dict[str, Any]], out_dir: Path) -> dict[str, Pa
         f"{m}{suffix}" for m in METRICS for suffix in ("", "_lo", "_hi")
     ]
     csv_path = out_dir / "ablation.csv"
-    fd, tmp = tempfile.mkstemp(dir=out_dir, prefix="ablation.csv", suffix=".tmp")
-    with os.fdopen(fd, "w", newline="") as handle:
+
+    def write_csv(handle) -> None:
         writer = csv.DictWriter(handle, fieldnames=columns)
         writer.writeheader()
         for r in rows:
             writer.writerow({k: r[k] for k in columns})
-    os.replace(tmp, csv_path)
+
+    atomic_write(csv_path, write_csv, binary=False)
     png = out_dir / "ablation.png"
     _plot(rows, png)
     return {"md": md, "csv": csv_path, "png": png}
 
 
 def _write_text_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as handle:
-        handle.write(text)
-    os.replace(tmp, path)
+    atomic_write(path, lambda handle: handle.write(text), binary=False)
 
 
 def _plot(rows: Sequence[dict[str, Any]], path: Path) -> None:
@@ -324,11 +314,8 @@ def _plot(rows: Sequence[dict[str, Any]], path: Path) -> None:
     axes[0].legend(fontsize=8)
     fig.suptitle("Estimator ablation (mean, 95% bootstrap CI)")
     fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp.png")
-    os.close(fd)
-    fig.savefig(tmp, dpi=110)
+    atomic_write(path, lambda stream: fig.savefig(stream, format="png", dpi=110))
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 # ---------------------------------------------------------------------------- the sweep

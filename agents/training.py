@@ -24,7 +24,6 @@ import json
 import math
 import os
 import re
-import tempfile
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from functools import partial
@@ -33,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from fbg_env.atomic_files import atomic_write
 from fbg_env.cli_args import positive_int
 
 ENV_ID = "fbg_env:FBGUreteroscope-v0"
@@ -234,13 +234,13 @@ class LearningCurve:
 
     def append(self, row: dict[str, Any]) -> None:
         self.rows.append({k: row.get(k, "") for k in CURVE_COLUMNS})
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=self.path.name, suffix=".tmp")
-        with os.fdopen(fd, "w", newline="") as handle:
+
+        def write(handle) -> None:
             writer = csv.DictWriter(handle, fieldnames=list(CURVE_COLUMNS))
             writer.writeheader()
             writer.writerows(self.rows)
-        os.replace(tmp, self.path)
+
+        atomic_write(self.path, write, binary=False)
 
     def drop_after(self, timesteps: int) -> None:
         """Forget rows beyond ``timesteps`` (written after the checkpoint a run resumes from);
@@ -546,10 +546,7 @@ def _steps(checkpoint: Path) -> int:
 
 
 def _write_json(path: Path, record: dict[str, Any]) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as handle:
-        json.dump(record, handle, indent=1)
-    os.replace(tmp, path)
+    atomic_write(path, lambda handle: json.dump(record, handle, indent=1), binary=False)
 
 
 def plot_learning_curve(csv_path: str | Path, png_path: str | Path) -> Path | None:
@@ -584,11 +581,8 @@ def plot_learning_curve(csv_path: str | Path, png_path: str | Path) -> Path | No
             ax.set_ylabel(label)
     axes[0].legend()
     fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(dir=png_path.parent, prefix=png_path.name, suffix=".tmp.png")
-    os.close(fd)
-    fig.savefig(tmp, dpi=100)
+    atomic_write(png_path, lambda stream: fig.savefig(stream, format="png", dpi=100))
     plt.close(fig)
-    os.replace(tmp, png_path)
     return png_path
 
 

@@ -26,9 +26,9 @@ def atomic_write(
     target.parent.mkdir(parents=True, exist_ok=True)
     handle, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
-        with os.fdopen(
-            handle, "wb" if binary else "w", **({} if binary else {"encoding": "utf-8"})
-        ) as stream:
+        # Text is written untranslated (newline=""), as the csv module expects.
+        text = {"encoding": "utf-8", "newline": ""}
+        with os.fdopen(handle, "wb" if binary else "w", **({} if binary else text)) as stream:
             write(stream)
             stream.flush()
             os.fsync(stream.fileno())
