@@ -2,8 +2,10 @@
 
 A *cell* is one (controller, estimator, episode seed). Seeds are paired across estimators: the
 episode with seed ``s`` resets with ``reset(seed=s, options={"anatomy": a, "target": t})`` where
-``(a, t)`` is drawn from ``numpy.random.default_rng(s)``, so every estimator (and controller) faces
-the same anatomy, target and sensor draw. Each finished cell is written atomically to
+``(a, t)`` is drawn from ``numpy.random.default_rng(s)`` among the anatomies and targets the
+env's ``target_group`` allows (default ``"reachable"``: the calyces the scope can reach at all,
+see :mod:`fbg_env.reachability`), so every estimator (and controller) faces the same anatomy,
+target and sensor draw. Each finished cell is written atomically to
 ``out_dir/cells/<controller>__<estimator>__seed<s>.json``; a rerun skips cells whose file exists
 (an interrupted sweep resumes), then aggregates.
 
@@ -62,12 +64,14 @@ class Cell:
     seed: int
     num_anatomies: int = 1
     max_steps: int | None = None
+    target_group: str = "reachable"
 
     @property
     def key(self) -> str:
         name = "scripted" if self.controller == SCRIPTED else "policy-" + Path(self.controller).stem
         safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in self.estimator)
-        return f"{name}__{safe}__seed{self.seed}"
+        group = "" if self.target_group == "any" else f"__{self.target_group}"
+        return f"{name}__{safe}{group}__seed{self.seed}"
 
 
 def controller_label(controller: str) -> str:
@@ -76,12 +80,15 @@ def controller_label(controller: str) -> str:
 
 
 # ---------------------------------------------------------------------------- one episode
-def episode_options(seed: int, num_anatomies: int, env) -> dict[str, int]:
-    """The (anatomy, target) of episode ``seed``: a pure function of the seed (paired)."""
+def episode_options(seed: int, env) -> dict[str, int]:
+    """The (anatomy, target) of episode ``seed``: a pure function of the seed and the env's
+    anatomies and ``target_group`` (paired across estimators and controllers)."""
     rng = np.random.default_rng(seed)
-    anatomy = int(rng.integers(num_anatomies))
-    targets = len(env.unwrapped.scene.anatomies[anatomy].targets_mm)
-    return {"anatomy": anatomy, "target": int(rng.integers(targets))}
+    base = env.unwrapped
+    anatomies = base.anatomy_candidates()
+    anatomy = int(anatomies[rng.integers(len(anatomies))])
+    targets = base.target_candidates(anatomy)
+    return {"anatomy": anatomy, "target": int(targets[rng.integers(len(targets))])}
 
 
 def _load_policy(path: str):
@@ -100,7 +107,12 @@ def run_episode(cell: Cell) -> dict[str, Any]:
     """Run one cell's episode and return its per-episode record (JSON-serialisable)."""
     import gymnasium as gym
 
-    env = gym.make(ENV_ID, estimator=cell.estimator, num_anatomies=cell.num_anatomies)
+    env = gym.make(
+        ENV_ID,
+        estimator=cell.estimator,
+        num_anatomies=cell.num_anatomies,
+        target_group=cell.target_group,
+    )
     try:
         base = env.unwrapped
         if cell.controller == SCRIPTED:
@@ -121,7 +133,7 @@ def run_episode(cell: Cell) -> dict[str, Any]:
             def reset_controller() -> None:
                 return None
 
-        options = episode_options(cell.seed, cell.num_anatomies, env)
+        options = episode_options(cell.seed, env)
         obs, info = env.reset(seed=cell.seed, options=options)
         reset_controller()
         limit = base.task.config.force_limit_n
@@ -150,6 +162,7 @@ def run_episode(cell: Cell) -> dict[str, Any]:
             "controller": controller_label(cell.controller),
             "estimator": cell.estimator,
             "seed": cell.seed,
+            "target_group": cell.target_group,
             "anatomy": options["anatomy"],
             "target": options["target"],
             "steps": steps,
@@ -335,11 +348,12 @@ def build_cells(
     seeds: Sequence[int],
     num_anatomies: int = 1,
     max_steps: int | None = None,
+    target_group: str = "reachable",
 ) -> list[Cell]:
     """Every (controller, estimator, seed); ``scripted`` × ``raw`` is skipped (the scripted
     controller needs an estimated tip, see :mod:`agents.scripted`)."""
     return [
-        Cell(controller, estimator, int(seed), num_anatomies, max_steps)
+        Cell(controller, estimator, int(seed), num_anatomies, max_steps, target_group)
         for controller in controllers
         for estimator in estimators
         if not (controller == SCRIPTED and estimator == "raw")
@@ -357,6 +371,7 @@ def run_ablation(
     out_dir: str | Path = "ablation",
     quick: bool = False,
     max_steps: int | None = None,
+    target_group: str = "reachable",
 ) -> dict[str, Any]:
     """Run (or resume) the sweep and write its reports.
 
@@ -371,6 +386,8 @@ def run_ablation(
         out_dir: where ``cells/`` and the reports go.
         quick: cap episodes at 100 steps (unless ``max_steps`` is given).
         max_steps: cap on steps per episode (None: the env's 400-step limit).
+        target_group: the env's ``target_group``: ``"reachable"`` (default; the calyces the
+            scope can reach, :mod:`fbg_env.reachability`), ``"any"`` or a calyx group.
 
     Returns:
         ``{"rows": aggregated rows, "records": per-episode records, "computed": keys run now,
@@ -384,6 +401,10 @@ def run_ablation(
         raise ValueError(f"anatomies must be >= 1, got {anatomies}")
     if max_steps is not None and max_steps < 1:
         raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+    from fbg_env.envs.ureteroscope_v0 import TARGET_GROUPS
+
+    if target_group not in TARGET_GROUPS:
+        raise ValueError(f"target_group must be one of {TARGET_GROUPS}, got {target_group!r}")
     estimators = _check_estimators(estimators)
     for controller in controllers:
         if controller != SCRIPTED and not Path(controller).exists():
@@ -394,7 +415,7 @@ def run_ablation(
     out = Path(out_dir)
     cell_dir = out / "cells"
     cell_dir.mkdir(parents=True, exist_ok=True)
-    cells = build_cells(estimators, controllers, seeds, anatomies, max_steps)
+    cells = build_cells(estimators, controllers, seeds, anatomies, max_steps, target_group)
     records: dict[str, dict[str, Any]] = {}
     todo: list[Cell] = []
     for cell in cells:
@@ -436,6 +457,7 @@ def run_ablation(
 def main_ablate(argv: Sequence[str] | None = None) -> int:
     """``fbg ablate``: run the estimator ablation and print its table."""
     from estimators.registry import available_estimators
+    from fbg_env.envs.ureteroscope_v0 import TARGET_GROUPS
 
     valid = available_estimators()
     parser = argparse.ArgumentParser(
@@ -468,6 +490,14 @@ def main_ablate(argv: Sequence[str] | None = None) -> int:
         help="explicit episode seeds (overrides --episodes)",
     )
     parser.add_argument("--anatomies", type=positive_int, default=1, help="num_anatomies")
+    parser.add_argument(
+        "--target-group",
+        choices=TARGET_GROUPS,
+        default="reachable",
+        help="calyces targets are drawn from (default: reachable, the calyces the 40 mm "
+        "bending section can reach, see fbg_env.reachability; 'any' includes the middle and "
+        "lower calyces it cannot enter without pushing the walls)",
+    )
     parser.add_argument(
         "--workers",
         type=positive_int,
@@ -509,6 +539,7 @@ def main_ablate(argv: Sequence[str] | None = None) -> int:
         out_dir=args.out,
         quick=args.quick,
         max_steps=args.max_steps,
+        target_group=args.target_group,
     )
     print(result["table"], end="")
     print(

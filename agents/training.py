@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from fbg_env.atomic_files import atomic_write
-from fbg_env.cli_args import positive_int
+from fbg_env.cli_args import non_negative_int, positive_int
 
 ENV_ID = "fbg_env:FBGUreteroscope-v0"
 ALGOS: tuple[str, ...] = ("ppo", "sac")
@@ -76,6 +76,7 @@ class AgentTrainConfig:
         checkpoint_every: timesteps between checkpoints (0: none).
         max_episode_steps: episode step limit (None: the env's 400).
         num_anatomies: procedural anatomies in each env.
+        target_group: the env's ``target_group`` (``"any"``, a calyx group or ``"reachable"``).
         tensorboard_dir: TensorBoard log directory (used only if ``tensorboard`` is installed).
         cost_penalty: initial Lagrange multiplier: reward units subtracted per step over the force
             limit (None: no penalty unless ``lagrangian``).
@@ -83,6 +84,12 @@ class AgentTrainConfig:
         cost_limit: per-step cost budget of the dual ascent (fraction of steps).
         lambda_lr: dual ascent step size per episode.
         curve_window: training episodes averaged in each ``train`` row of the learning curve.
+        bc_episodes: scripted-controller episodes to behaviour-clone into a fresh PPO policy
+            before training (0: none; see :mod:`agents.demonstrations`).
+        bc_epochs: behaviour-cloning epochs over the demonstrations (each round).
+        bc_dagger_iterations: DAgger rounds after the scripted demonstrations.
+        bc_dagger_episodes: episodes the clone drives (scripted labels) in each DAgger round.
+        bc_log_std: the policy's log standard deviation after cloning (exploration noise).
     """
 
     algo: str = "ppo"
@@ -104,12 +111,18 @@ class AgentTrainConfig:
     checkpoint_every: int = 10_000
     max_episode_steps: int | None = None
     num_anatomies: int = 1
+    target_group: str = "reachable"
     tensorboard_dir: str | None = None
     cost_penalty: float | None = None
     lagrangian: bool = False
     cost_limit: float = 0.0
     lambda_lr: float = 0.05
     curve_window: int = 20
+    bc_episodes: int = 0
+    bc_epochs: int = 100
+    bc_dagger_iterations: int = 3
+    bc_dagger_episodes: int = 8
+    bc_log_std: float = -1.0
 
     def validate(self) -> AgentTrainConfig:
         """Raise ``ValueError`` naming the first bad field; return ``self``."""
@@ -128,6 +141,32 @@ class AgentTrainConfig:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.eval_episodes < 1 or self.curve_window < 1 or self.num_anatomies < 1:
             raise ValueError("eval_episodes, curve_window and num_anatomies must be >= 1")
+        from fbg_env.envs.ureteroscope_v0 import TARGET_GROUPS
+
+        if (
+            self.bc_episodes < 0
+            or self.bc_epochs < 1
+            or self.bc_dagger_iterations < 0
+            or self.bc_dagger_episodes < 1
+        ):
+            raise ValueError(
+                "bc_episodes and bc_dagger_iterations must be >= 0, bc_epochs and "
+                f"bc_dagger_episodes >= 1, got {self.bc_episodes}, {self.bc_dagger_iterations}, "
+                f"{self.bc_epochs}, {self.bc_dagger_episodes}"
+            )
+        if self.bc_episodes and self.algo != "ppo":
+            raise ValueError("bc_episodes (behaviour-cloning warm start) needs algo='ppo'")
+        if self.bc_episodes and self.estimator == "raw":
+            raise ValueError(
+                "bc_episodes: the scripted demonstrator needs an estimated tip, not 'raw'"
+            )
+        if not math.isfinite(self.bc_log_std):
+            raise ValueError(f"bc_log_std must be finite, got {self.bc_log_std}")
+
+        if self.target_group not in TARGET_GROUPS:
+            raise ValueError(
+                f"target_group must be one of {TARGET_GROUPS}, got {self.target_group!r}"
+            )
         if not self.net_arch or any(int(n) < 1 for n in self.net_arch):
             raise ValueError(f"net_arch must be non-empty positive sizes, got {self.net_arch}")
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
@@ -171,7 +210,11 @@ def _wrap_env(env, lagrangian: dict[str, float] | None):
 
 
 def _env_kwargs(config: AgentTrainConfig) -> dict[str, Any]:
-    kwargs: dict[str, Any] = {"estimator": config.estimator, "num_anatomies": config.num_anatomies}
+    kwargs: dict[str, Any] = {
+        "estimator": config.estimator,
+        "num_anatomies": config.num_anatomies,
+        "target_group": config.target_group,
+    }
     if config.max_episode_steps is not None:
         kwargs["max_episode_steps"] = config.max_episode_steps
     return kwargs
@@ -509,6 +552,8 @@ def train_agent(
         else:
             model = _new_model(config, env, tb)
             reset = True
+            if config.bc_episodes > 0:
+                _warm_start(model, config, out, progress)
         remaining = config.total_timesteps - model.num_timesteps
         if remaining > 0:
             callbacks = _callbacks(config, out, curve, progress)
@@ -525,6 +570,32 @@ def train_agent(
         env.close()
     plot_learning_curve(out / "learning_curve.csv", out / "learning_curve.png")
     return final
+
+
+def _warm_start(model, config: AgentTrainConfig, out: Path, progress: bool) -> None:
+    """Behaviour-clone scripted demonstrations (plus DAgger rounds) into a fresh PPO model;
+    write ``bc.json``. Demonstration seeds start at ``seed + 30000`` (away from training and
+    evaluation seeds)."""
+    import time
+
+    from agents.demonstrations import behaviour_clone
+
+    started = time.perf_counter()
+    stats = behaviour_clone(
+        model,
+        _env_kwargs(config),
+        config.bc_episodes,
+        dagger_iterations=config.bc_dagger_iterations,
+        dagger_episodes=config.bc_dagger_episodes,
+        epochs=config.bc_epochs,
+        log_std=config.bc_log_std,
+        seed=config.seed + 30_000,
+        gamma=config.gamma,
+    )
+    stats["wall_time_s"] = time.perf_counter() - started
+    _write_json(out / "bc.json", stats)
+    if progress:
+        print(f"behaviour cloning: {json.dumps(stats)}")
 
 
 def _check_same_run(config_path: Path, config: AgentTrainConfig) -> None:
@@ -594,6 +665,7 @@ def evaluate_policy_stats(
     seed: int = 0,
     max_episode_steps: int | None = None,
     num_anatomies: int = 1,
+    target_group: str = "reachable",
 ) -> dict[str, float]:
     """Run a saved policy deterministically for ``episodes`` (seeds ``seed + i``).
 
@@ -610,7 +682,11 @@ def evaluate_policy_stats(
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     torch.set_num_threads(1)
     model = _load_policy(str(model_path))
-    kwargs: dict[str, Any] = {"estimator": estimator, "num_anatomies": num_anatomies}
+    kwargs: dict[str, Any] = {
+        "estimator": estimator,
+        "num_anatomies": num_anatomies,
+        "target_group": target_group,
+    }
     if max_episode_steps is not None:
         kwargs["max_episode_steps"] = max_episode_steps
     env = gym.make(ENV_ID, **kwargs)
@@ -663,12 +739,6 @@ def _positive_float(text: str) -> float:
     return value
 
 
-def _non_negative_int(text: str) -> int:
-    from fbg_env.cli_args import non_negative_int
-
-    return non_negative_int(text)
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The ``fbg train-agent`` argument parser."""
     d = AgentTrainConfig()
@@ -687,11 +757,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=_positive_float, default=d.learning_rate, help="learning rate")
     p.add_argument("--n-steps", type=positive_int, default=d.n_steps, help="PPO rollout per env")
     p.add_argument("--batch-size", type=positive_int, default=d.batch_size)
-    p.add_argument("--eval-every", type=_non_negative_int, default=d.eval_every, help="timesteps")
+    p.add_argument("--eval-every", type=non_negative_int, default=d.eval_every, help="timesteps")
     p.add_argument("--eval-episodes", type=positive_int, default=d.eval_episodes)
-    p.add_argument("--checkpoint-every", type=_non_negative_int, default=d.checkpoint_every)
+    p.add_argument("--checkpoint-every", type=non_negative_int, default=d.checkpoint_every)
     p.add_argument("--max-episode-steps", type=positive_int, default=None)
     p.add_argument("--anatomies", type=positive_int, default=d.num_anatomies)
+    p.add_argument(
+        "--bc-episodes",
+        type=non_negative_int,
+        default=d.bc_episodes,
+        help="scripted episodes to behaviour-clone before PPO (0: none)",
+    )
+    p.add_argument("--bc-epochs", type=positive_int, default=d.bc_epochs)
+    p.add_argument("--bc-dagger-iterations", type=non_negative_int, default=d.bc_dagger_iterations)
+    p.add_argument("--bc-dagger-episodes", type=positive_int, default=d.bc_dagger_episodes)
+    p.add_argument("--bc-log-std", type=float, default=d.bc_log_std)
+    p.add_argument(
+        "--target-group",
+        default=d.target_group,
+        help="any, upper, middle, lower or reachable (fbg_env.reachability)",
+    )
     p.add_argument(
         "--cost-penalty",
         type=_non_negative_float,
@@ -711,7 +796,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
         "--final-eval",
-        type=_non_negative_int,
+        type=non_negative_int,
         default=0,
         help="episodes of a final deterministic evaluation (0: none)",
     )
@@ -740,6 +825,12 @@ def main_train_agent(argv: Sequence[str]) -> int:
         checkpoint_every=args.checkpoint_every,
         max_episode_steps=args.max_episode_steps,
         num_anatomies=args.anatomies,
+        target_group=args.target_group,
+        bc_episodes=args.bc_episodes,
+        bc_epochs=args.bc_epochs,
+        bc_dagger_iterations=args.bc_dagger_iterations,
+        bc_dagger_episodes=args.bc_dagger_episodes,
+        bc_log_std=args.bc_log_std,
         tensorboard_dir=args.tensorboard,
         cost_penalty=args.cost_penalty,
         lagrangian=args.lagrangian,
@@ -760,6 +851,7 @@ def main_train_agent(argv: Sequence[str]) -> int:
             seed=config.seed + 20_000,
             max_episode_steps=config.max_episode_steps,
             num_anatomies=config.num_anatomies,
+            target_group=config.target_group,
         )
         print(json.dumps(stats, indent=1))
     return 0

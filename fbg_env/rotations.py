@@ -100,3 +100,13 @@ def quaternions_to_matrices(q: np.ndarray) -> np.ndarray:
         ],
         axis=-2,
     )
+
+
+def frame_with_z(axis: np.ndarray) -> np.ndarray:
+    """A rotation matrix (3, 3) whose z column is the unit vector ``axis``; x is the world x (or y
+    when ``axis`` is near x) made orthogonal to it."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = helper - axis * (helper @ axis)
+    x /= np.linalg.norm(x)
+    y = np.cross(axis, x)
+    return np.stack([x, y, axis], axis=1)

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from fbg_env.physics_client import PhysicsClient
+from fbg_env.rotations import frame_with_z
 
 #: Colour of the target marker.
 TARGET_RGBA = (0.1, 0.8, 0.2, 0.9)
@@ -310,7 +311,7 @@ class KidneyScene(Scene):
     def _place_entry(self) -> None:
         axis = np.asarray(self.anatomy.entry_axis, dtype=np.float64)
         axis = axis / np.linalg.norm(axis)
-        self.entry_rotation = _frame_with_z(axis)
+        self.entry_rotation = frame_with_z(axis)
         entry = np.asarray(self.anatomy.entry_point_mm, dtype=np.float64) + self.offset_mm
         self.entry_position_mm = entry - axis * (self.tube_length_mm + self.tip_start_mm)
 
@@ -368,12 +369,3 @@ class KidneyScene(Scene):
         client.add_marker("target", 1.5, TARGET_RGBA)
         client.set_body_pose("target", self.target_mm)
         self._client = client
-
-
-def _frame_with_z(axis: np.ndarray) -> np.ndarray:
-    """A rotation matrix whose z column is ``axis`` (unit)."""
-    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = helper - axis * (helper @ axis)
-    x /= np.linalg.norm(x)
-    y = np.cross(axis, x)
-    return np.stack([x, y, axis], axis=1)

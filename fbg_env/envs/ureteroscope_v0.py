@@ -10,6 +10,7 @@ import numpy as np
 from fbg_env.anatomy import KidneyConfig, sample_kidney
 from fbg_env.ground_truth import GroundTruth
 from fbg_env.observation import ObservationBuilder, ObservationScales
+from fbg_env.reachability import DEFAULT_TOLERANCE_MM, ReachGrid, reachable_targets
 from fbg_env.scenes import KidneyScene
 from fbg_env.scope_config import ScopeConfig
 from fbg_env.sensor import FBGSensor
@@ -17,8 +18,9 @@ from fbg_env.sensor_noise import SensorNoiseConfig
 from fbg_env.simulator import ActuatorState, ScopeSimulator
 from fbg_env.task import ReachTargetTask, TaskConfig
 
-#: Calyx groups a target can be drawn from.
-TARGET_GROUPS = ("any", "upper", "middle", "lower")
+#: Target sets an episode's target can be drawn from: all calyces, one calyx group, or the
+#: calyces the scope can reach kinematically (:mod:`fbg_env.reachability`).
+TARGET_GROUPS = ("any", "upper", "middle", "lower", "reachable")
 
 
 class FBGUreteroscopeEnv(gym.Env):
@@ -52,8 +54,9 @@ class FBGUreteroscopeEnv(gym.Env):
     ## Starting State
     The tube lies straight in the access sheath with its tip 5 mm before the ureteropelvic
     junction, zero roll and bend; the anatomy (of ``num_anatomies``) and the target calyx are
-    drawn from the env's seeded generator; the sensor draws its temperature offset (and, with
-    ``randomize_device``, a new device calibration).
+    drawn from the env's seeded generator (with ``target_group="reachable"`` only anatomies and
+    calyces the 40 mm bending section can reach, see :mod:`fbg_env.reachability`); the sensor
+    draws its temperature offset (and, with ``randomize_device``, a new device calibration).
 
     ## Episode End
     Terminated when the true tip is within ``success_radius_mm`` of the target. Truncated by the
@@ -64,7 +67,7 @@ class FBGUreteroscopeEnv(gym.Env):
     See ``__init__``: ``estimator``, ``render_mode``, ``anatomy_seed``, ``num_anatomies``,
     ``target_group``, ``sensor_noise``, ``randomize_device``, ``force_limit_n``,
     ``control_period_s``, ``success_radius_mm``, ``scope_config``, ``kidney_config``,
-    ``task_config``, ``voxel_mm``.
+    ``task_config``, ``voxel_mm``, ``reachable_tolerance_mm``.
 
     ## Version History
     * v0: initial version.
@@ -88,6 +91,7 @@ class FBGUreteroscopeEnv(gym.Env):
         kidney_config: KidneyConfig | None = None,
         task_config: TaskConfig | None = None,
         voxel_mm: float = 0.75,
+        reachable_tolerance_mm: float = DEFAULT_TOLERANCE_MM,
     ) -> None:
         """Create the environment.
 
@@ -98,7 +102,9 @@ class FBGUreteroscopeEnv(gym.Env):
             anatomy_seed: seed of the first procedural anatomy.
             num_anatomies: anatomies built into the world (seeds ``anatomy_seed + i``); each reset
                 draws one.
-            target_group: ``"any"``, ``"upper"``, ``"middle"`` or ``"lower"`` calyces.
+            target_group: ``"any"``, ``"upper"``, ``"middle"`` or ``"lower"`` calyces, or
+                ``"reachable"``: calyces whose kinematic path intrusion is at most
+                ``reachable_tolerance_mm`` (:func:`fbg_env.reachability.reachable_targets`).
             sensor_noise: noise/temperature/dropout settings (default: the realistic defaults).
             randomize_device: draw a new device calibration at every reset.
             force_limit_n: contact force above which a step costs 1, N.
@@ -109,6 +115,8 @@ class FBGUreteroscopeEnv(gym.Env):
             task_config: reward weights (its force limit and radius are overridden by the two
                 arguments above).
             voxel_mm: wall mesh resolution, mm.
+            reachable_tolerance_mm: wall intrusion allowed on the way to a ``"reachable"``
+                target, mm.
         """
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
@@ -124,6 +132,10 @@ class FBGUreteroscopeEnv(gym.Env):
         self.render_mode = render_mode
         self.control_period_s = float(control_period_s)
         self.target_group = target_group
+        if not reachable_tolerance_mm >= 0:
+            raise ValueError(f"reachable_tolerance_mm must be >= 0, got {reachable_tolerance_mm!r}")
+        self.reachable_tolerance_mm = float(reachable_tolerance_mm)
+        self._candidates: dict[int, np.ndarray] = {}
         self.scope_config = scope_config if scope_config is not None else ScopeConfig()
         base_task = task_config if task_config is not None else TaskConfig()
         self.task = ReachTargetTask(
@@ -176,8 +188,9 @@ class FBGUreteroscopeEnv(gym.Env):
         options = options or {}
         anatomy = options.get("anatomy")
         if anatomy is None:
-            anatomy = int(self.np_random.integers(len(self.scene.anatomies)))
-        candidates = self._target_candidates(int(anatomy))
+            allowed = self.anatomy_candidates()
+            anatomy = int(allowed[self.np_random.integers(len(allowed))])
+        candidates = self.target_candidates(int(anatomy))
         target = options.get("target")
         if target is None:
             target = int(candidates[self.np_random.integers(len(candidates))])
@@ -235,13 +248,46 @@ class FBGUreteroscopeEnv(gym.Env):
 
         return estimator, make_estimator(estimator, num_nodes=self.sensor.num_samples)
 
-    def _target_candidates(self, anatomy_index: int) -> np.ndarray:
-        anatomy = self.scene.anatomies[anatomy_index]
-        if self.target_group == "any":
-            return np.arange(len(anatomy.targets_mm))
-        indices = np.asarray(anatomy.target_indices(self.target_group))
+    def target_candidates(self, anatomy_index: int) -> np.ndarray:
+        """Indices of the targets of anatomy ``anatomy_index`` that ``target_group`` allows
+        (ValueError if there are none)."""
+        if not 0 <= anatomy_index < len(self.scene.anatomies):
+            raise ValueError(
+                f"anatomy index must be in [0, {len(self.scene.anatomies)}), got {anatomy_index}"
+            )
+        indices = self._group_indices(anatomy_index)
         if indices.size == 0:
             raise ValueError(f"anatomy {anatomy_index} has no {self.target_group} calyx")
+        return indices
+
+    def anatomy_candidates(self) -> np.ndarray:
+        """Indices of the anatomies with at least one allowed target (ValueError if none)."""
+        keep = [i for i in range(len(self.scene.anatomies)) if self._group_indices(i).size]
+        if not keep:
+            raise ValueError(
+                f"no anatomy has a {self.target_group} target (anatomy_seed, num_anatomies or "
+                "reachable_tolerance_mm)"
+            )
+        return np.asarray(keep, dtype=np.int64)
+
+    def _group_indices(self, anatomy_index: int) -> np.ndarray:
+        cached = self._candidates.get(anatomy_index)
+        if cached is not None:
+            return cached
+        anatomy = self.scene.anatomies[anatomy_index]
+        if self.target_group == "any":
+            indices = np.arange(len(anatomy.targets_mm))
+        elif self.target_group == "reachable":
+            indices = reachable_targets(
+                anatomy,
+                self.scope_config,
+                success_radius_mm=self.task.config.success_radius_mm,
+                tolerance_mm=self.reachable_tolerance_mm,
+                grid=ReachGrid(tip_start_mm=self.scene.tip_start_mm),
+            )
+        else:
+            indices = np.asarray(anatomy.target_indices(self.target_group), dtype=np.int64)
+        self._candidates[anatomy_index] = indices
         return indices
 
     def _check_action(self, action: np.ndarray) -> tuple[np.ndarray, int]:

@@ -50,6 +50,37 @@ def test_tiny_sweep_reports_and_resume(tmp_path: Path) -> None:
     assert run_ablation(out_dir=tmp_path, workers=1, **GRID)["computed"] == [removed.stem]
 
 
+def test_target_group_draws_paired_reachable_targets(tmp_path: Path) -> None:
+    import numpy as np
+
+    from fbg_env.anatomy import sample_kidney
+    from fbg_env.reachability import reachable_targets
+
+    result = run_ablation(
+        ["oracle"], seeds=[0, 1, 2, 5], max_steps=2, anatomies=2, out_dir=tmp_path
+    )
+    allowed = {
+        a: set(reachable_targets(sample_kidney(np.random.default_rng(a))).tolist())
+        for a in range(2)
+    }
+    for record in result["records"]:
+        assert record["target_group"] == "reachable"
+        assert record["target"] in allowed[record["anatomy"]]
+    assert all("__reachable__" in key for key in result["computed"])
+    # "any" is a different cell set (keys without the group) and may draw other calyces
+    wider = run_ablation(
+        ["oracle"],
+        seeds=[0, 1, 2, 5],
+        max_steps=2,
+        anatomies=2,
+        out_dir=tmp_path,
+        target_group="any",
+    )
+    assert len(wider["computed"]) == 4
+    with pytest.raises(ValueError, match="target_group"):
+        run_ablation(["oracle"], seeds=[0], out_dir=tmp_path, target_group="renal")
+
+
 def test_scripted_skips_raw() -> None:
     cells = build_cells(["raw", "oracle"], ["scripted", "policy.zip"], [0])
     pairs = {(c.controller, c.estimator) for c in cells}
@@ -66,6 +97,9 @@ def test_bad_arguments(tmp_path: Path, capsys) -> None:
     assert "non-negative" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main_ablate(["--policy", str(tmp_path / "missing.zip"), "--out", str(tmp_path)])
+    with pytest.raises(SystemExit):
+        main_ablate(["--target-group", "renal", "--out", str(tmp_path)])
+    assert "invalid choice" in capsys.readouterr().err
     with pytest.raises(ValueError, match="valid names"):
         run_ablation(["nope"], out_dir=tmp_path)
     with pytest.raises(ValueError, match="episodes"):

@@ -153,6 +153,35 @@ def test_bad_actions_and_arguments_raise_clear_errors(env) -> None:
         FBGUreteroscopeEnv(render_mode="vr")
     with pytest.raises(ValueError, match="target_group"):
         FBGUreteroscopeEnv(target_group="renal")
+    with pytest.raises(ValueError, match="reachable_tolerance_mm"):
+        FBGUreteroscopeEnv(target_group="reachable", reachable_tolerance_mm=-1.0)
+
+
+def test_reachable_target_group_draws_only_reachable_targets() -> None:
+    from fbg_env.reachability import reachable_targets
+
+    environment = FBGUreteroscopeEnv(target_group="reachable", num_anatomies=2)
+    try:
+        allowed = {
+            a: set(reachable_targets(anatomy).tolist())
+            for a, anatomy in enumerate(environment.scene.anatomies)
+        }
+        assert all(allowed.values()), "each default anatomy has reachable (upper) calyces"
+        drawn = set()
+        for seed in range(8):
+            _, info = environment.reset(seed=seed)
+            assert info["target"] in allowed[info["anatomy"]]
+            drawn.add((info["anatomy"], info["target"]))
+        assert len(drawn) > 1
+    finally:
+        environment.close()
+    # a tolerance nothing meets leaves no target to draw: a clear error, not a silent fallback
+    strict = FBGUreteroscopeEnv(target_group="reachable", reachable_tolerance_mm=0.0)
+    try:
+        with pytest.raises(ValueError, match="no anatomy has a reachable target"):
+            strict.reset(seed=0)
+    finally:
+        strict.close()
 
 
 def test_subprocess_vector_env_from_string_id() -> None:

@@ -1,0 +1,103 @@
+"""Tests of the kinematic workspace check (fbg_env.reachability)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fbg_env.anatomy import sample_kidney
+from fbg_env.chain_kinematics import ChainKinematics
+from fbg_env.reachability import (
+    ReachGrid,
+    _bottleneck,
+    arc_centreline,
+    reachable_targets,
+    target_reachability,
+)
+from fbg_env.scope_config import ScopeConfig
+
+
+@pytest.fixture(scope="module")
+def anatomy():
+    return sample_kidney(np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("bend_deg", [0.0, 60.0, 150.0, 260.0])
+def test_arc_model_matches_the_chain_under_a_uniform_bend(bend_deg: float) -> None:
+    """The arc model is the chain's free-space shape: a uniform tendon bend over the bending
+    section's y joints, forward kinematics in the tube base frame."""
+    scope = ScopeConfig()
+    chain = ChainKinematics(scope)
+    bend = math.radians(bend_deg)
+    q = np.zeros(2 * chain.num_joints)
+    bending = chain.joint_arc_mm >= scope.bending_start_mm
+    q[1::2][bending] = bend * chain.piece_length_mm[bending] / scope.bending_length_mm
+    arcs = np.linspace(0.0, scope.tube_length_mm, 61)
+    positions, rotations = chain.joint_frames(q)
+    chain_points, _ = chain.points_at(arcs, positions, rotations)
+    # insertion that puts the base at the origin of the entry frame
+    model = arc_centreline(scope, scope.tube_length_mm + 5.0, bend, arcs, tip_start_mm=5.0)
+    error = np.linalg.norm(model - chain_points, axis=-1)
+    assert error.max() < 0.5, f"arc model off the chain by {error.max():.3f} mm"
+
+
+def test_straight_ahead_target_is_reached_straight_without_touching(anatomy) -> None:
+    target = np.array([0.0, 0.0, 10.0])  # 10 mm past the ureteropelvic junction, in the pelvis
+    assert anatomy.signed_distance(target) < -3.0
+    result = target_reachability(anatomy, target)
+    assert result.static_intrusion_mm <= 0.0
+    assert result.bend_rad < math.radians(12.0)
+    # the tip starts 5 mm behind the junction: about 15 mm of insertion, within the 3 mm radius
+    assert abs(result.insertion_mm - 15.0) <= 3.0
+    assert result.path_intrusion_mm >= result.static_intrusion_mm
+
+
+def test_target_out_of_reach_is_infinite(anatomy) -> None:
+    result = target_reachability(anatomy, np.array([80.0, 0.0, 10.0]))
+    assert math.isinf(result.static_intrusion_mm) and math.isinf(result.path_intrusion_mm)
+    assert math.isnan(result.insertion_mm)
+
+
+def test_bottleneck_takes_the_detour_with_the_lowest_peak() -> None:
+    cost = np.array(
+        [
+            [0.0, 5.0, 0.0],
+            [1.0, 5.0, 0.0],
+            [0.0, 2.0, 0.0],
+        ]
+    )
+    goal = np.zeros_like(cost, dtype=bool)
+    goal[0, 2] = True
+    assert _bottleneck(cost, goal) == 2.0  # down, across the 2, up: never the 5s
+    goal[:] = False
+    assert math.isinf(_bottleneck(cost, goal))
+
+
+def test_default_calyx_groups_separate_by_path_intrusion() -> None:
+    """The documented finding: a 40 mm arc reaches upper calyces with little wall intrusion but
+    must push the walls by millimetres to enter a middle or lower one."""
+    for seed in (0, 1):
+        kidney = sample_kidney(np.random.default_rng(seed))
+        by_group = {}
+        for calyx, target in zip(kidney.calyces, kidney.targets_mm, strict=True):
+            value = target_reachability(kidney, target).path_intrusion_mm
+            by_group.setdefault(calyx.group, []).append(value)
+        assert max(by_group["upper"]) < 2.0
+        assert min(by_group["middle"]) > 2.0
+        assert min(by_group["lower"]) > 4.0
+        assert list(reachable_targets(kidney)) == [
+            k for k, c in enumerate(kidney.calyces) if c.group == "upper"
+        ]
+
+
+def test_bad_arguments_raise_clear_errors(anatomy) -> None:
+    with pytest.raises(ValueError, match="target_mm"):
+        target_reachability(anatomy, np.array([0.0, np.nan, 1.0]))
+    with pytest.raises(ValueError, match="success_radius_mm"):
+        target_reachability(anatomy, np.zeros(3), success_radius_mm=0.0)
+    with pytest.raises(ValueError, match="tolerance_mm"):
+        reachable_targets(anatomy, tolerance_mm=-1.0)
+    with pytest.raises(ValueError, match="insertion_step_mm"):
+        ReachGrid(insertion_step_mm=0.0)
