@@ -53,6 +53,7 @@ def collect_scripted_demos(
     seed: int,
     gamma: float = 0.99,
     actor: Callable[[np.ndarray], np.ndarray] | None = None,
+    teacher: str | None = None,
 ) -> Demonstrations:
     """Record ``episodes`` episodes (reset seeds ``seed + i``) labelled with scripted actions.
 
@@ -64,10 +65,15 @@ def collect_scripted_demos(
         actor: who acts. None: the scripted controller (plain demonstrations). A policy
             ``obs -> action``: it drives, and the scripted controller only labels the states it
             visits (DAgger), which teaches recovery from the policy's own mistakes.
+        teacher: estimator whose view the scripted controller acts on
+            (``env.privileged_observation``), while the recorded observations stay the env's
+            own: how a ``"raw"`` (strain) student learns from an oracle-informed demonstrator.
+            None: the controller sees the env's observations (which must then be estimates).
     """
     import gymnasium as gym
 
-    from agents.scripted import ForceAwareController
+    from agents.scripted import ControllerConfig, ForceAwareController
+    from fbg_env.observation import ObservationBuilder, ObservationScales
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -76,13 +82,28 @@ def collect_scripted_demos(
     env = gym.make(ENV_ID, **env_kwargs)
     observations, actions, returns, successes, cost_rates = [], [], [], [], []
     try:
-        controller = ForceAwareController.for_env(env)
+        base = env.unwrapped
+        if teacher is None:
+            controller = ForceAwareController.for_env(env)
+
+            def view(obs: np.ndarray) -> np.ndarray:
+                return obs
+        else:
+            builder = ObservationBuilder(
+                "estimate", base.sensor.num_samples, base.scope_config, ObservationScales()
+            )
+            limit = base.task.config.force_limit_n
+            controller = ForceAwareController(builder, ControllerConfig(force_limit_n=limit))
+
+            def view(obs: np.ndarray) -> np.ndarray:
+                return base.privileged_observation(teacher)
+
         for i in range(episodes):
             obs, _ = env.reset(seed=seed + i)
             controller.reset()
             rewards, costs, success = [], [], False
             while True:
-                label = controller(obs)
+                label = controller(view(obs))
                 observations.append(np.asarray(obs, dtype=np.float32))
                 actions.append(label)
                 action = label if actor is None else np.asarray(actor(obs), dtype=np.float32)
@@ -178,6 +199,7 @@ def behaviour_clone(
     log_std: float = -1.0,
     seed: int = 0,
     gamma: float = 0.99,
+    teacher: str | None = None,
 ) -> dict[str, Any]:
     """Scripted demonstrations, then DAgger rounds, cloned into the PPO ``model`` in place.
 
@@ -186,7 +208,8 @@ def behaviour_clone(
     ``seed + 1000 (k + 1) + i``), the scripted controller labels them, and the policy is cloned
     again on everything so far. Plain behaviour cloning drifts into states the demonstrator never
     visited (into the walls, where the force back-off matters most); the DAgger rounds are what
-    make the clone reach targets (measured in the README).
+    make the clone reach targets (measured in the README). ``teacher``: see
+    :func:`collect_scripted_demos` (needed when the env's observations are raw strains).
 
     Returns:
         Per-round statistics: ``rounds`` (list of dicts with the acting policy's success and cost
@@ -197,7 +220,7 @@ def behaviour_clone(
             f"dagger_iterations must be >= 0 and dagger_episodes >= 1, got "
             f"{dagger_iterations}, {dagger_episodes}"
         )
-    demos = collect_scripted_demos(env_kwargs, episodes, seed, gamma)
+    demos = collect_scripted_demos(env_kwargs, episodes, seed, gamma, teacher=teacher)
     rounds = [
         {
             "actor": "scripted",
@@ -212,7 +235,7 @@ def behaviour_clone(
             return model.predict(obs, deterministic=True)[0]
 
         visited = collect_scripted_demos(
-            env_kwargs, dagger_episodes, seed + 1000 * (k + 1), gamma, actor=actor
+            env_kwargs, dagger_episodes, seed + 1000 * (k + 1), gamma, actor=actor, teacher=teacher
         )
         demos = demos + visited
         rounds.append(

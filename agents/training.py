@@ -85,7 +85,8 @@ class AgentTrainConfig:
         lambda_lr: dual ascent step size per episode.
         curve_window: training episodes averaged in each ``train`` row of the learning curve.
         bc_episodes: scripted-controller episodes to behaviour-clone into a fresh PPO policy
-            before training (0: none; see :mod:`agents.demonstrations`).
+            before training (0: none; see :mod:`agents.demonstrations`). With ``"raw"``
+            observations the demonstrator acts on oracle estimates (a privileged teacher).
         bc_epochs: behaviour-cloning epochs over the demonstrations (each round).
         bc_dagger_iterations: DAgger rounds after the scripted demonstrations.
         bc_dagger_episodes: episodes the clone drives (scripted labels) in each DAgger round.
@@ -156,10 +157,6 @@ class AgentTrainConfig:
             )
         if self.bc_episodes and self.algo != "ppo":
             raise ValueError("bc_episodes (behaviour-cloning warm start) needs algo='ppo'")
-        if self.bc_episodes and self.estimator == "raw":
-            raise ValueError(
-                "bc_episodes: the scripted demonstrator needs an estimated tip, not 'raw'"
-            )
         if not math.isfinite(self.bc_log_std):
             raise ValueError(f"bc_log_std must be finite, got {self.bc_log_std}")
 
@@ -591,6 +588,7 @@ def _warm_start(model, config: AgentTrainConfig, out: Path, progress: bool) -> N
         log_std=config.bc_log_std,
         seed=config.seed + 30_000,
         gamma=config.gamma,
+        teacher="oracle" if config.estimator == "raw" else None,
     )
     stats["wall_time_s"] = time.perf_counter() - started
     _write_json(out / "bc.json", stats)

@@ -136,6 +136,7 @@ class FBGUreteroscopeEnv(gym.Env):
             raise ValueError(f"reachable_tolerance_mm must be >= 0, got {reachable_tolerance_mm!r}")
         self.reachable_tolerance_mm = float(reachable_tolerance_mm)
         self._candidates: dict[int, np.ndarray] = {}
+        self._teachers: dict[str, tuple[Any, ObservationBuilder]] = {}
         self.scope_config = scope_config if scope_config is not None else ScopeConfig()
         base_task = task_config if task_config is not None else TaskConfig()
         self.task = ReachTargetTask(
@@ -199,6 +200,8 @@ class FBGUreteroscopeEnv(gym.Env):
         self.sensor.reset(self.np_random)
         if self.estimator is not None:
             self.estimator.reset()
+        for teacher, _ in self._teachers.values():
+            teacher.reset()
         self._clipped_total = 0
         self._needs_reset = False
         truth = self.sim.ground_truth()
@@ -374,3 +377,27 @@ class FBGUreteroscopeEnv(gym.Env):
     def last_estimate(self):
         """The estimator's latest output (None for ``"raw"``)."""
         return self._estimate
+
+    def privileged_observation(self, estimator: str = "oracle") -> np.ndarray:
+        """This step's observation as ``estimator`` would have made it from the same strains,
+        state and target: a teacher's view for teacher-student training (e.g. a scripted
+        demonstrator on oracle estimates labelling a ``"raw"`` student). The env never uses it;
+        estimators with memory (``+kalman``) keep their state between calls and are reset with
+        the env. Call after ``reset``/``step``.
+        """
+        if self._truth is None or self._strains is None:
+            raise RuntimeError("call reset() before privileged_observation()")
+        if estimator == "raw":
+            raise ValueError("privileged_observation needs an estimator name, not 'raw'")
+        teacher = self._teachers.get(estimator)
+        if teacher is None:
+            _, model = self._resolve_estimator(estimator)
+            builder = ObservationBuilder(
+                "estimate", self.sensor.num_samples, self.scope_config, ObservationScales()
+            )
+            teacher = self._teachers[estimator] = (model, builder)
+        model, builder = teacher
+        a = self.sim.actuators
+        actuators = builder.actuator_block(a.insertion_mm, a.roll_rad, a.bend_rad)
+        estimate = model.estimate(self._strains[None, :], truth=[self._truth])
+        return builder.from_estimate(estimate, 0, self._target_in_base_frame(), actuators)

@@ -37,6 +37,18 @@ def test_demos_are_scripted_actions_with_discounted_returns(demos) -> None:
     np.testing.assert_allclose(again.returns, demos.returns)
 
 
+def test_raw_student_is_labelled_by_an_oracle_teacher(demos) -> None:
+    """A strain-observing student gets the labels the scripted controller gives on oracle
+    estimates of the very same episodes (same seeds: same anatomy, target and sensor draws)."""
+    raw = collect_scripted_demos(
+        {**ENV_KWARGS, "estimator": "raw"}, episodes=2, seed=7, gamma=0.9, teacher="oracle"
+    )
+    assert raw.observations.shape == (60, 46) and demos.observations.shape == (60, 31)
+    np.testing.assert_allclose(raw.actions, demos.actions, atol=1e-6)
+    with pytest.raises(ValueError, match="'estimate' observation"):
+        collect_scripted_demos({**ENV_KWARGS, "estimator": "raw"}, episodes=1, seed=0)
+
+
 def test_pretraining_fits_the_scripted_actions_and_sets_the_noise(demos, model) -> None:
     import torch
 
@@ -93,7 +105,5 @@ def test_bad_arguments_fail_clearly(demos, model) -> None:
         pretrain_ppo(model, demos, epochs=0)
     with pytest.raises(ValueError, match="algo='ppo'"):
         AgentTrainConfig(algo="sac", bc_episodes=2).validate()
-    with pytest.raises(ValueError, match="raw"):
-        AgentTrainConfig(estimator="raw", bc_episodes=2).validate()
     with pytest.raises(ValueError, match="dagger"):
         behaviour_clone(model, ENV_KWARGS, episodes=1, dagger_iterations=-1)

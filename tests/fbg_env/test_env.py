@@ -157,6 +157,28 @@ def test_bad_actions_and_arguments_raise_clear_errors(env) -> None:
         FBGUreteroscopeEnv(target_group="reachable", reachable_tolerance_mm=-1.0)
 
 
+def test_privileged_observation_is_the_teachers_view() -> None:
+    raw = FBGUreteroscopeEnv(estimator="raw")
+    oracle = FBGUreteroscopeEnv(estimator="oracle")
+    try:
+        with pytest.raises(RuntimeError, match="reset"):
+            raw.privileged_observation()
+        obs_raw, _ = raw.reset(seed=4)
+        obs_oracle, _ = oracle.reset(seed=4)
+        for _ in range(3):
+            np.testing.assert_allclose(raw.privileged_observation("oracle"), obs_oracle)
+            np.testing.assert_allclose(oracle.privileged_observation("oracle"), obs_oracle)
+            action = np.array([1.0, 0.2, 0.5], dtype=np.float32)
+            obs_raw, *_ = raw.step(action)
+            obs_oracle, *_ = oracle.step(action)
+        assert obs_raw.shape == (46,) and obs_oracle.shape == (31,)
+        with pytest.raises(ValueError, match="not 'raw'"):
+            raw.privileged_observation("raw")
+    finally:
+        raw.close()
+        oracle.close()
+
+
 def test_reachable_target_group_draws_only_reachable_targets() -> None:
     from fbg_env.reachability import reachable_targets
 
