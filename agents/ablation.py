@@ -291,40 +291,49 @@ def _write_text_atomic(path: Path, text: str) -> None:
 
 
 def _plot(rows: Sequence[dict[str, Any]], path: Path) -> None:
+    """Success and over-limit rate per table row (in table order), one colour per controller,
+    95% CI error bars."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    controllers = sorted({r["controller"] for r in rows})
-    estimators = list(dict.fromkeys(r["estimator"] for r in rows))
-    fig, axes = plt.subplots(1, 2, figsize=(max(6.0, 1.2 * len(estimators) + 3), 3.8))
-    width = 0.8 / max(1, len(controllers))
-    x = np.arange(len(estimators))
+    controllers = list(dict.fromkeys(r["controller"] for r in rows))
+    colours = {c: plt.get_cmap("tab10")(i % 10) for i, c in enumerate(controllers)}
+    labels = [
+        r["estimator"] if r["controller"] == SCRIPTED else f"{r['estimator']}\n{r['controller']}"
+        for r in rows
+    ]
+    fig, axes = plt.subplots(1, 2, figsize=(max(6.0, 0.55 * len(rows) + 3), 4.2))
+    x = np.arange(len(rows))
     for panel, (metric, label) in zip(
         axes,
         (("success", "success rate (%)"), ("over_limit_fraction", "steps over limit (%)")),
         strict=True,
     ):
-        for k, controller in enumerate(controllers):
-            by_est = {r["estimator"]: r for r in rows if r["controller"] == controller}
-            means = np.array([100 * by_est.get(e, {}).get(metric, np.nan) for e in estimators])
-            lows = np.array(
-                [100 * by_est.get(e, {}).get(f"{metric}_lo", np.nan) for e in estimators]
-            )
-            highs = np.array(
-                [100 * by_est.get(e, {}).get(f"{metric}_hi", np.nan) for e in estimators]
-            )
-            err = np.nan_to_num(np.vstack([means - lows, highs - means]), nan=0.0)
-            panel.bar(
-                x + k * width, np.nan_to_num(means), width, yerr=err, capsize=3, label=controller
-            )
-        panel.set_xticks(
-            x + width * (len(controllers) - 1) / 2, estimators, rotation=30, ha="right"
+        means = np.array([100 * r[metric] for r in rows])
+        err = np.nan_to_num(
+            np.vstack(
+                [
+                    means - [100 * r[f"{metric}_lo"] for r in rows],
+                    [100 * r[f"{metric}_hi"] for r in rows] - means,
+                ]
+            ),
+            nan=0.0,
         )
+        panel.bar(
+            x,
+            np.nan_to_num(means),
+            0.8,
+            yerr=err,
+            capsize=2,
+            color=[colours[r["controller"]] for r in rows],
+        )
+        panel.set_xticks(x, labels, rotation=60, ha="right", fontsize=7)
         panel.set_ylabel(label)
         panel.set_ylim(bottom=0)
-    axes[0].legend(fontsize=8)
+    handles = [plt.Rectangle((0, 0), 1, 1, color=colours[c]) for c in controllers]
+    axes[1].legend(handles, controllers, fontsize=7, loc="upper left")
     fig.suptitle("Estimator ablation (mean, 95% bootstrap CI)")
     fig.tight_layout()
     atomic_write(path, lambda stream: fig.savefig(stream, format="png", dpi=110))
@@ -453,6 +462,40 @@ def run_ablation(
     }
 
 
+def report_existing(out_dir: str | Path) -> dict[str, Any]:
+    """Aggregate every finished cell in ``out_dir/cells`` (from any number of earlier runs,
+    e.g. scripted under all estimators plus policies under their own estimator) and rewrite the
+    reports; runs nothing. Rows are ordered scripted first, then policies, each by estimator in
+    the order first met. Raises ``ValueError`` if there is no cell or the cells mix target
+    groups."""
+    cell_dir = Path(out_dir) / "cells"
+    records = []
+    for path in sorted(cell_dir.glob("*.json")):
+        try:
+            records.append(json.loads(path.read_text()))
+        except (OSError, json.JSONDecodeError) as error:
+            raise ValueError(f"{path}: not a finished cell ({error}); delete or rerun it") from None
+    if not records:
+        raise ValueError(f"no finished cells in {cell_dir}")
+    groups = {r.get("target_group", "any") for r in records}
+    if len(groups) > 1:
+        raise ValueError(f"{cell_dir} mixes target groups {sorted(groups)}: one group per out_dir")
+    from estimators.registry import available_estimators
+
+    order = {name: i for i, name in enumerate([*available_estimators(), "raw"])}
+    records.sort(
+        key=lambda r: (
+            r["controller"] != SCRIPTED,
+            r["controller"],
+            order.get(r["estimator"], len(order)),
+            r["seed"],
+        )
+    )
+    rows = aggregate(records)
+    paths = write_reports(rows, Path(out_dir))
+    return {"rows": rows, "paths": paths, "table": markdown_table(rows)}
+
+
 # ---------------------------------------------------------------------------- CLI
 def main_ablate(argv: Sequence[str] | None = None) -> int:
     """``fbg ablate``: run the estimator ablation and print its table."""
@@ -517,7 +560,19 @@ def main_ablate(argv: Sequence[str] | None = None) -> int:
         help="SB3 PPO/SAC zip to evaluate as an extra controller (repeatable)",
     )
     parser.add_argument("--no-scripted", action="store_true", help="only the --policy controllers")
+    parser.add_argument(
+        "--report-only",
+        action="store_true",
+        help="run nothing: tabulate every finished cell in --out (e.g. several sweeps)",
+    )
     args = parser.parse_args(list(argv) if argv is not None else None)
+    if args.report_only:
+        try:
+            result = report_existing(args.out)
+        except ValueError as error:
+            parser.error(str(error))
+        print(result["table"], end="")
+        return 0
     estimators = args.estimators if args.estimators is not None else list(valid)
     bad = [e for e in estimators if e not in valid and e != "raw"]
     if bad:

@@ -739,6 +739,8 @@ def _positive_float(text: str) -> float:
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``fbg train-agent`` argument parser."""
+    from fbg_env.envs.ureteroscope_v0 import TARGET_GROUPS
+
     d = AgentTrainConfig()
     p = argparse.ArgumentParser(
         prog="fbg train-agent",
@@ -772,8 +774,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bc-log-std", type=float, default=d.bc_log_std)
     p.add_argument(
         "--target-group",
+        choices=TARGET_GROUPS,
         default=d.target_group,
-        help="any, upper, middle, lower or reachable (fbg_env.reachability)",
+        help="calyces targets are drawn from (default: reachable, see fbg_env.reachability)",
     )
     p.add_argument(
         "--cost-penalty",

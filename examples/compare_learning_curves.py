@@ -52,8 +52,10 @@ def main() -> None:
             ax.plot(curve["timesteps"], curve[key], "o-", label=label or run.name)
             ax.set_xlabel("timesteps")
             ax.set_ylabel(title)
-    axes[0].legend()
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False)
+    fig.suptitle(f"{args.source} rows of learning_curve.csv")
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     atomic_write(args.out, lambda stream: fig.savefig(stream, format="png", dpi=100))
     print(f"wrote {args.out}")
 

@@ -81,6 +81,25 @@ def test_target_group_draws_paired_reachable_targets(tmp_path: Path) -> None:
         run_ablation(["oracle"], seeds=[0], out_dir=tmp_path, target_group="renal")
 
 
+def test_report_only_merges_sweeps_and_refuses_mixed_groups(tmp_path: Path, capsys) -> None:
+    run_ablation(["model"], seeds=[1], max_steps=2, out_dir=tmp_path)
+    run_ablation(["oracle"], seeds=[1, 2], max_steps=2, out_dir=tmp_path)
+    assert main_ablate(["--report-only", "--out", str(tmp_path)]) == 0
+    table = capsys.readouterr().out
+    lines = [line for line in table.splitlines() if line.startswith("| scripted")]
+    # both sweeps, in registry order (oracle before model), with their own episode counts
+    assert lines[0].startswith("| scripted | oracle | 2 |")
+    assert lines[1].startswith("| scripted | model | 1 |")
+    assert "| scripted | oracle | 2 |" in (tmp_path / "ablation.md").read_text()
+    run_ablation(["oracle"], seeds=[1], max_steps=2, out_dir=tmp_path, target_group="any")
+    with pytest.raises(SystemExit):
+        main_ablate(["--report-only", "--out", str(tmp_path)])
+    assert "mixes target groups" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main_ablate(["--report-only", "--out", str(tmp_path / "empty")])
+    assert "no finished cells" in capsys.readouterr().err
+
+
 def test_scripted_skips_raw() -> None:
     cells = build_cells(["raw", "oracle"], ["scripted", "policy.zip"], [0])
     pairs = {(c.controller, c.estimator) for c in cells}

@@ -72,3 +72,26 @@ def test_plot_strains_example_writes_a_png(tmp_path: Path) -> None:
     result = _run("examples/plot_strains.py", "--out", str(out))
     assert result.returncode == 0, result.stderr
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_reachability_table_example_prints_every_group() -> None:
+    result = _run("examples/reachability_table.py", "--anatomies", "1")
+    assert result.returncode == 0, result.stderr
+    rows = [line for line in result.stdout.splitlines() if line.startswith("| ")][1:]
+    assert [row.split("|")[1].strip() for row in rows] == ["upper", "middle", "lower"]
+    assert "| upper | 2 | 100 % |" in result.stdout  # seed 0: both upper calyces reachable
+
+
+def test_compare_learning_curves_example_writes_a_png(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "learning_curve.csv").write_text(
+        "source,timesteps,episodes,mean_return,success_rate,cost_rate,lagrange_lambda\n"
+        "eval,100,5,1.0,0.2,0.1,\neval,200,5,2.0,0.4,0.0,\n"
+    )
+    out = tmp_path / "c.png"
+    result = _run("examples/compare_learning_curves.py", f"mine={run}", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    missing = _run("examples/compare_learning_curves.py", str(tmp_path / "nope"))
+    assert missing.returncode != 0 and "learning_curve.csv" in missing.stderr
