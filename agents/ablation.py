@@ -410,10 +410,9 @@ def run_ablation(
         raise ValueError(f"anatomies must be >= 1, got {anatomies}")
     if max_steps is not None and max_steps < 1:
         raise ValueError(f"max_steps must be >= 1, got {max_steps}")
-    from fbg_env.envs.ureteroscope_v0 import TARGET_GROUPS
+    from fbg_env.envs.ureteroscope_v0 import check_target_group
 
-    if target_group not in TARGET_GROUPS:
-        raise ValueError(f"target_group must be one of {TARGET_GROUPS}, got {target_group!r}")
+    check_target_group(target_group)
     estimators = _check_estimators(estimators)
     for controller in controllers:
         if controller != SCRIPTED and not Path(controller).exists():
@@ -465,9 +464,9 @@ def run_ablation(
 def report_existing(out_dir: str | Path) -> dict[str, Any]:
     """Aggregate every finished cell in ``out_dir/cells`` (from any number of earlier runs,
     e.g. scripted under all estimators plus policies under their own estimator) and rewrite the
-    reports; runs nothing. Rows are ordered scripted first, then policies, each by estimator in
-    the order first met. Raises ``ValueError`` if there is no cell or the cells mix target
-    groups."""
+    reports; runs nothing. Rows are ordered scripted first, then policies by name, each by
+    estimator in registry order (``raw`` after the estimators). Raises ``ValueError`` if there
+    is no cell or the cells mix target groups."""
     cell_dir = Path(out_dir) / "cells"
     records = []
     for path in sorted(cell_dir.glob("*.json")):

@@ -142,7 +142,7 @@ class AgentTrainConfig:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.eval_episodes < 1 or self.curve_window < 1 or self.num_anatomies < 1:
             raise ValueError("eval_episodes, curve_window and num_anatomies must be >= 1")
-        from fbg_env.envs.ureteroscope_v0 import TARGET_GROUPS
+        from fbg_env.envs.ureteroscope_v0 import check_target_group
 
         if (
             self.bc_episodes < 0
@@ -160,10 +160,7 @@ class AgentTrainConfig:
         if not math.isfinite(self.bc_log_std):
             raise ValueError(f"bc_log_std must be finite, got {self.bc_log_std}")
 
-        if self.target_group not in TARGET_GROUPS:
-            raise ValueError(
-                f"target_group must be one of {TARGET_GROUPS}, got {self.target_group!r}"
-            )
+        check_target_group(self.target_group)
         if not self.net_arch or any(int(n) < 1 for n in self.net_arch):
             raise ValueError(f"net_arch must be non-empty positive sizes, got {self.net_arch}")
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):

@@ -23,6 +23,13 @@ from fbg_env.task import ReachTargetTask, TaskConfig
 TARGET_GROUPS = ("any", "upper", "middle", "lower", "reachable")
 
 
+def check_target_group(target_group: str) -> str:
+    """``target_group`` if it is one of :data:`TARGET_GROUPS`, else a ``ValueError`` naming them."""
+    if target_group not in TARGET_GROUPS:
+        raise ValueError(f"target_group must be one of {TARGET_GROUPS}, got {target_group!r}")
+    return target_group
+
+
 class FBGUreteroscopeEnv(gym.Env):
     """Steer a flexible ureteroscope to a calyx target without excess contact force.
 
@@ -123,8 +130,7 @@ class FBGUreteroscopeEnv(gym.Env):
                 f"render_mode must be one of {self.metadata['render_modes']} or None, "
                 f"got {render_mode!r}"
             )
-        if target_group not in TARGET_GROUPS:
-            raise ValueError(f"target_group must be one of {TARGET_GROUPS}, got {target_group!r}")
+        check_target_group(target_group)
         if num_anatomies < 1:
             raise ValueError(f"num_anatomies must be >= 1, got {num_anatomies}")
         if not control_period_s > 0:
