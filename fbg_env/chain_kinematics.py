@@ -11,6 +11,7 @@ tube toward +x of its material frame, i.e. bending direction phi_b = 0.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from fbg_env.ground_truth import CurvatureProfile
@@ -39,18 +40,7 @@ class ChainKinematics:
 
     def joint_frames(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Positions (N, 3) mm and orientations (N, 3, 3) of the segment frames at each joint."""
-        q = self._check_q(q)
-        local = rot_x(q[0::2]) @ rot_y(q[1::2])  # (N, 3, 3)
-        n = self.num_joints
-        positions = np.empty((n, 3))
-        rotations = np.empty((n, 3, 3))
-        r = np.eye(3)
-        p = np.zeros(3)
-        for j in range(n):
-            p = p + r[:, 2] * self.joint_offsets_mm[j]
-            r = r @ local[j]
-            positions[j] = p
-            rotations[j] = r
+        positions, _, rotations = self.joint_axes(q)
         return positions, rotations
 
     def joint_axes(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -60,22 +50,7 @@ class ChainKinematics:
         the x rotation: the directions about which the generalised torques act.
         """
         q = self._check_q(q)
-        rx, ry = rot_x(q[0::2]), rot_y(q[1::2])
-        n = self.num_joints
-        positions = np.empty((n, 3))
-        axes = np.empty((2 * n, 3))
-        rotations = np.empty((n, 3, 3))
-        r = np.eye(3)
-        p = np.zeros(3)
-        for j in range(n):
-            p = p + r[:, 2] * self.joint_offsets_mm[j]
-            axes[2 * j] = r[:, 0]
-            r = r @ rx[j]
-            axes[2 * j + 1] = r[:, 1]
-            r = r @ ry[j]
-            positions[j] = p
-            rotations[j] = r
-        return positions, axes, rotations
+        return chain_frames(q, self.joint_offsets_mm)
 
     def point_jacobians(
         self, q: np.ndarray, segments: np.ndarray, points_mm: np.ndarray
@@ -150,12 +125,68 @@ def point_jacobians(
     axes ``joint_axes`` (2N, 3) pass through ``joint_positions_mm`` (2N, 3), any common frame.
 
     Column i is ``axis_i x (p - p_i)`` (mm/rad) for the joints proximal to the point's segment
-    (joint j's two axes belong to segment j), zero for the others; ``J^T F`` is then the
-    generalised torque of a force F at the point.
+    (joint j's two axes belong to segment j), zero for the others (a segment of -1, the stub
+    fixed to the base, has none); ``J^T F`` is then the generalised torque of a force F at the
+    point.
     """
-    segments = np.asarray(segments, dtype=np.int64)
-    lever = points_mm[:, None, :] - joint_positions_mm[None, :, :]  # (K, 2N, 3)
-    columns = np.cross(joint_axes[None, :, :], lever)  # (K, 2N, 3)
-    joint_of_axis = np.arange(joint_axes.shape[0]) // 2
-    columns *= (joint_of_axis[None, :] <= segments[:, None])[:, :, None]
-    return np.transpose(columns, (0, 2, 1))
+    return _point_jacobians(
+        np.ascontiguousarray(joint_positions_mm, dtype=np.float64),
+        np.ascontiguousarray(joint_axes, dtype=np.float64),
+        np.ascontiguousarray(segments, dtype=np.int64),
+        np.ascontiguousarray(points_mm, dtype=np.float64).reshape(-1, 3),
+    )
+
+
+@numba.njit(cache=True)
+def chain_frames(
+    q: np.ndarray, offsets_mm: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Joint positions (N, 3) mm, axes (2N, 3) and segment frames (N, 3, 3) of joint angles
+    ``q`` (2N,) rad for joints ``offsets_mm`` (N,) apart along the tube (compiled kernel)."""
+    n = offsets_mm.shape[0]
+    positions = np.empty((n, 3))
+    axes = np.empty((2 * n, 3))
+    rotations = np.empty((n, 3, 3))
+    r = np.eye(3)
+    p = np.zeros(3)
+    for j in range(n):
+        for i in range(3):
+            p[i] += r[i, 2] * offsets_mm[j]
+        ca, sa = np.cos(q[2 * j]), np.sin(q[2 * j])
+        cb, sb = np.cos(q[2 * j + 1]), np.sin(q[2 * j + 1])
+        for i in range(3):
+            axes[2 * j, i] = r[i, 0]
+            # r @ rot_x(a): columns y, z rotate about x.
+            y = r[i, 1] * ca + r[i, 2] * sa
+            z = -r[i, 1] * sa + r[i, 2] * ca
+            r[i, 1] = y
+            r[i, 2] = z
+            axes[2 * j + 1, i] = y
+            # (r @ rot_x) @ rot_y(b): columns z, x rotate about y.
+            x = r[i, 0] * cb - r[i, 2] * sb
+            z2 = r[i, 0] * sb + r[i, 2] * cb
+            r[i, 0] = x
+            r[i, 2] = z2
+        positions[j] = p
+        rotations[j] = r
+    return positions, axes, rotations
+
+
+@numba.njit(cache=True)
+def _point_jacobians(
+    joint_positions: np.ndarray, joint_axes: np.ndarray, segments: np.ndarray, points: np.ndarray
+) -> np.ndarray:
+    k_count = points.shape[0]
+    dof = joint_axes.shape[0]
+    out = np.zeros((k_count, 3, dof))
+    for k in range(k_count):
+        last = min(2 * segments[k] + 2, dof)
+        for i in range(last):
+            lx = points[k, 0] - joint_positions[i, 0]
+            ly = points[k, 1] - joint_positions[i, 1]
+            lz = points[k, 2] - joint_positions[i, 2]
+            ax, ay, az = joint_axes[i, 0], joint_axes[i, 1], joint_axes[i, 2]
+            out[k, 0, i] = ay * lz - az * ly
+            out[k, 1, i] = az * lx - ax * lz
+            out[k, 2, i] = ax * ly - ay * lx
+    return out

@@ -44,7 +44,7 @@ def _evaluate(sdf: SDF, points: np.ndarray, what: str) -> np.ndarray:
     return values
 
 
-def _sample_grid(sdf: SDF, lower: np.ndarray, voxel: float, shape: tuple[int, int, int]):
+def sample_grid(sdf: SDF, lower: np.ndarray, voxel: float, shape: tuple[int, int, int]):
     """Field values at the grid nodes ``lower + voxel * (i, j, k)``, shape ``shape``."""
     nx, ny, nz = shape
     values = np.empty(shape, dtype=np.float64)
@@ -116,7 +116,7 @@ def surface_mesh(
         raise ValueError(f"voxel_mm: grid of {shape_arr.tolist()} nodes is too large")
     shape = (int(shape_arr[0]), int(shape_arr[1]), int(shape_arr[2]))
 
-    values = _sample_grid(sdf, lower, voxel, shape)
+    values = sample_grid(sdf, lower, voxel, shape)
     inside = values < 0.0
     cell_shape = np.array(shape) - 1
     cell_strides = np.array([cell_shape[1] * cell_shape[2], cell_shape[2], 1], dtype=np.int64)

@@ -140,15 +140,17 @@ class PhysicsClient:
         base_position_mm: Sequence[float] = (0.0, 0.0, 0.0),
         base_orientation: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
         max_joint_speed: float = 1e4,
+        collide: bool = True,
     ) -> int:
         """Create a fixed-base multibody from ``links`` (torque-driven: default motors disabled).
 
-        ``max_joint_speed`` (rad/s or mm/s) is enforced by bullet on every joint."""
+        ``max_joint_speed`` (rad/s or mm/s) is enforced by bullet on every joint; without
+        ``collide`` the capsules are visual only."""
         shapes: dict[tuple[float, float], int] = {}
         visuals: dict[tuple, int] = {}
         collision_ids, visual_ids = [], []
         for link in links:
-            if link.capsule is None:
+            if link.capsule is None or not collide:
                 collision_ids.append(-1)
             else:
                 if link.capsule not in shapes:
@@ -224,15 +226,20 @@ class PhysicsClient:
         obj_path: str | os.PathLike,
         rgba: tuple[float, float, float, float] = (0.85, 0.55, 0.55, 0.35),
         position_mm: Sequence[float] = (0.0, 0.0, 0.0),
+        collide: bool = True,
     ) -> int:
         """A static concave triangle mesh (e.g. the kidney wall) from a Wavefront OBJ in mm,
-        placed at ``position_mm``."""
+        placed at ``position_mm`` (visual only without ``collide``)."""
         path = os.fspath(obj_path)
-        collision = pb.createCollisionShape(
-            pb.GEOM_MESH,
-            fileName=path,
-            flags=pb.GEOM_FORCE_CONCAVE_TRIMESH,
-            physicsClientId=self._id,
+        collision = (
+            pb.createCollisionShape(
+                pb.GEOM_MESH,
+                fileName=path,
+                flags=pb.GEOM_FORCE_CONCAVE_TRIMESH,
+                physicsClientId=self._id,
+            )
+            if collide
+            else -1
         )
         visual = pb.createVisualShape(
             pb.GEOM_MESH, fileName=path, rgbaColor=list(rgba), physicsClientId=self._id
@@ -247,10 +254,15 @@ class PhysicsClient:
         self.bodies[name] = body
         return body
 
-    def add_sphere_body(self, name: str, radius_mm: float, rgba: Sequence[float]) -> int:
-        """A static (kinematically moved) sphere that collides, e.g. a probe tip."""
-        collision = pb.createCollisionShape(
-            pb.GEOM_SPHERE, radius=radius_mm, physicsClientId=self._id
+    def add_sphere_body(
+        self, name: str, radius_mm: float, rgba: Sequence[float], collide: bool = True
+    ) -> int:
+        """A static (kinematically moved) sphere, e.g. a probe tip (visual only without
+        ``collide``)."""
+        collision = (
+            pb.createCollisionShape(pb.GEOM_SPHERE, radius=radius_mm, physicsClientId=self._id)
+            if collide
+            else -1
         )
         visual = pb.createVisualShape(
             pb.GEOM_SPHERE, radius=radius_mm, rgbaColor=list(rgba), physicsClientId=self._id

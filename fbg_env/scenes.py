@@ -13,8 +13,15 @@ from pathlib import Path
 
 import numpy as np
 
+from fbg_env.contact_fields import SheathField, SphereField, WallField
+from fbg_env.contact_state import ContactState
 from fbg_env.physics_client import PhysicsClient
 from fbg_env.rotations import frame_with_z
+from fbg_env.sdf_grid import SdfGrid
+from fbg_env.tissue import PROBE_LAW, SHEATH_LAW, WALL_LAW, ContactLaw
+
+#: (stiffness N/m, damping N*s/m) of pybullet contact with the scene's bodies (mesh reference).
+MeshCompliance = tuple[float, float]
 
 #: Colour of the target marker.
 TARGET_RGBA = (0.1, 0.8, 0.2, 0.9)
@@ -32,16 +39,24 @@ class Scene:
         self.entry_position_mm = np.zeros(3)
         self.entry_rotation = np.eye(3)
 
-    def build(
-        self, client: PhysicsClient, contact_stiffness_n_m: float, contact_damping_ns_m: float
-    ) -> None:
-        """Add this scene's bodies to ``client`` (called once per simulator)."""
+    def build(self, client: PhysicsClient, mesh_contact: MeshCompliance | None = None) -> None:
+        """Add this scene's bodies to ``client`` (called once per simulator). With
+        ``mesh_contact`` they collide in pybullet with that compliance (the mesh reference
+        contact); without, they are visual only and touch the tube through
+        :meth:`contact_fields`."""
+
+    def contact_fields(self) -> tuple:
+        """What the tube can touch now, as :mod:`fbg_env.contact_fields` fields."""
+        return ()
 
     def reset(self) -> None:
         """Return the scene's own moving parts to their initial state."""
 
-    def before_substep(self, client: PhysicsClient, timestep_s: float) -> None:
-        """Drive the scene's actuated bodies for one physics substep."""
+    def before_substep(
+        self, client: PhysicsClient, timestep_s: float, contact: ContactState
+    ) -> None:
+        """Drive the scene's actuated bodies for one physics substep (``contact``: the tube's
+        contact at its start)."""
 
     def snapshot(self) -> object:
         """The scene's own moving state (to roll a step back)."""
@@ -56,21 +71,24 @@ FreeSpaceScene = Scene
 
 
 class ProbeScene(Scene):
-    """The paper's data-collection platform: a rigid spherical probe presses on the tube.
+    """The paper's data-collection platform: a spherical probe presses on the tube.
 
-    The probe is kinematic and force-controlled (an admittance loop on the measured contact force,
-    like the robot arm and force sensor of the paper's platform): each substep it advances along its
-    pressing direction by ``loop_gain`` times the displacement that the contact compliance plus the
-    tube's beam compliance predict for the force error, at most ``max_step_mm``. The force it
-    reports is the one pybullet's contact solver measures; the elastic chain balances it (the
-    simulator tests check the moment balance).
+    While it presses (:meth:`engage`) the probe is force-controlled, like the robot arm and force
+    sensor of the paper's platform, and taken as an ideal force loop: once it touches the tube
+    it presses with exactly the commanded force, a dead load at the closest point of the tube's
+    axis (:class:`~fbg_env.contact_fields.SphereField` with ``force_n``). The probe body follows
+    the tube each substep so that its indentation is the one ``law`` gives for that force (at
+    most ``max_speed_mm_s``), so that :meth:`hold` turns it into a fixed fixture without a jump in
+    force: from then on it is a rigid sphere with ``law`` (the paper's dynamic tests), which the
+    tube may press into or leave. The elastic chain balances the contact (the simulator tests
+    check the force and the moment balance).
 
     Args:
         probe_radius_mm: radius of the spherical probe tip, mm.
-        loop_gain: fraction of the predicted displacement taken per substep (0, 1].
         friction: Coulomb friction of the probe tip (a textured fixture holds its contact point).
         max_travel_mm: the probe never advances further than this from where it engaged, mm.
-        max_step_mm: largest probe move per substep (0.1 mm per 10 ms: 10 mm/s), mm.
+        max_speed_mm_s: fastest probe motion, mm/s.
+        law: the probe's point-contact law (its friction is replaced by ``friction``).
     """
 
     name = "probe"
@@ -78,47 +96,52 @@ class ProbeScene(Scene):
     def __init__(
         self,
         probe_radius_mm: float = 1.5,
-        loop_gain: float = 0.1,
         friction: float = 1.0,
         max_travel_mm: float = 40.0,
-        max_step_mm: float = 0.1,
+        max_speed_mm_s: float = 10.0,
+        law: ContactLaw = PROBE_LAW,
     ):
         super().__init__()
-        if friction < 0 or max_travel_mm <= 0:
-            raise ValueError("friction must be >= 0 and max_travel_mm > 0")
-        self.friction = float(friction)
-        self.max_travel_mm = float(max_travel_mm)
-        self.max_step_mm = float(max_step_mm)
-        self._start = np.zeros(3)
+        if friction < 0 or max_travel_mm <= 0 or not max_speed_mm_s > 0:
+            raise ValueError("friction must be >= 0, max_travel_mm and max_speed_mm_s > 0")
         if probe_radius_mm <= 0:
             raise ValueError(f"probe_radius_mm must be > 0, got {probe_radius_mm}")
+        if not isinstance(law, ContactLaw):
+            raise ValueError(f"law: expected a ContactLaw, got {type(law).__name__}")
+        self.friction = float(friction)
+        self.max_travel_mm = float(max_travel_mm)
+        self.max_speed_mm_s = float(max_speed_mm_s)
         self.probe_radius_mm = float(probe_radius_mm)
-        if not 0.0 < loop_gain <= 1.0:
-            raise ValueError(f"loop_gain must be in (0, 1], got {loop_gain}")
-        self.loop_gain = float(loop_gain)
-        self._contact_compliance_mm_per_n = 0.0
-        self._admittance = 0.0
+        self.law = ContactLaw(**{**vars(law), "friction": self.friction})
+        self._start = np.zeros(3)
         self._active = False
         self._holding = False
         self._force_n = 0.0
         self._position = np.zeros(3)
         self._direction = np.array([1.0, 0.0, 0.0])
         self._measured_force_n = 0.0
+        self._attached = False
         self._parked = np.array([0.0, 500.0, 0.0])
 
-    def build(
-        self, client: PhysicsClient, contact_stiffness_n_m: float, contact_damping_ns_m: float
-    ) -> None:
-        client.add_sphere_body("probe", self.probe_radius_mm, (0.9, 0.7, 0.1, 1.0))
-        client.set_contact_softness(
-            "probe", [-1], contact_stiffness_n_m, contact_damping_ns_m, friction=self.friction
-        )
-        self._contact_compliance_mm_per_n = 1000.0 / contact_stiffness_n_m
+    def build(self, client: PhysicsClient, mesh_contact: MeshCompliance | None = None) -> None:
+        if mesh_contact is not None:
+            raise ValueError("ProbeScene supports the SDF contact only (contact='sdf')")
+        client.add_sphere_body("probe", self.probe_radius_mm, (0.9, 0.7, 0.1, 1.0), collide=False)
         self.reset()
         client.set_body_pose("probe", self._parked)
 
+    def contact_fields(self) -> tuple:
+        if not self._active:
+            return ()
+        force = None if self._holding else self._force_n
+        field = SphereField(
+            "probe", self.law, self._position, self.probe_radius_mm, force, self._attached
+        )
+        return (field,)
+
     def reset(self) -> None:
         self._active = False
+        self._attached = False
         self._holding = False
         self._force_n = 0.0
         self._measured_force_n = 0.0
@@ -129,19 +152,10 @@ class ProbeScene(Scene):
         surface_point_mm: np.ndarray,
         direction: np.ndarray,
         force_n: float,
-        tube_compliance_mm_per_n: float = 0.0,
         standoff_mm: float = 0.2,
     ) -> None:
-        """Start pressing with ``force_n`` (N) along unit ``direction`` onto ``surface_point_mm``.
-
-        ``surface_point_mm`` is the point of the tube surface (world, mm) the probe aims at;
-        ``tube_compliance_mm_per_n`` the tube's lateral compliance there (sets the loop speed).
-        """
-        if not tube_compliance_mm_per_n >= 0:
-            raise ValueError("tube_compliance_mm_per_n must be >= 0")
-        self._admittance = self.loop_gain * (
-            self._contact_compliance_mm_per_n + tube_compliance_mm_per_n
-        )
+        """Start pressing with ``force_n`` (N) along unit ``direction`` onto ``surface_point_mm``
+        (the point of the tube surface the probe aims at, world, mm)."""
         if not 0.0 <= force_n <= 5.0:
             raise ValueError(f"force_n must be in [0, 5] N, got {force_n}")
         d = np.asarray(direction, dtype=np.float64)
@@ -155,6 +169,7 @@ class ProbeScene(Scene):
         self._start = self._position.copy()
         self._force_n = float(force_n)
         self._active = True
+        self._attached = False
         self._holding = False
         client.set_body_pose("probe", self._position)
 
@@ -172,6 +187,7 @@ class ProbeScene(Scene):
             self._force_n,
             self._measured_force_n,
             self._holding,
+            self._attached,
         )
 
     def restore(self, client: PhysicsClient, snapshot: object) -> None:
@@ -183,6 +199,7 @@ class ProbeScene(Scene):
             self._force_n,
             self._measured_force_n,
             self._holding,
+            self._attached,
         ) = snapshot  # type: ignore[misc]
         self._position, self._start, self._direction = position.copy(), start.copy(), direction
         client.set_body_pose("probe", self._position if self._active else self._parked)
@@ -199,30 +216,37 @@ class ProbeScene(Scene):
     def measured_force_n(self) -> float:
         return self._measured_force_n
 
-    def before_substep(self, client: PhysicsClient, timestep_s: float) -> None:
+    def before_substep(
+        self, client: PhysicsClient, timestep_s: float, contact: ContactState
+    ) -> None:
         if not self._active:
             return
-        points = client.contact_points("probe")
-        measured = sum(p.normal_force_mn for p in points) / 1000.0
-        self._measured_force_n = measured
+        self._measured_force_n = contact.force_on("probe")
         if self._holding:
             return
+        # Follow the tube: keep the indentation the law gives for the commanded force.
+        depth = contact.depth_on("probe")
+        self._attached = self._attached or depth is not None
+        max_step = self.max_speed_mm_s * timestep_s
+        wanted = self.law.depth_for_load(self._force_n)
+        step = max_step if depth is None else float(np.clip(wanted - depth, -max_step, max_step))
         travel = (self._position - self._start) @ self._direction
-        step = np.clip(
-            self._admittance * (self._force_n - measured), -self.max_step_mm, self.max_step_mm
-        )
         step = float(np.clip(step, -travel, self.max_travel_mm - travel))
         self._position = self._position + self._direction * step
         client.set_body_pose("probe", self._position)
 
 
 class KidneyScene(Scene):
-    """Procedural kidney collecting systems (see :mod:`fbg_env.anatomy`) as static meshes.
+    """Procedural kidney collecting systems (see :mod:`fbg_env.anatomy`).
 
-    One or more anatomies are built into the world once, side by side ``spacing_mm`` apart along
-    x; :meth:`select` puts the scope at the entry of one of them (so an environment can randomise
-    the anatomy per episode without rebuilding the world). The tube starts in the ureter with its
-    tip ``tip_start_mm`` before the ureteropelvic junction; insertion pushes it along the ureter.
+    The tube touches each anatomy's wall through its signed distance, sampled on a grid of
+    ``sdf_spacing_mm`` (:class:`~fbg_env.contact_fields.WallField`, law ``wall_law``), and the
+    access sheath as an analytic tube (``sheath_law``); the wall meshes are for pictures (and
+    for the pybullet-mesh reference contact). One or more anatomies are built into the world
+    once, side by side ``spacing_mm`` apart along x; :meth:`select` puts the scope at the entry
+    of one of them (so an environment can randomise the anatomy per episode without rebuilding
+    the world). The tube starts in the ureter with its tip ``tip_start_mm`` before the
+    ureteropelvic junction; insertion pushes it along the ureter.
 
     Args:
         anatomies: one :class:`~fbg_env.anatomy.KidneyAnatomy` or a sequence of them.
@@ -230,9 +254,12 @@ class KidneyScene(Scene):
         tube_length_mm: length of the tube, to place its base, mm.
         tip_start_mm: distance of the tip behind the ureteropelvic junction at zero insertion, mm.
         sheath_end_mm: the ureteral access sheath ends this far before the junction, mm.
-        friction: Coulomb friction of tube-wall contact (wet mucosa: low).
         spacing_mm: distance between the anatomies' origins in the world, mm.
-        mesh_dir: where meshes are cached (default: a folder in the system temp dir).
+        mesh_dir: where meshes and distance grids are cached (default: a folder in the system
+            temp dir).
+        wall_law: contact law of the collecting-system wall (:data:`fbg_env.tissue.WALL_LAW`).
+        sheath_law: contact law of the access sheath (:data:`fbg_env.tissue.SHEATH_LAW`).
+        sdf_spacing_mm: node spacing of the wall's distance grid, mm.
     """
 
     name = "kidney"
@@ -244,15 +271,25 @@ class KidneyScene(Scene):
         tube_length_mm: float = 120.0,
         tip_start_mm: float = 5.0,
         sheath_end_mm: float = 3.0,
-        friction: float = 0.1,
         spacing_mm: float = 300.0,
         mesh_dir: str | os.PathLike | None = None,
+        wall_law: ContactLaw = WALL_LAW,
+        sheath_law: ContactLaw = SHEATH_LAW,
+        sdf_spacing_mm: float = 0.5,
     ) -> None:
         super().__init__()
         if voxel_mm <= 0:
             raise ValueError(f"voxel_mm must be > 0, got {voxel_mm}")
-        if sheath_end_mm < 0 or friction < 0 or spacing_mm <= 0:
-            raise ValueError("sheath_end_mm and friction must be >= 0 and spacing_mm > 0")
+        if sheath_end_mm < 0 or spacing_mm <= 0 or not sdf_spacing_mm > 0:
+            raise ValueError("sheath_end_mm must be >= 0, spacing_mm and sdf_spacing_mm > 0")
+        for name, law in (("wall_law", wall_law), ("sheath_law", sheath_law)):
+            if not isinstance(law, ContactLaw):
+                raise ValueError(f"{name}: expected a ContactLaw, got {type(law).__name__}")
+        self.wall_law = wall_law
+        self.sheath_law = sheath_law
+        self.sdf_spacing_mm = float(sdf_spacing_mm)
+        self._grids: list[SdfGrid] = []
+        self._fields: dict[int, tuple] = {}
         self.anatomies = tuple(anatomies) if isinstance(anatomies, (list, tuple)) else (anatomies,)
         if not self.anatomies:
             raise ValueError("KidneyScene needs at least one anatomy")
@@ -260,7 +297,6 @@ class KidneyScene(Scene):
         self.tube_length_mm = float(tube_length_mm)
         self.tip_start_mm = float(tip_start_mm)
         self.sheath_end_mm = float(sheath_end_mm)
-        self.friction = float(friction)
         self.offsets_mm = np.array([[i * spacing_mm, 0.0, 0.0] for i in range(len(self.anatomies))])
         self.mesh_dir = (
             Path(mesh_dir) if mesh_dir else Path(tempfile.gettempdir()) / "fbg_env_meshes"
@@ -353,19 +389,54 @@ class KidneyScene(Scene):
             write_obj(kidney_path, vertices, faces[~in_sheath])
         return sheath_path, kidney_path
 
-    def build(
-        self, client: PhysicsClient, contact_stiffness_n_m: float, contact_damping_ns_m: float
-    ) -> None:
+    def distance_grid(self, anatomy) -> SdfGrid:
+        """The signed distance of ``anatomy``'s collecting system (anatomy frame), sampled from
+        just before the sheath's end on (the sheath lines the ureter below), cached on disk."""
+        lower, upper = anatomy.bounds_mm()
+        axis = np.asarray(anatomy.entry_axis, dtype=np.float64)
+        if not np.allclose(axis, [0.0, 0.0, 1.0]):
+            raise ValueError("KidneyScene expects anatomies entered along +z")
+        lower = lower.copy()
+        lower[2] = max(lower[2], float(anatomy.entry_point_mm[2]) - self.sheath_end_mm - 3.0)
+        key = {"anatomy": anatomy.to_dict(), "lower": lower.tolist(), "upper": upper.tolist()}
+        return SdfGrid.cached(
+            key, anatomy.signed_distance, lower, upper, self.sdf_spacing_mm, self.mesh_dir
+        )
+
+    def contact_fields(self) -> tuple:
+        cached = self._fields.get(self.anatomy_index)
+        if cached is None:
+            cached = self._fields[self.anatomy_index] = self._make_fields(self.anatomy_index)
+        return cached
+
+    def _make_fields(self, i: int) -> tuple:
+        anatomy = self.anatomies[i]
+        axis = np.asarray(anatomy.entry_axis, dtype=np.float64)
+        entry = np.asarray(anatomy.entry_point_mm, dtype=np.float64) + self.offsets_mm[i]
+        sheath = SheathField(
+            f"sheath{i}", self.sheath_law, entry, axis, anatomy.ureter_radius_mm,
+            -self.sheath_end_mm,
+        )  # fmt: skip
+        wall = WallField(
+            f"kidney{i}", self.wall_law, self._grids[i], self.offsets_mm[i], entry, axis,
+            -self.sheath_end_mm,
+        )  # fmt: skip
+        return (sheath, wall)
+
+    def build(self, client: PhysicsClient, mesh_contact: MeshCompliance | None = None) -> None:
+        self._grids = [self.distance_grid(anatomy) for anatomy in self.anatomies]
         for i, (anatomy, offset) in enumerate(zip(self.anatomies, self.offsets_mm, strict=True)):
             sheath_path, kidney_path = self.mesh_paths(anatomy)
             for name, path, rgba in (
                 (f"sheath{i}", sheath_path, (0.6, 0.6, 0.65, 0.3)),
                 (f"kidney{i}", kidney_path, (0.85, 0.55, 0.55, 0.35)),
             ):
-                client.add_static_mesh(name, path, rgba=rgba, position_mm=offset)
-                client.set_contact_softness(
-                    name, [-1], contact_stiffness_n_m, contact_damping_ns_m, friction=self.friction
-                )
+                collide = mesh_contact is not None
+                client.add_static_mesh(name, path, rgba=rgba, position_mm=offset, collide=collide)
+                if mesh_contact is not None:
+                    stiffness, damping = mesh_contact
+                    friction = self.wall_law.friction  # as the first version: one friction
+                    client.set_contact_softness(name, [-1], stiffness, damping, friction)
         client.add_marker("target", 1.5, TARGET_RGBA)
         client.set_body_pose("target", self.target_mm)
         self._client = client

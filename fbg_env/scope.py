@@ -5,20 +5,21 @@ Integration scheme
 Bending springs of a 4 mm tube on 4 mm segments are far too stiff for explicit spring torques at a
 useful physics step (bullet3 #4484 also warns against POSITION_CONTROL "springs"). Each substep we
 therefore compute the joint torques *linearly implicitly* (the stable-PD idea): with mass matrix
-``M``, bias torques ``b``, stiffness ``K``, damping ``D = (relaxation_time + h) K + drag * M`` and
-the generalised torque ``t_c = J^T f`` of the contact forces pybullet reported on the previous
-step (and of any applied load), solve
+``M``, bias torques ``b``, stiffness ``K``, damping ``D = (relaxation_time + h) K + drag * M``, and
+the contact at the start of the substep -- its generalised force ``t_c = J^T f``, stiffness
+``K_c = -dt_c/dq`` and damping ``C_c = -dt_c/dqdot`` (:class:`~fbg_env.contact_state.ContactState`)
+-- solve
 
-    (M + h D) v+ = M v - h K (q - q_rest) - h b + h t_c,        tau = -K (q - q_rest) - D v+
+    (M + h D + h^2 K_c + h C_c) v+ = M v - h K (q - q_rest) - h b + h t_c + h C_c v
 
-and hand ``tau`` to pybullet, whose semi-implicit Euler step then reproduces ``v+`` when the
-contacts act as they did on the last step. At rest the torque is exactly the spring torque
-``-K (q - q_rest)``, so contact forces at equilibrium are those of the elastic chain. ``t_c`` is
-computed from the reported contact points (normal and friction forces), and the contacts'
-normal stiffness ``h^2 k_c J_n^T J_n`` (and damping) is added to the system so that the lagged
-contact force falls as the tube moves off a wall and rises as it pushes in. Joints bent past the
-scope's minimum bend radius stiffen (an implicit lock spring), and the tendon drive's net push is
-capped (:meth:`ScopeChain.effective_rest_angles`).
+and hand pybullet ``tau = -K (q - q_rest) - D v+ + t_c - C_c (v+ - v) - h K_c v+``, whose
+semi-implicit Euler step then reproduces ``v+``: the contact force is that at the end of the
+substep, linearised, not the last step's. At rest the torque is exactly the spring torque
+``-K (q - q_rest)``, so contact forces at equilibrium are those of the elastic chain. (With the
+pybullet-mesh reference contact bullet applies the contact forces itself and the solve only
+predicts them from the last step's points.) Joints bent past the scope's minimum bend radius
+stiffen (an implicit lock spring), and the tendon drive's net push is capped
+(:meth:`ScopeChain.effective_rest_angles`).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from fbg_env.chain_kinematics import ChainKinematics
+from fbg_env.contact_state import ContactState
 from fbg_env.physics_client import LinkSpec, PhysicsClient
 from fbg_env.scope_config import ScopeConfig
 
@@ -74,22 +76,30 @@ def chain_links(config: ScopeConfig, kinematics: ChainKinematics) -> list[LinkSp
 
 
 class ScopeChain:
-    """The tube chain inside a :class:`PhysicsClient`; all torques in mN*mm, angles in rad."""
+    """The tube chain inside a :class:`PhysicsClient`; all torques in mN*mm, angles in rad.
 
-    def __init__(self, client: PhysicsClient, config: ScopeConfig, name: str = "scope") -> None:
+    ``collide`` gives the capsules pybullet collision shapes (only the mesh reference contact
+    needs them; the SDF contact applies its forces as joint torques).
+    """
+
+    def __init__(
+        self, client: PhysicsClient, config: ScopeConfig, name: str = "scope", collide: bool = False
+    ) -> None:
         self.client = client
         self.config = config
         self.name = name
         self.kinematics = ChainKinematics(config)
         n = self.kinematics.num_joints
-        client.add_multibody(name, chain_links(config, self.kinematics))
+        client.add_multibody(name, chain_links(config, self.kinematics), collide=collide)
         self.joints = list(range(2 * n))
         self.segment_links = [2 * j + 1 for j in range(n)]
         per_joint = np.asarray(config.joint_stiffness_mn_mm())
         self.stiffness = np.repeat(per_joint, 2)  # (2N,)
         self.timestep_s = config.physics_timestep_s
-        # The tube is the rigid, high-friction side of every contact (see set_contact_softness).
-        client.set_contact_softness(name, self.segment_links, None, None, friction=1.0)
+        if collide:
+            # The tube is the rigid, high-friction side of every pybullet contact (the mesh
+            # reference; see set_contact_softness).
+            client.set_contact_softness(name, self.segment_links, None, None, friction=1.0)
         self._bend_joints = np.arange(2 * (n - config.num_bending_segments) + 1, 2 * n, 2)
         self._push_limit_rad = config.max_push_moment_nm * 1e6 / self.stiffness[self._bend_joints]
         # Mechanical limit of each joint: the scope's minimum bend radius over its piece.
@@ -97,8 +107,6 @@ class ScopeChain:
         self._angle_limit = pieces / config.min_bend_radius_mm
         self._mass = np.eye(2 * n)
         self._system_inv = np.eye(2 * n)
-        self._contact_torque = np.zeros(2 * n)
-        self._contact_normals: np.ndarray | None = None
 
     # ------------------------------------------------------------------ state
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -112,23 +120,13 @@ class ScopeChain:
         self.timestep_s = float(timestep_s)
         self.update_mass_matrix()
 
-    def snapshot(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-        """Joint state and the lagged contact terms, to roll a step back."""
-        q, qd = self.joint_state()
-        return q, qd, self._contact_torque.copy(), self._contact_normals
+    def snapshot(self) -> tuple[np.ndarray, np.ndarray]:
+        """Joint state, to roll a step back."""
+        return self.joint_state()
 
-    def restore(
-        self, snapshot: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]
-    ) -> None:
-        q, qd, torque, normals = snapshot
+    def restore(self, snapshot: tuple[np.ndarray, np.ndarray]) -> None:
+        q, qd = snapshot
         self.client.reset_joints(self.name, self.joints, q, qd)
-        self._contact_torque = torque.copy()
-        self._contact_normals = normals
-
-    def reset_dynamics(self) -> None:
-        """Forget the lagged contact torque (after a state restore)."""
-        self._contact_torque = np.zeros(len(self.joints))
-        self._contact_normals = None
 
     def rest_angles(self, bend_rad: float) -> np.ndarray:
         """Spring rest angles (2N,): the tendon bend spread uniformly over the bending section."""
@@ -157,9 +155,20 @@ class ScopeChain:
         self._system = self._mass + h * damping  # damping holds h*K: the implicit spring
         self._system_inv = np.linalg.inv(self._system)
 
-    def apply_spring_torques(self, bend_rad: float) -> np.ndarray:
-        """Compute and set this substep's joint torques for tendon bend ``bend_rad``."""
-        q, qd = self.joint_state()
+    def apply_torques(
+        self,
+        q: np.ndarray,
+        qd: np.ndarray,
+        bend_rad: float,
+        contact: ContactState,
+        load_torque: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Solve this substep's joint velocities implicitly and set the joint torques.
+
+        ``contact`` is the contact at (q, qd) (its stiffness and damping enter the solve);
+        ``load_torque`` (2N,) mN*mm is any other generalised load (a tip load). Returns the
+        torques handed to pybullet (mN*mm).
+        """
         h = self.timestep_s
         bias = self.client.bias_forces(self.name, q, qd)
         elastic = -self.stiffness * (q - self.effective_rest_angles(q, bend_rad))
@@ -168,28 +177,31 @@ class ScopeChain:
         locked = excess > 0
         lock_stiffness = np.where(locked, LOCK_STIFFNESS_FACTOR * self.stiffness, 0.0)
         stop = -lock_stiffness * excess * np.sign(q)
-        rhs = self._mass @ qd + h * (elastic + stop - bias + self._contact_torque)
-        if self._contact_normals is None and not np.any(locked):
+        external = contact.torque if load_torque is None else contact.torque + load_torque
+        rhs = self._mass @ qd + h * (elastic + stop - bias + external)
+        if contact.stiffness is None and not np.any(locked):
             velocity = self._system_inv @ rhs
         else:
-            # Contacts stiffen the system in their normal directions: the last step's contact
-            # force falls as the tube moves off the wall and rises as it pushes in.
             system = self._system.copy()
-            if self._contact_normals is not None:
-                jn = self._contact_normals
-                k_c = self.config.contact_stiffness_n_m
-                c_c = self.config.contact_damping_ns_m
-                system += (h * c_c + h * h * k_c) * (jn.T @ jn)
+            if contact.stiffness is not None:
+                # The contact force at the end of the substep, linearised: it rises as the
+                # tube pushes in (stiffness) and opposes sliding and indentation rates (damping).
+                system += h * h * contact.stiffness + h * contact.damping
+                if not contact.engine_applies:
+                    rhs += h * (contact.damping @ qd)
             if np.any(locked):
                 system[np.diag_indices_from(system)] += h * h * lock_stiffness
             velocity = np.linalg.solve(system, rhs)
         # The lock spring is implicit too: its torque uses the new velocity (q + h v).
         torque = elastic + stop - self._damping @ velocity - h * lock_stiffness * velocity
+        if load_torque is not None:
+            torque = torque + load_torque
+        if not contact.engine_applies:
+            applied = contact.torque
+            if contact.stiffness is not None:
+                applied = (
+                    applied - contact.damping @ (velocity - qd) - h * (contact.stiffness @ velocity)
+                )
+            torque = torque + applied
         self.client.set_joint_torques(self.name, self.joints, torque)
         return torque
-
-    def set_external_torque(self, torque: np.ndarray, contact_normals: np.ndarray | None) -> None:
-        """The generalised torque (2N,) of contacts and loads on the last step (mN*mm), and the
-        normal rows (K, 2N) of the contact Jacobian (mm/rad), for the next implicit solve."""
-        self._contact_torque = np.asarray(torque, dtype=np.float64)
-        self._contact_normals = contact_normals

@@ -94,7 +94,7 @@ class ScopeConfig:
     max_insertion_force_n: float = 1.5
     contact_stiffness_n_m: float = 1000.0
     contact_damping_ns_m: float = 10.0
-    physics_timestep_s: float = 0.01
+    physics_timestep_s: float = 0.025
 
     def __post_init__(self) -> None:
         positive = (

@@ -10,14 +10,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fbg_env.beam_theory import cantilever_compliance_mm_per_n
-from fbg_env.chain_kinematics import ChainKinematics, point_jacobians
+from fbg_env.chain_kinematics import ChainKinematics
+from fbg_env.contact_state import ContactState
 from fbg_env.ground_truth import Contact, GroundTruth
+from fbg_env.mesh_contact import MeshContact
 from fbg_env.physics_client import PhysicsClient
-from fbg_env.rotations import matrix_to_quaternion, quaternions_to_matrices, rot_z
+from fbg_env.rotations import matrix_to_quaternion, rot_z
 from fbg_env.scenes import ProbeScene, Scene
 from fbg_env.scope import ScopeChain
 from fbg_env.scope_config import ScopeConfig
+from fbg_env.sdf_contact import SdfContact
+
+#: Contact models: tissue from signed distance fields (default) or pybullet's mesh contact.
+CONTACT_MODELS = ("sdf", "mesh")
 
 #: Largest joint speed (rad/s) and angle (rad) a healthy chain ever reaches; beyond is a blow-up.
 _FAULT_JOINT_SPEED = 1e3
@@ -64,6 +69,9 @@ class ScopeSimulator:
             (default: the default fiber layout's 40 nodes).
         gui: open the pybullet GUI instead of a headless client.
         mass_matrix_every: substeps between mass-matrix updates.
+        contact: ``"sdf"`` (tissue contact from the scene's signed distance fields,
+            :mod:`fbg_env.sdf_contact`) or ``"mesh"`` (pybullet's contact with the wall meshes,
+            the first version's, kept as a reference: use 10 ms substeps with it).
     """
 
     def __init__(
@@ -72,8 +80,15 @@ class ScopeSimulator:
         scene: Scene | None = None,
         node_arc_mm: np.ndarray | None = None,
         gui: bool = False,
-        mass_matrix_every: int = 5,
+        mass_matrix_every: int = 2,
+        contact: str = "sdf",
     ) -> None:
+        if contact not in CONTACT_MODELS:
+            raise ValueError(f"contact must be one of {CONTACT_MODELS}, got {contact!r}")
+        if config is not None and not isinstance(config, ScopeConfig):
+            raise ValueError(f"config: expected a ScopeConfig, got {type(config).__name__}")
+        if scene is not None and not isinstance(scene, Scene):
+            raise ValueError(f"scene: expected a Scene, got {type(scene).__name__}")
         self.config = config if config is not None else ScopeConfig()
         self.scene = scene if scene is not None else Scene()
         if mass_matrix_every < 1:
@@ -99,9 +114,14 @@ class ScopeSimulator:
             np.concatenate([middles, [self.config.tube_length_mm]]),
         )
         self.client = PhysicsClient(self.config.physics_timestep_s, gui=gui)
-        self.scope = ScopeChain(self.client, self.config)
-        self.scene.build(
-            self.client, self.config.contact_stiffness_n_m, self.config.contact_damping_ns_m
+        mesh = contact == "mesh"
+        self.scope = ScopeChain(self.client, self.config, collide=mesh)
+        compliance = (self.config.contact_stiffness_n_m, self.config.contact_damping_ns_m)
+        self.scene.build(self.client, mesh_contact=compliance if mesh else None)
+        self.contact_model: SdfContact | MeshContact = (
+            MeshContact(self.config, self.client, self.scope.name)
+            if mesh
+            else SdfContact(self.config)
         )
         self.actuators = self.clamp(ActuatorState(insertion_mm=self.config.insertion_range_mm[0]))
         self._place_base(self.actuators)
@@ -109,8 +129,10 @@ class ScopeSimulator:
         self.time_s = 0.0
         self.substeps = 0
         self.physics_fault = False
-        self._contact_points: list = []
         self._max_joint_speed = 0.0
+        self._state = self.scope.joint_state()
+        self._base_speed = (0.0, 0.0)
+        self._contact: ContactState | None = None
         #: Control steps that had to be redone with refined substeps (a robustness statistic).
         self.refined_steps = 0
         #: A constant world-frame load (N) applied at the tube tip every substep (tests, probes).
@@ -157,13 +179,12 @@ class ScopeSimulator:
         transient); use it only where that shape does not intersect obstacles.
         """
         self.client.restore_state(self._initial_state)
-        self.scope.reset_dynamics()
         self.scene.reset()
         self.time_s = 0.0
         self.substeps = 0
         self.physics_fault = False
-        self._contact_points = []
         self._max_joint_speed = 0.0
+        self._base_speed = (0.0, 0.0)
         state = self.clamp(
             actuators
             if actuators is not None
@@ -174,9 +195,11 @@ class ScopeSimulator:
         if relaxed:
             rest = self.scope.rest_angles(state.bend_rad)
             self.client.reset_joints(self.scope.name, self.scope.joints, rest, np.zeros_like(rest))
-        # restoreState keeps the contact points (and forces) of the last step before the restore;
-        # recompute them so nothing of the previous episode leaks into this one.
+        # restoreState keeps pybullet's contact points (and forces) of the last step before the
+        # restore; recompute them so nothing of the previous episode leaks into this one.
         self.client.refresh_contacts()
+        self._state = self.scope.joint_state()
+        self._contact = None
 
     def step(self, target: ActuatorState, duration_s: float) -> ActuatorState:
         """Advance ``duration_s`` (rounded to whole substeps) moving the actuators toward
@@ -204,6 +227,7 @@ class ScopeSimulator:
             step = increment.copy()
             if step[0] > 0 and self.axial_resistance_n() > self.config.max_insertion_force_n:
                 step[0] = 0.0  # the insertion drive slips against the wall
+            self._base_speed = (step[0] / h, step[1] / h)
             self._substep(ActuatorState.from_array(self.actuators.as_array() + step), h)
             if self.physics_fault or self._unsettled():
                 return
@@ -223,31 +247,34 @@ class ScopeSimulator:
             self.actuators,
             self.time_s,
             self.substeps,
-            list(self._contact_points),
+            self._base_speed,
         )
 
     def _restore(self, snapshot: tuple) -> None:
-        scope, scene, actuators, time_s, substeps, contacts = snapshot
+        scope, scene, actuators, time_s, substeps, self._base_speed = snapshot
         self.scope.restore(scope)
         self.scene.restore(self.client, scene)
         self.actuators, self.time_s, self.substeps = actuators, time_s, substeps
-        self._contact_points = contacts
         self._place_base(actuators)
         self.client.refresh_contacts()
         self.physics_fault = False
         self._max_joint_speed = 0.0
+        self._state = scope
+        self._contact = None
+
+    def contact_state(self) -> ContactState:
+        """The tube's contact now (evaluated once per state and cached)."""
+        if self._contact is None:
+            q, qd = self._state
+            position, rotation = self.base_pose(self.actuators)
+            self._contact = self.contact_model.evaluate(
+                self.scene.contact_fields(), q, qd, position, rotation, self._base_speed
+            )
+        return self._contact
 
     def axial_resistance_n(self) -> float:
-        """Force (N) with which the contacts of the last step push the tube back along the
-        entry axis."""
-        if not self._contact_points:
-            return 0.0
-        axis = self.scene.entry_rotation[:, 2]
-        total = sum(
-            p.normal_on_b * p.normal_force_mn + p.friction_force_on_a_mn
-            for p in self._contact_points
-        )
-        return float(-(total @ axis)) / 1000.0
+        """Force (N) with which the contacts push the tube back along the entry axis."""
+        return self.contact_state().axial_resistance_n(self.scene.entry_rotation[:, 2])
 
     def settle(self, duration_s: float) -> None:
         """Hold the actuators for ``duration_s`` (let the chain and probe reach equilibrium)."""
@@ -258,22 +285,22 @@ class ScopeSimulator:
         self._place_base(state)
         if self.substeps % self.mass_matrix_every == 0:
             self.scope.update_mass_matrix()
-        self.scope.apply_spring_torques(state.bend_rad)
-        self.scene.before_substep(self.client, h)
-        tip_load = self._apply_tip_load() if np.any(self.tip_load_n) else None
+        self._contact = None  # the base moved: contact at the start of this substep
+        contact = self.contact_state()
+        self.scene.before_substep(self.client, h, contact)
+        q, qd = self._state
+        load = self._tip_load_torque(q) if np.any(self.tip_load_n) else None
+        self.scope.apply_torques(q, qd, state.bend_rad, contact, load)
         self.client.step()
         self.substeps += 1
         self.time_s += h
-        q, qd = self.scope.joint_state()
+        q, qd = self._state = self.scope.joint_state()
+        self._contact = None
         self._max_joint_speed = float(np.max(np.abs(qd)))
-        self._contact_points = [
-            p for p in self.client.contact_points(self.scope.name) if p.normal_force_mn > 0
-        ]
-        self.scope.set_external_torque(*self._external_torque(q, tip_load))
         if not (
             np.all(np.isfinite(q))
             and np.all(np.isfinite(qd))
-            and np.max(np.abs(qd)) < _FAULT_JOINT_SPEED
+            and self._max_joint_speed < _FAULT_JOINT_SPEED
             and np.max(np.abs(q)) < _FAULT_JOINT_ANGLE
         ):
             self.physics_fault = True
@@ -295,56 +322,17 @@ class ScopeSimulator:
         base_position, base_rotation = self.base_pose(self.actuators)
         radial = base_rotation @ frame[0] @ np.array([np.cos(azimuth_rad), np.sin(azimuth_rad), 0])
         surface = base_rotation @ centre[0] + base_position + radial * self.config.tube_radius_mm
-        compliance = cantilever_compliance_mm_per_n(self.config, max(arc_mm, 1e-3))
-        self.scene.engage(self.client, surface, -radial, force_n, compliance)
+        self.scene.engage(self.client, surface, -radial, force_n)
 
-    def _apply_tip_load(self) -> tuple[np.ndarray, np.ndarray]:
-        """Apply :attr:`tip_load_n` at the tip; returns (tip point, force mN), base frame."""
-        q, _ = self.scope.joint_state()
+    def _tip_load_torque(self, q: np.ndarray) -> np.ndarray:
+        """Generalised force (2N,) mN*mm of :attr:`tip_load_n` (world, N) at the tube tip."""
+        tip_arc = np.array([self.config.tube_length_mm])
         positions, rotations = self.kinematics.joint_frames(q)
-        tip, _ = self.kinematics.points_at(
-            np.array([self.config.tube_length_mm]), positions, rotations
-        )
-        base_position, base_rotation = self.base_pose(self.actuators)
-        force_mn = self.tip_load_n * 1000.0
-        self.client.apply_force(
-            self.scope.name,
-            self.scope.segment_links[-1],
-            force_mn,
-            base_rotation @ tip[0] + base_position,
-        )
-        return tip[0], base_rotation.T @ force_mn
-
-    def _external_torque(
-        self, q: np.ndarray, tip_load: tuple[np.ndarray, np.ndarray] | None
-    ) -> tuple[np.ndarray, np.ndarray | None]:
-        """J^T f of the last step's contact forces (normal + friction) and the tip load (mN*mm),
-        and the Jacobian rows (K, 2N) of the contact normals (mm/rad)."""
-        if not self._contact_points and tip_load is None:
-            return np.zeros(len(self.scope.joints)), None
-        # Joint frames in the world straight from bullet (its link frames sit on the joints):
-        # link 2j's x axis is joint j's first axis, link 2j+1's y axis its second.
-        positions, orientations = self.client.link_frames(self.scope.name, self.scope.joints)
-        frames = quaternions_to_matrices(orientations)
-        axes = np.where(
-            (np.arange(len(frames)) % 2 == 0)[:, None], frames[:, :, 0], frames[:, :, 1]
-        )
-        segments, points, forces, normals = [], [], [], []
-        for p in self._contact_points:
-            segments.append((p.link_a - 1) // 2)
-            points.append(p.point_on_a_mm)
-            forces.append(p.normal_on_b * p.normal_force_mn + p.friction_force_on_a_mn)
-            normals.append(p.normal_on_b)
-        if tip_load is not None:
-            base_position, base_rotation = self.base_pose(self.actuators)
-            segments.append(self.kinematics.num_joints - 1)
-            points.append(base_rotation @ tip_load[0] + base_position)
-            forces.append(base_rotation @ tip_load[1])
-            normals.append(np.zeros(3))
-        jac = point_jacobians(positions, axes, np.array(segments), np.array(points))
-        torque = np.einsum("kdi,kd->i", jac, np.array(forces))
-        rows = np.einsum("kdi,kd->ki", jac, np.array(normals))
-        return torque, (rows if self._contact_points else None)
+        tip, _ = self.kinematics.points_at(tip_arc, positions, rotations)
+        _, base_rotation = self.base_pose(self.actuators)
+        force_base_mn = base_rotation.T @ (self.tip_load_n * 1000.0)
+        segment = np.array([self.kinematics.num_joints - 1])
+        return self.kinematics.generalized_forces(q, segment, tip, force_base_mn[None, :])
 
     def close(self) -> None:
         self.client.close()
@@ -352,7 +340,7 @@ class ScopeSimulator:
     # ------------------------------------------------------------------ read-out
     def ground_truth(self) -> GroundTruth:
         """The scope's true state now, sampled at the sensing nodes."""
-        q, _ = self.scope.joint_state()
+        q, _ = self._state
         positions, rotations = self.kinematics.joint_frames(q)
         node_points, _ = self.kinematics.points_at(self.node_arc_mm, positions, rotations)
         tip_point, tip_frame = self.kinematics.points_at(
@@ -376,68 +364,12 @@ class ScopeSimulator:
             tip_orientation_world=matrix_to_quaternion(base_rotation @ tip_frame[0]),
             base_position_world_mm=base_position,
             base_orientation_world=matrix_to_quaternion(base_rotation),
-            contacts=self.contacts(positions, rotations, base_position, base_rotation),
+            contacts=self.contacts(),
             profile=profile,
             time_s=self.time_s,
         )
 
-    def contacts(
-        self,
-        positions: np.ndarray,
-        rotations: np.ndarray,
-        base_position: np.ndarray,
-        base_rotation: np.ndarray,
-    ) -> tuple[Contact, ...]:
-        """Contacts on the tube, merged per touching body and arc cluster, largest first.
-
-        Neighbouring capsules overlap, so one physical contact often shows up on two segments;
-        points on the same body closer than one tube diameter along the arc are one contact.
-        """
-        points = self._contact_points
-        if not points:
-            return ()
-        world_z = (base_rotation @ rotations[:, :, 2].T).T  # segment axes in the world (N, 3)
-        world_p = positions @ base_rotation.T + base_position
-        records = []
-        for p in points:
-            segment = (p.link_a - 1) // 2
-            along = float((p.point_on_a_mm - world_p[segment]) @ world_z[segment])
-            arc = self.kinematics.joint_arc_mm[segment] + along
-            arc = float(np.clip(arc, 0.0, self.config.tube_length_mm))
-            records.append((self.client.body_name(p.body_b), arc, segment, p))
-        records.sort(key=lambda r: (r[0], r[1]))
-        clusters: list[list] = []
-        for record in records:
-            if (
-                clusters
-                and clusters[-1][-1][0] == record[0]
-                and (record[1] - clusters[-1][-1][1] <= 2 * self.config.tube_radius_mm)
-            ):
-                clusters[-1].append(record)
-            else:
-                clusters.append([record])
-        contacts = []
-        for cluster in clusters:
-            forces = np.array([r[3].normal_force_mn for r in cluster])
-            weights = forces / forces.sum()
-            point = sum(w * r[3].point_on_a_mm for w, r in zip(weights, cluster, strict=True))
-            normal = sum(w * r[3].normal_on_b for w, r in zip(weights, cluster, strict=True))
-            total = sum(
-                r[3].normal_on_b * r[3].normal_force_mn + r[3].friction_force_on_a_mn
-                for r in cluster
-            )
-            arc = float(sum(w * r[1] for w, r in zip(weights, cluster, strict=True)))
-            main = cluster[int(np.argmax(forces))]
-            contacts.append(
-                Contact(
-                    force_n=float(forces.sum()) / 1000.0,
-                    point_world_mm=point,
-                    normal_world=normal / max(np.linalg.norm(normal), 1e-12),
-                    arc_mm=arc,
-                    link_index=int(main[2]),
-                    body=main[0],
-                    force_world_n=total / 1000.0,
-                )
-            )
-        contacts.sort(key=lambda c: -c.force_n)
-        return tuple(contacts)
+    def contacts(self) -> tuple[Contact, ...]:
+        """Contacts on the tube now, merged per touching body and run along the tube (elements
+        closer than one tube diameter are one contact), largest first."""
+        return self.contact_state().contacts(2 * self.config.tube_radius_mm)

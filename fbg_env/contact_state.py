@@ -1,0 +1,124 @@
+"""One instant of contact on the tube: per-element forces and their generalised terms.
+
+Both contact models (:mod:`fbg_env.sdf_contact`, the default, and the pybullet-mesh reference
+:mod:`fbg_env.mesh_contact`) produce a :class:`ContactState`. The chain's implicit solve uses its
+generalised force, stiffness and damping (:meth:`fbg_env.scope.ScopeChain.apply_torques`);
+ground truth, the probe's force loop and the insertion drive read its element forces.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fbg_env.ground_truth import Contact
+
+
+@dataclass(frozen=True)
+class ContactState:
+    """Contact elements in touch (A of them) and what they do to the chain (2N joints).
+
+    Attributes:
+        body_names: names of the bodies the elements may touch; ``body`` indexes them.
+        body: (A,) index into ``body_names`` of each element's body.
+        segment: (A,) chain segment of each element (-1: the stub fixed to the base).
+        arc_mm: (A,) arc position of each element, mm from the proximal end.
+        point_world_mm: (A, 3) contact point on the tube surface, world, mm.
+        normal_world: (A, 3) unit normal, from the other body toward the tube.
+        depth_mm: (A,) indentation of each element, mm.
+        normal_force_n: (A,) normal force magnitude, N.
+        force_world_n: (A, 3) total force on the tube (normal + friction), world, N.
+        torque: (2N,) generalised force of the elements on the joints, mN*mm.
+        stiffness: (2N, 2N) -d torque / d q (mN*mm/rad), or None without contact.
+        damping: (2N, 2N) -d torque / d qdot (mN*mm*s/rad), or None.
+        engine_applies: pybullet itself applies these forces (the mesh reference); the chain
+            then only predicts them in its solve instead of applying them as joint torques.
+    """
+
+    body_names: tuple[str, ...]
+    body: np.ndarray
+    segment: np.ndarray
+    arc_mm: np.ndarray
+    point_world_mm: np.ndarray
+    normal_world: np.ndarray
+    depth_mm: np.ndarray
+    normal_force_n: np.ndarray
+    force_world_n: np.ndarray
+    torque: np.ndarray
+    stiffness: np.ndarray | None = None
+    damping: np.ndarray | None = None
+    engine_applies: bool = False
+
+    @classmethod
+    def empty(
+        cls, dof: int, body_names: tuple[str, ...] = (), engine_applies: bool = False
+    ) -> ContactState:
+        """No element in touch."""
+        none = np.zeros(0)
+        return cls(
+            body_names=body_names,
+            body=np.zeros(0, dtype=np.int64),
+            segment=np.zeros(0, dtype=np.int64),
+            arc_mm=none,
+            point_world_mm=np.zeros((0, 3)),
+            normal_world=np.zeros((0, 3)),
+            depth_mm=none,
+            normal_force_n=none,
+            force_world_n=np.zeros((0, 3)),
+            torque=np.zeros(dof),
+            engine_applies=engine_applies,
+        )
+
+    @property
+    def in_contact(self) -> bool:
+        return self.arc_mm.shape[0] > 0
+
+    def force_on(self, body_name: str) -> float:
+        """Total normal force (N) between the tube and ``body_name``."""
+        if body_name not in self.body_names:
+            return 0.0
+        mask = self.body == self.body_names.index(body_name)
+        return float(self.normal_force_n[mask].sum())
+
+    def depth_on(self, body_name: str) -> float | None:
+        """Deepest indentation (mm) into ``body_name``, or None without contact."""
+        if body_name not in self.body_names:
+            return None
+        mask = self.body == self.body_names.index(body_name)
+        return float(self.depth_mm[mask].max()) if np.any(mask) else None
+
+    def axial_resistance_n(self, axis: np.ndarray) -> float:
+        """Force (N) with which the contacts push the tube back along unit ``axis``."""
+        return float(-(self.force_world_n.sum(axis=0) @ axis)) if self.in_contact else 0.0
+
+    def contacts(self, merge_gap_mm: float) -> tuple[Contact, ...]:
+        """Elements merged into contacts, largest normal force first: one per touching body
+        and run of elements no more than ``merge_gap_mm`` apart along the tube."""
+        if not self.in_contact:
+            return ()
+        order = np.lexsort((self.arc_mm, self.body))
+        body, arc = self.body[order], self.arc_mm[order]
+        breaks = np.flatnonzero((np.diff(body) != 0) | (np.diff(arc) > merge_gap_mm)) + 1
+        contacts = []
+        for run in np.split(order, breaks):
+            forces = self.normal_force_n[run]
+            total = float(forces.sum())
+            if total <= 0.0:
+                continue
+            weights = forces / total
+            normal = weights @ self.normal_world[run]
+            main = run[int(np.argmax(forces))]
+            contacts.append(
+                Contact(
+                    force_n=total,
+                    point_world_mm=weights @ self.point_world_mm[run],
+                    normal_world=normal / max(float(np.linalg.norm(normal)), 1e-12),
+                    arc_mm=float(weights @ self.arc_mm[run]),
+                    link_index=max(int(self.segment[main]), 0),
+                    body=self.body_names[int(self.body[main])],
+                    force_world_n=self.force_world_n[run].sum(axis=0),
+                )
+            )
+        contacts.sort(key=lambda c: -c.force_n)
+        return tuple(contacts)
