@@ -42,6 +42,7 @@ from typing import Any
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 #: Encoder kinds accepted by :func:`build_network`.
 KINDS = ("fc", "lstm", "conv1d")
@@ -140,7 +141,13 @@ class Conv1DEncoder(nn.Module):
         self.output_size = channels[-1] * length
 
     def forward(self, strains: torch.Tensor) -> torch.Tensor:
-        return self.layers(strains.unsqueeze(1)).flatten(1)
+        # The functional ops directly (same values as ``self.layers(x)``): module calls cost
+        # more than the convolutions themselves at batch 1.
+        x = strains.unsqueeze(1)
+        for index in range(0, len(self.layers), 3):
+            conv = self.layers[index]
+            x = F.relu(F.max_pool1d(F.conv1d(x, conv.weight, conv.bias, padding=conv.padding), 2))
+        return x.flatten(1)
 
 
 class ShapeForceNet(nn.Module):
@@ -173,14 +180,18 @@ class ShapeForceNet(nn.Module):
     def forward(self, strains: torch.Tensor) -> dict[str, torch.Tensor]:
         features = self.encoder(strains)
         out: dict[str, torch.Tensor] = {}
+
+        def head(layer: nn.Linear) -> torch.Tensor:
+            return F.linear(features, layer.weight, layer.bias)
+
         if self.head == "paper":
-            out["curvature"] = torch.sigmoid(self.curvature_head(features))
-            out["direction"] = torch.sigmoid(self.direction_head(features))
+            out["curvature"] = torch.sigmoid(head(self.curvature_head))
+            out["direction"] = torch.sigmoid(head(self.direction_head))
         else:
-            components = torch.tanh(self.components_head(features))
+            components = torch.tanh(head(self.components_head))
             out["components"] = components.view(-1, self.num_nodes, 2)
-        out["force_distribution"] = torch.sigmoid(self.force_distribution_head(features))
-        out["force_magnitude"] = torch.sigmoid(self.force_magnitude_head(features)).squeeze(-1)
+        out["force_distribution"] = torch.sigmoid(head(self.force_distribution_head))
+        out["force_magnitude"] = torch.sigmoid(head(self.force_magnitude_head)).squeeze(-1)
         return out
 
 

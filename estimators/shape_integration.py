@@ -9,59 +9,64 @@ between samples is integrated exactly as a helix of constant ``u`` (homogeneous 
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 
-def _exp_so3(omega: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) of rotation vectors (..., 3) (Rodrigues)."""
-    angle = np.linalg.norm(omega, axis=-1)
-    small = angle < 1e-12
-    safe = np.where(small, 1.0, angle)
-    k = omega / safe[..., None]
-    kx, ky, kz = k[..., 0], k[..., 1], k[..., 2]
-    zero = np.zeros_like(kx)
-    cross = np.stack(
-        [
-            np.stack([zero, -kz, ky], -1),
-            np.stack([kz, zero, -kx], -1),
-            np.stack([-ky, kx, zero], -1),
-        ],
-        -2,
-    )
-    s = np.where(small, 0.0, np.sin(angle))[..., None, None]
-    c = np.where(small, 0.0, 1.0 - np.cos(angle))[..., None, None]
-    eye = np.broadcast_to(np.eye(3), cross.shape)
-    return eye + s * cross + c * (cross @ cross)
-
-
-def _helix_step(u: np.ndarray, length_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Displacement (..., 3) mm and rotation (..., 3, 3) over ``length_mm`` at constant rate ``u``
-    (..., 3) rad/mm, in the frame at the start of the step."""
-    theta = u * length_mm[..., None]
-    rotation = _exp_so3(theta)
-    angle = np.linalg.norm(theta, axis=-1)
-    small = angle < 1e-9
-    safe = np.where(small, 1.0, angle)
-    k = theta / safe[..., None]
-    # Displacement = integral_0^L R(s) e_z ds, closed form for a constant rotation rate.
-    ez = np.array([0.0, 0.0, 1.0])
-    kz = k[..., 2:3]
-    along = kz * k  # projection of e_z on the axis
-    perp = ez - along
-    k_cross_ez = np.stack([k[..., 1], -k[..., 0], np.zeros_like(k[..., 0])], -1)
-    a = np.where(small, 0.0, angle)
-    length = length_mm[..., None]
-    sin_term = np.where(
-        small[..., None], length, np.sin(a)[..., None] / np.where(small, 1.0, a)[..., None] * length
-    )
-    cos_term = np.where(
-        small[..., None],
-        0.0,
-        (1.0 - np.cos(a))[..., None] / np.where(small, 1.0, a)[..., None] * length,
-    )
-    displacement = along * length + perp * sin_term + k_cross_ez * cos_term
-    displacement = np.where(small[..., None], ez * length, displacement)
-    return displacement, rotation
+@numba.njit(cache=True)
+def _integrate(u: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Points (B, S, 3) mm at the ends of steps ``lengths`` (S,) mm, each a helix of constant
+    rate ``u`` (B, S, 3) rad/mm, composed base to tip (compiled kernel)."""
+    batch, count = u.shape[0], u.shape[1]
+    out = np.empty((batch, count, 3))
+    frame = np.empty((3, 3))
+    step_rot = np.empty((3, 3))
+    step_disp = np.empty(3)
+    for b in range(batch):
+        frame[:] = 0.0
+        frame[0, 0] = frame[1, 1] = frame[2, 2] = 1.0
+        px = py = pz = 0.0
+        for s in range(count):
+            length = lengths[s]
+            tx, ty, tz = u[b, s, 0] * length, u[b, s, 1] * length, u[b, s, 2] * length
+            angle = np.sqrt(tx * tx + ty * ty + tz * tz)
+            if angle < 1e-9:
+                step_rot[:] = 0.0
+                step_rot[0, 0] = step_rot[1, 1] = step_rot[2, 2] = 1.0
+                step_disp[0], step_disp[1], step_disp[2] = 0.0, 0.0, length
+            else:
+                kx, ky, kz = tx / angle, ty / angle, tz / angle
+                sn, cs = np.sin(angle), 1.0 - np.cos(angle)
+                # Rodrigues: I + sin K + (1 - cos) K^2, K the cross matrix of the unit axis.
+                step_rot[0, 0] = 1.0 - cs * (ky * ky + kz * kz)
+                step_rot[0, 1] = -sn * kz + cs * kx * ky
+                step_rot[0, 2] = sn * ky + cs * kx * kz
+                step_rot[1, 0] = sn * kz + cs * kx * ky
+                step_rot[1, 1] = 1.0 - cs * (kx * kx + kz * kz)
+                step_rot[1, 2] = -sn * kx + cs * ky * kz
+                step_rot[2, 0] = -sn * ky + cs * kx * kz
+                step_rot[2, 1] = sn * kx + cs * ky * kz
+                step_rot[2, 2] = 1.0 - cs * (kx * kx + ky * ky)
+                # Displacement = integral_0^L R(s) e_z ds for a constant rotation rate: the
+                # part of e_z along the axis moves straight, the rest turns about it.
+                sin_term = sn / angle * length
+                cos_term = cs / angle * length
+                step_disp[0] = kz * kx * length - kz * kx * sin_term + ky * cos_term
+                step_disp[1] = kz * ky * length - kz * ky * sin_term - kx * cos_term
+                step_disp[2] = kz * kz * length + (1.0 - kz * kz) * sin_term
+            for i in range(3):
+                moved = frame[i, 0] * step_disp[0] + frame[i, 1] * step_disp[1]
+                moved += frame[i, 2] * step_disp[2]
+                if i == 0:
+                    px += moved
+                elif i == 1:
+                    py += moved
+                else:
+                    pz += moved
+            out[b, s, 0], out[b, s, 1], out[b, s, 2] = px, py, pz
+            new = frame @ step_rot
+            frame[:] = new
+    return out
 
 
 def integrate_shape(
@@ -102,15 +107,6 @@ def integrate_shape(
     middles = 0.5 * (arcs[1:] + arcs[:-1])
     before = arcs - np.concatenate([[0.0], middles])  # cell start -> node
     after = np.concatenate([middles, [float(tip_arc_mm)]]) - arcs  # node -> cell end
-    batch, m = kappa.shape
-    lengths = np.broadcast_to(np.column_stack([before, after]).ravel(), (batch, 2 * m))
-    steps, rotations = _helix_step(np.repeat(u, 2, axis=1), lengths)
-    # Frame before step i: R_0 R_1 ... R_{i-1}, by a log-depth inclusive prefix product.
-    prefix = rotations.copy()
-    offset = 1
-    while offset < 2 * m:
-        prefix[:, offset:] = prefix[:, :-offset] @ prefix[:, offset:]
-        offset *= 2
-    frames = np.concatenate([np.broadcast_to(np.eye(3), (batch, 1, 3, 3)), prefix[:, :-1]], 1)
-    points = np.cumsum(np.einsum("bnij,bnj->bni", frames, steps), axis=1)
+    lengths = np.column_stack([before, after]).ravel()
+    points = _integrate(np.ascontiguousarray(np.repeat(u, 2, axis=1)), lengths)
     return points[:, 0::2].copy(), points[:, -1].copy()

@@ -15,7 +15,6 @@ import numba
 import numpy as np
 
 from fbg_env.ground_truth import CurvatureProfile
-from fbg_env.rotations import rot_x, rot_y, rotation_log
 from fbg_env.scope_config import ScopeConfig
 
 #: Half-width (mm) of the linear step between two pieces of the chain's strain profile.
@@ -87,22 +86,33 @@ class ChainKinematics:
             )
         return points, frames
 
+    def piece_strains(self, q: np.ndarray) -> np.ndarray:
+        """Curvature vector (c_x, c_y) 1/m and twist rate rad/m of each joint's piece (N, 3):
+        the rotation vector of the joint's rotation over the piece's length."""
+        q = self._check_q(q)
+        return _piece_strains(q, self.piece_length_mm)
+
     def profile(self, q: np.ndarray) -> CurvatureProfile:
         """The strain profile of the chain: one knot per joint, in 1/m and rad/m."""
-        q = self._check_q(q)
-        omega = rotation_log(rot_x(q[0::2]) @ rot_y(q[1::2]))  # (N, 3) rad
-        u = omega * (1000.0 / self.piece_length_mm)[:, None]
-        curvature = np.stack([u[:, 1], -u[:, 0]], axis=-1)
+        return self.profile_of(self.piece_strains(q))
+
+    def profile_of(self, strains: np.ndarray) -> CurvatureProfile:
+        """The piecewise-constant profile of :meth:`piece_strains` ``strains`` (N, 3)."""
         # Piecewise constant over each joint's piece: two knots per piece, PROFILE_EDGE_MM inside
         # its ends, so linear interpolation steps between pieces.
-        ends = np.concatenate([[0.0], np.cumsum(self.piece_length_mm)])
-        knots = np.column_stack([ends[:-1] + PROFILE_EDGE_MM, ends[1:] - PROFILE_EDGE_MM]).ravel()
+        twice = np.repeat(strains, 2, axis=0)
         return CurvatureProfile(
-            arc_mm=knots,
-            curvature_vector_per_m=np.repeat(curvature, 2, axis=0),
-            twist_rate_rad_per_m=np.repeat(u[:, 2], 2),
+            arc_mm=self.profile_knots_mm,
+            curvature_vector_per_m=twice[:, :2],
+            twist_rate_rad_per_m=twice[:, 2],
             axial_strain=np.zeros(2 * self.num_joints),
         )
+
+    @property
+    def profile_knots_mm(self) -> np.ndarray:
+        """Arc positions (2N,) of the profile's knots, mm."""
+        ends = np.concatenate([[0.0], np.cumsum(self.piece_length_mm)])
+        return np.column_stack([ends[:-1] + PROFILE_EDGE_MM, ends[1:] - PROFILE_EDGE_MM]).ravel()
 
     def segment_of_arc(self, arc_mm: float) -> int:
         """Index of the segment holding arc position ``arc_mm`` (0 for the proximal stub)."""
@@ -170,6 +180,29 @@ def chain_frames(
         positions[j] = p
         rotations[j] = r
     return positions, axes, rotations
+
+
+@numba.njit(cache=True)
+def _piece_strains(q: np.ndarray, piece_length_mm: np.ndarray) -> np.ndarray:
+    n = piece_length_mm.shape[0]
+    out = np.empty((n, 3))
+    for j in range(n):
+        ca, sa = np.cos(q[2 * j]), np.sin(q[2 * j])
+        cb, sb = np.cos(q[2 * j + 1]), np.sin(q[2 * j + 1])
+        # R = rot_x(a) @ rot_y(b)
+        r00, r01, r02 = cb, 0.0, sb
+        r10, r11, r12 = sa * sb, ca, -sa * cb
+        r20, r21, r22 = -ca * sb, sa, ca * cb
+        cos_angle = min(max((r00 + r11 + r22 - 1.0) / 2.0, -1.0), 1.0)
+        angle = np.arccos(cos_angle)
+        sin_angle = np.sin(angle)
+        scale = 0.5 if sin_angle < 1e-9 else angle / (2.0 * sin_angle)
+        wx, wy, wz = (r21 - r12) * scale, (r02 - r20) * scale, (r10 - r01) * scale
+        per_m = 1000.0 / piece_length_mm[j]
+        out[j, 0] = wy * per_m  # curvature toward +x: rotation about +y
+        out[j, 1] = -wx * per_m
+        out[j, 2] = wz * per_m
+    return out
 
 
 @numba.njit(cache=True)

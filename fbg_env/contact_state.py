@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from fbg_env.ground_truth import Contact
@@ -27,8 +28,11 @@ class ContactState:
         point_world_mm: (A, 3) contact point on the tube surface, world, mm.
         normal_world: (A, 3) unit normal, from the other body toward the tube.
         depth_mm: (A,) indentation of each element, mm.
-        normal_force_n: (A,) normal force magnitude, N.
-        force_world_n: (A, 3) total force on the tube (normal + friction), world, N.
+        normal_force_n: (A,) normal force magnitude, N: the wall's elastic reaction at the
+            element's indentation (what a quasi-static measurement sees; the viscous part that
+            acts while the tube moves is in ``force_world_n``).
+        force_world_n: (A, 3) total force on the tube (normal with damping, plus friction),
+            world, N.
         torque: (2N,) generalised force of the elements on the joints, mN*mm.
         stiffness: (2N, 2N) -d torque / d q (mN*mm/rad), or None without contact.
         damping: (2N, 2N) -d torque / d qdot (mN*mm*s/rad), or None.
@@ -98,27 +102,80 @@ class ContactState:
         if not self.in_contact:
             return ()
         order = np.lexsort((self.arc_mm, self.body))
-        body, arc = self.body[order], self.arc_mm[order]
-        breaks = np.flatnonzero((np.diff(body) != 0) | (np.diff(arc) > merge_gap_mm)) + 1
-        contacts = []
-        for run in np.split(order, breaks):
-            forces = self.normal_force_n[run]
-            total = float(forces.sum())
-            if total <= 0.0:
-                continue
-            weights = forces / total
-            normal = weights @ self.normal_world[run]
-            main = run[int(np.argmax(forces))]
-            contacts.append(
-                Contact(
-                    force_n=total,
-                    point_world_mm=weights @ self.point_world_mm[run],
-                    normal_world=normal / max(float(np.linalg.norm(normal)), 1e-12),
-                    arc_mm=float(weights @ self.arc_mm[run]),
-                    link_index=max(int(self.segment[main]), 0),
-                    body=self.body_names[int(self.body[main])],
-                    force_world_n=self.force_world_n[run].sum(axis=0),
-                )
+        sums = merge_runs(
+            order, self.body, self.arc_mm, self.segment, self.normal_force_n,
+            self.point_world_mm, self.normal_world, self.force_world_n, merge_gap_mm,
+        )  # fmt: skip
+        total, point, normal, arc, main, body, force = sums
+        contacts = [
+            Contact(
+                force_n=float(total[k]),
+                point_world_mm=point[k],
+                normal_world=normal[k],
+                arc_mm=float(arc[k]),
+                link_index=int(main[k]),
+                body=self.body_names[int(body[k])],
+                force_world_n=force[k],
             )
+            for k in range(total.shape[0])
+            if total[k] > 0.0
+        ]
         contacts.sort(key=lambda c: -c.force_n)
         return tuple(contacts)
+
+
+@numba.njit(cache=True)
+def merge_runs(
+    order: np.ndarray,
+    body: np.ndarray,
+    arc: np.ndarray,
+    segment: np.ndarray,
+    force: np.ndarray,
+    point: np.ndarray,
+    normal: np.ndarray,
+    force_world: np.ndarray,
+    gap: float,
+):
+    """Per run of elements (in ``order``: by body, then arc; a new run where the body changes or
+    the arc jumps by more than ``gap`` mm): total force, force-weighted point, unit normal and
+    arc, segment of the largest element, body, and summed world force."""
+    count = order.shape[0]
+    starts = [0]
+    for k in range(1, count):
+        a, b = order[k - 1], order[k]
+        if body[a] != body[b] or arc[b] - arc[a] > gap:
+            starts.append(k)
+    runs = len(starts)
+    starts.append(count)
+    total = np.zeros(runs)
+    mean_point = np.zeros((runs, 3))
+    mean_normal = np.zeros((runs, 3))
+    mean_arc = np.zeros(runs)
+    main = np.zeros(runs, dtype=np.int64)
+    run_body = np.zeros(runs, dtype=np.int64)
+    run_force = np.zeros((runs, 3))
+    for r in range(runs):
+        biggest = -1.0
+        for k in range(starts[r], starts[r + 1]):
+            e = order[k]
+            f = force[e]
+            total[r] += f
+            mean_arc[r] += f * arc[e]
+            for i in range(3):
+                mean_point[r, i] += f * point[e, i]
+                mean_normal[r, i] += f * normal[e, i]
+                run_force[r, i] += force_world[e, i]
+            if f > biggest:
+                biggest = f
+                main[r] = max(segment[e], 0)
+                run_body[r] = body[e]
+        if total[r] > 0.0:
+            mean_arc[r] /= total[r]
+            norm = 0.0
+            for i in range(3):
+                mean_point[r, i] /= total[r]
+                norm += mean_normal[r, i] ** 2
+            norm = max(np.sqrt(norm), 1e-12)
+            for i in range(3):
+                mean_normal[r, i] /= norm
+    return total, mean_point, mean_normal, mean_arc, main, run_body, run_force

@@ -24,6 +24,7 @@ stiffen (an implicit lock spring), and the tendon drive's net push is capped
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from fbg_env.chain_kinematics import ChainKinematics
@@ -106,7 +107,8 @@ class ScopeChain:
         pieces = np.repeat(self.kinematics.piece_length_mm, 2)
         self._angle_limit = pieces / config.min_bend_radius_mm
         self._mass = np.eye(2 * n)
-        self._system_inv = np.eye(2 * n)
+        self._system = np.eye(2 * n)
+        self._damping = np.zeros((2 * n, 2 * n))
 
     # ------------------------------------------------------------------ state
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -153,7 +155,6 @@ class ScopeChain:
         damping = np.diag(spring_damping) + self.config.drag_rate_per_s * self._mass
         self._damping = damping
         self._system = self._mass + h * damping  # damping holds h*K: the implicit spring
-        self._system_inv = np.linalg.inv(self._system)
 
     def apply_torques(
         self,
@@ -169,39 +170,74 @@ class ScopeChain:
         ``load_torque`` (2N,) mN*mm is any other generalised load (a tip load). Returns the
         torques handed to pybullet (mN*mm).
         """
-        h = self.timestep_s
         bias = self.client.bias_forces(self.name, q, qd)
-        elastic = -self.stiffness * (q - self.effective_rest_angles(q, bend_rad))
-        # Beyond the mechanical bend limit (vertebrae / braid lock) a joint stiffens 20-fold.
-        excess = np.abs(q) - self._angle_limit
-        locked = excess > 0
-        lock_stiffness = np.where(locked, LOCK_STIFFNESS_FACTOR * self.stiffness, 0.0)
-        stop = -lock_stiffness * excess * np.sign(q)
-        external = contact.torque if load_torque is None else contact.torque + load_torque
-        rhs = self._mass @ qd + h * (elastic + stop - bias + external)
-        if contact.stiffness is None and not np.any(locked):
-            velocity = self._system_inv @ rhs
-        else:
-            system = self._system.copy()
-            if contact.stiffness is not None:
-                # The contact force at the end of the substep, linearised: it rises as the
-                # tube pushes in (stiffness) and opposes sliding and indentation rates (damping).
-                system += h * h * contact.stiffness + h * contact.damping
-                if not contact.engine_applies:
-                    rhs += h * (contact.damping @ qd)
-            if np.any(locked):
-                system[np.diag_indices_from(system)] += h * h * lock_stiffness
-            velocity = np.linalg.solve(system, rhs)
-        # The lock spring is implicit too: its torque uses the new velocity (q + h v).
-        torque = elastic + stop - self._damping @ velocity - h * lock_stiffness * velocity
-        if load_torque is not None:
-            torque = torque + load_torque
-        if not contact.engine_applies:
-            applied = contact.torque
-            if contact.stiffness is not None:
-                applied = (
-                    applied - contact.damping @ (velocity - qd) - h * (contact.stiffness @ velocity)
-                )
-            torque = torque + applied
+        rest = self.rest_angles(bend_rad)
+        has_contact = contact.stiffness is not None
+        dof = len(self.joints)
+        load = np.zeros(dof) if load_torque is None else load_torque
+        torque = implicit_torques(
+            self._mass, self._system, self._damping, self.stiffness, self._angle_limit,
+            self._bend_joints, self._push_limit_rad, q, qd, rest, bias, contact.torque, load,
+            contact.stiffness if has_contact else np.zeros((dof, dof)),
+            contact.damping if has_contact else np.zeros((dof, dof)),
+            has_contact, contact.engine_applies, self.timestep_s, LOCK_STIFFNESS_FACTOR,
+        )  # fmt: skip
         self.client.set_joint_torques(self.name, self.joints, torque)
         return torque
+
+
+@numba.njit(cache=True)
+def implicit_torques(
+    mass: np.ndarray,
+    system: np.ndarray,
+    damping: np.ndarray,
+    stiffness: np.ndarray,
+    angle_limit: np.ndarray,
+    bend_joints: np.ndarray,
+    push_limit: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    rest: np.ndarray,
+    bias: np.ndarray,
+    contact_torque: np.ndarray,
+    load: np.ndarray,
+    contact_stiffness: np.ndarray,
+    contact_damping: np.ndarray,
+    has_contact: bool,
+    engine_applies: bool,
+    h: float,
+    lock_factor: float,
+) -> np.ndarray:
+    """The joint torques (2N,) mN*mm of one linearly implicit substep (module docstring):
+    spring with the tendon's push limit, lock spring past the bend limit, the external
+    generalised force ``load`` and the contact's force, stiffness and damping (which the
+    solve only predicts where the engine applies the contact itself)."""
+    dof = q.shape[0]
+    effective = rest.copy()
+    for k in range(bend_joints.shape[0]):
+        j = bend_joints[k]
+        effective[j] = q[j] + min(max(rest[j] - q[j], -push_limit[k]), push_limit[k])
+    elastic = -stiffness * (q - effective)
+    lock = np.zeros(dof)
+    stop = np.zeros(dof)
+    for i in range(dof):
+        excess = abs(q[i]) - angle_limit[i]
+        if excess > 0:
+            lock[i] = lock_factor * stiffness[i]
+            stop[i] = -lock[i] * excess * np.sign(q[i])
+    rhs = mass @ qd + h * (elastic + stop - bias + contact_torque + load)
+    matrix = system.copy()
+    if has_contact:
+        matrix += h * h * contact_stiffness + h * contact_damping
+        if not engine_applies:
+            rhs += h * (contact_damping @ qd)
+    for i in range(dof):
+        matrix[i, i] += h * h * lock[i]
+    velocity = np.linalg.solve(matrix, rhs)
+    # The lock spring is implicit too: its torque uses the new velocity (q + h v).
+    torque = elastic + stop - damping @ velocity - h * lock * velocity + load
+    if not engine_applies:
+        torque += contact_torque
+        if has_contact:
+            torque -= contact_damping @ (velocity - qd) + h * (contact_stiffness @ velocity)
+    return torque

@@ -26,11 +26,21 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from fbg_env.chain_kinematics import ChainKinematics, chain_frames, point_jacobians
+from fbg_env.chain_kinematics import ChainKinematics, chain_frames
+from fbg_env.contact_fields import SheathField, WallField
+from fbg_env.contact_kernels import element_centres, element_forces, wall_and_sheath_depths
 from fbg_env.contact_state import ContactState
 from fbg_env.scope_config import ScopeConfig
+from fbg_env.sdf_grid import SdfGrid
+from fbg_env.tissue import WALL_LAW, ContactLaw
 
-_N_PER_MN = 1e-3  # internal forces are mN (kg mm / s^2)
+_MN_PER_N = 1000.0  # internal forces are mN (kg mm / s^2)
+_ZERO3 = np.zeros(3)
+_Z_AXIS = np.array([0.0, 0.0, 1.0])
+#: Stand-ins for a missing wall or sheath in the kernel's arguments (never read).
+_NO_WALL = WallField("", WALL_LAW, SdfGrid(np.zeros((2, 2, 2)), _ZERO3, 1.0), _ZERO3, _ZERO3,
+                     _Z_AXIS, 0.0)  # fmt: skip
+_NO_SHEATH = SheathField("", WALL_LAW, _ZERO3, _Z_AXIS, 1.0, 0.0)
 
 
 class SdfContact:
@@ -68,17 +78,53 @@ class SdfContact:
         """World joint positions (N, 3), joint axes (2N, 3), segment z axes (N, 3) and element
         centres (E, 3), mm, for joint angles ``q``."""
         positions, axes, rotations = chain_frames(q, self.kinematics.joint_offsets_mm)
-        seg = np.clip(self._segment, 0, None)
-        centres = positions[seg] + rotations[seg, :, 2] * self._along[:, None]
-        stub = self._segment < 0
-        centres[stub] = 0.0
-        centres[stub, 2] = self.element_arc_mm[stub]
+        centres = element_centres(
+            positions, rotations, self._segment, self._along, self.element_arc_mm,
+            base_position, base_rotation,
+        )  # fmt: skip
         return (
             positions @ base_rotation.T + base_position,
             axes @ base_rotation.T,
             rotations[:, :, 2] @ base_rotation.T,
-            centres @ base_rotation.T + base_position,
+            centres,
         )
+
+    def depths(
+        self, fields: Sequence, centres: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Indentation (E,) mm, normals (E, 3) and field index (E,) (-1: none) of the deepest
+        distributed field at each element centre. One wall and one sheath go through the
+        compiled kernel; any other mix asks each field in turn."""
+        radius = self.config.tube_radius_mm
+        walls = [i for i, f in enumerate(fields) if isinstance(f, WallField)]
+        sheaths = [i for i, f in enumerate(fields) if isinstance(f, SheathField)]
+        others = [
+            i for i, f in enumerate(fields)
+            if not f.point_contact and i not in walls and i not in sheaths
+        ]  # fmt: skip
+        if len(walls) <= 1 and len(sheaths) <= 1 and not others:
+            wall = fields[walls[0]] if walls else _NO_WALL
+            sheath = fields[sheaths[0]] if sheaths else _NO_SHEATH
+            grid = wall.grid
+            depth, normal, which = wall_and_sheath_depths(
+                centres, radius,
+                bool(walls), grid.values, grid.origin_mm, 1.0 / grid.spacing_mm,
+                wall.offset_mm, wall.entry_mm, wall.axis, wall.min_depth_mm,
+                bool(sheaths), sheath.entry_mm, sheath.axis, sheath.radius_mm,
+                sheath.end_depth_mm,
+            )  # fmt: skip
+            index = np.array([sheaths[0] if sheaths else -1, walls[0] if walls else -1, -1])
+            return depth, normal, index[which]
+        depth = np.full(centres.shape[0], -np.inf)
+        normal = np.zeros_like(centres)
+        body = np.full(centres.shape[0], -1)
+        for index, field in enumerate(fields):
+            if field.point_contact:
+                continue
+            d, n = field.depth_normal(centres, radius)
+            better = d > depth
+            depth[better], normal[better], body[better] = d[better], n[better], index
+        return depth, normal, body
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(
@@ -96,26 +142,17 @@ class SdfContact:
         names = tuple(f.name for f in fields)
         if not fields:
             return ContactState.empty(self._dof, names)
-        radius = self.config.tube_radius_mm
         joints, axes, seg_z, centres = self.frames(q, base_position, base_rotation)
-        depth = np.full(centres.shape[0], -np.inf)
-        normal = np.zeros_like(centres)
-        body = np.full(centres.shape[0], -1)
-        point_fields = []
-        for index, field in enumerate(fields):
-            if field.point_contact:
-                point_fields.append(index)
-                continue
-            d, n = field.depth_normal(centres, radius)
-            better = d > depth
-            depth[better], normal[better], body[better] = d[better], n[better], index
+        depth, normal, body = self.depths(fields, centres)
         active = np.flatnonzero(depth > 0.0)
         segment = self._segment[active]
         arc = self.element_arc_mm[active]
         weight = self.element_weight_mm[active]
         depth, normal, body, centre = depth[active], normal[active], body[active], centres[active]
-        for index in point_fields:
-            extra = self._point_element(fields[index], joints, seg_z, base_position)
+        for index, field in enumerate(fields):
+            if not field.point_contact:
+                continue
+            extra = self._point_element(field, joints, seg_z, base_position)
             if extra is not None:
                 seg_k, arc_k, centre_k, depth_k, normal_k = extra
                 segment = np.append(segment, seg_k)
@@ -127,12 +164,31 @@ class SdfContact:
                 centre = np.vstack([centre, centre_k])
         if depth.shape[0] == 0:
             return ContactState.empty(self._dof, names)
-        law_of = [fields[b].law for b in body]
-        dead = np.array([_dead_load(fields[b]) for b in body])
-        return self._forces(
-            names, body, segment, arc, weight, depth, normal, centre, law_of, dead,
-            joints, axes, q, qd, base_position, base_rotation, base_speed,
+        laws = np.array([_law_row(f.law) for f in fields])[body]
+        dead = np.array([_dead_load(f) for f in fields])[body]
+        surface = centre - self.config.tube_radius_mm * normal
+        f_n, force, torque, j_n, jac, k_n, c_n, c_f = element_forces(
+            joints, axes, segment.astype(np.int64), surface, normal, depth, weight, laws, dead,
+            qd, base_position, base_rotation[:, 2], float(base_speed[0]), float(base_speed[1]),
         )  # fmt: skip
+        stiffness = (j_n.T * (k_n * _MN_PER_N)) @ j_n
+        damping = (jac.T * np.repeat(c_f * _MN_PER_N, 3)) @ jac + (
+            j_n.T * ((c_n - c_f) * _MN_PER_N)
+        ) @ j_n
+        return ContactState(
+            body_names=names,
+            body=body,
+            segment=segment,
+            arc_mm=arc,
+            point_world_mm=surface,
+            normal_world=normal,
+            depth_mm=depth,
+            normal_force_n=f_n,
+            force_world_n=force,
+            torque=torque,
+            stiffness=stiffness,
+            damping=damping,
+        )
 
     def _point_element(self, field, joints, seg_z, base_position):
         """The one element of a point field at the closest point of the tube's axis."""
@@ -153,55 +209,10 @@ class SdfContact:
             )
         return segment, arc, point, depth, normal
 
-    def _forces(
-        self, names, body, segment, arc, weight, depth, normal, centre, laws, dead,
-        joints, axes, q, qd, base_position, base_rotation, base_speed,
-    ) -> ContactState:  # fmt: skip
-        stiffness = np.array([law.stiffness for law in laws])
-        cubic = np.array([law.cubic for law in laws])
-        relax = np.array([law.relaxation_time_s for law in laws])
-        mu = np.array([law.friction for law in laws])
-        slip = np.array([law.slip_speed_mm_s for law in laws])
-        elastic = weight * stiffness * depth * (1.0 + cubic * depth * depth)  # N
-        k_n = weight * stiffness * (1.0 + 3.0 * cubic * depth * depth)  # N/mm
-        c_n = relax * k_n  # N s/mm
-        # Force-controlled elements (a probe's ideal force loop) press with a dead load.
-        controlled = np.isfinite(dead)
-        if np.any(controlled):
-            elastic = np.where(controlled, dead, elastic)
-            k_n = np.where(controlled, 0.0, k_n)
-            c_n = np.where(controlled, 0.0, c_n)
-        surface = centre - self.config.tube_radius_mm * normal
-        jac = point_jacobians(np.repeat(joints, 2, axis=0), axes, segment, surface)  # (A,3,2N)
-        axis = base_rotation[:, 2]
-        insertion, roll = base_speed
-        velocity = np.einsum("kdi,i->kd", jac, qd) + insertion * axis
-        velocity += roll * np.cross(axis, surface - base_position)
-        v_n = np.einsum("kd,kd->k", velocity, normal)
-        v_t = velocity - v_n[:, None] * normal
-        f_n = np.maximum(elastic - c_n * v_n, 0.0)
-        c_f = mu * f_n / np.sqrt(np.einsum("kd,kd->k", v_t, v_t) + slip * slip)  # N s/mm
-        force = f_n[:, None] * normal - c_f[:, None] * v_t  # N
-        to_mn = 1.0 / _N_PER_MN
-        torque = np.einsum("kdi,kd->i", jac, force) * to_mn
-        j_n = np.einsum("kdi,kd->ki", jac, normal)  # (A, 2N)
-        stiff = (j_n.T * (k_n * to_mn)) @ j_n
-        flat = jac.reshape(-1, jac.shape[2])  # (3A, 2N)
-        damp = (flat.T * np.repeat(c_f * to_mn, 3)) @ flat + (j_n.T * ((c_n - c_f) * to_mn)) @ j_n
-        return ContactState(
-            body_names=names,
-            body=body,
-            segment=segment,
-            arc_mm=arc,
-            point_world_mm=surface,
-            normal_world=normal,
-            depth_mm=depth,
-            normal_force_n=f_n,
-            force_world_n=force,
-            torque=torque,
-            stiffness=stiff,
-            damping=damp,
-        )
+
+def _law_row(law: ContactLaw) -> tuple[float, float, float, float, float]:
+    """A law as the row the force kernel reads."""
+    return (law.stiffness, law.cubic, law.relaxation_time_s, law.friction, law.slip_speed_mm_s)
 
 
 def _dead_load(field) -> float:

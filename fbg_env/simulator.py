@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fbg_env.chain_kinematics import ChainKinematics
+from fbg_env.contact_kernels import element_centres
 from fbg_env.contact_state import ContactState
 from fbg_env.ground_truth import Contact, GroundTruth
 from fbg_env.mesh_contact import MeshContact
@@ -20,6 +21,9 @@ from fbg_env.scenes import ProbeScene, Scene
 from fbg_env.scope import ScopeChain
 from fbg_env.scope_config import ScopeConfig
 from fbg_env.sdf_contact import SdfContact
+
+_ORIGIN = np.zeros(3)
+_IDENTITY = np.eye(3)
 
 #: Contact models: tissue from signed distance fields (default) or pybullet's mesh contact.
 CONTACT_MODELS = ("sdf", "mesh")
@@ -113,6 +117,13 @@ class ScopeSimulator:
             np.concatenate([[0.0], middles]),
             np.concatenate([middles, [self.config.tube_length_mm]]),
         )
+        self._node_average = self._cell_average_matrix()
+        point_arcs = np.append(self.node_arc_mm, self.config.tube_length_mm)
+        point_seg = np.searchsorted(self.kinematics.joint_arc_mm, point_arcs, side="right") - 1
+        point_along = point_arcs - np.where(
+            point_seg >= 0, self.kinematics.joint_arc_mm[np.clip(point_seg, 0, None)], 0.0
+        )
+        self._point_layout = (point_seg.astype(np.int64), point_along, point_arcs)
         self.client = PhysicsClient(self.config.physics_timestep_s, gui=gui)
         mesh = contact == "mesh"
         self.scope = ScopeChain(self.client, self.config, collide=mesh)
@@ -137,6 +148,18 @@ class ScopeSimulator:
         self.refined_steps = 0
         #: A constant world-frame load (N) applied at the tube tip every substep (tests, probes).
         self.tip_load_n = np.zeros(3)
+
+    def _cell_average_matrix(self) -> np.ndarray:
+        """(M, N) map from the pieces' strains to the nodes' cell means: the profile is linear
+        in the piece values, so averaging each piece's indicator profile gives the columns."""
+        n = self.kinematics.num_joints
+        columns = []
+        for j in range(n):
+            unit = np.zeros((n, 3))
+            unit[j] = 1.0
+            curvature, _, _ = self.kinematics.profile_of(unit).average(*self._node_cells)
+            columns.append(curvature[:, 0])
+        return np.column_stack(columns)
 
     # ------------------------------------------------------------------ actuation
     def clamp(self, state: ActuatorState) -> ActuatorState:
@@ -342,14 +365,16 @@ class ScopeSimulator:
         """The scope's true state now, sampled at the sensing nodes."""
         q, _ = self._state
         positions, rotations = self.kinematics.joint_frames(q)
-        node_points, _ = self.kinematics.points_at(self.node_arc_mm, positions, rotations)
-        tip_point, tip_frame = self.kinematics.points_at(
-            np.array([self.config.tube_length_mm]), positions, rotations
-        )
-        profile = self.kinematics.profile(q)
-        curvature, twist, axial = profile.average(*self._node_cells)
+        seg, along, arcs = self._point_layout
+        points = element_centres(positions, rotations, seg, along, arcs, _ORIGIN, _IDENTITY)
+        node_points, tip_point = points[:-1], points[-1:]
+        strains = self.kinematics.piece_strains(q)
+        profile = self.kinematics.profile_of(strains)
+        means = self._node_average @ strains  # exact cell means of the piecewise profile
+        curvature, twist, axial = means[:, :2], means[:, 2], np.zeros(len(means))
         base_position, base_rotation = self.base_pose(self.actuators)
         to_world = lambda p: p @ base_rotation.T + base_position  # noqa: E731
+        tip_frame = rotations[-1:]
         return GroundTruth(
             node_arc_mm=self.node_arc_mm,
             node_positions_base_mm=node_points,

@@ -46,8 +46,10 @@ With these, 0.3 N over 8 mm of tube indents the wall 1.2 mm, 0.5 N 1.6 mm, 1 N 2
 gives way by millimetres at a few tenths of a newton and stiffens beyond, as the facts ask. The
 old pybullet walls (1000 N/m per contact point) gave way by 0.3 mm at 0.3 N.
 
-The access sheath (:data:`SHEATH_LAW`) is a reinforced polymer tube: 100x stiffer, hydrophilic
-(friction 0.05). The paper's probe (:data:`PROBE_LAW`) is a rigid indenter on a force sensor:
+The access sheath (:data:`SHEATH_LAW`) is a reinforced polymer tube, effectively rigid: what gives
+is the sensing tube's own 0.5 mm silicone wall (E ~ 2 MPa over a ~1 mm contact band), a linear
+0.5 N/mm per mm, 50x the kidney wall; it is hydrophilic (friction 0.05). The paper's probe
+(:data:`PROBE_LAW`) is a rigid indenter on a force sensor:
 a point contact of 1 N/mm (1000 N/m, the old contact stiffness), linear, with a textured tip
 (friction 1).
 """
@@ -130,9 +132,8 @@ class ContactLaw:
 
 #: The collecting-system wall and ureter (line load; module docstring for the sources).
 WALL_LAW = ContactLaw(stiffness=0.01, stiffening_depth_mm=1.0, relaxation_time_s=0.01, friction=0.1)
-#: The ureteral access sheath: a reinforced, hydrophilic polymer tube (line load).
-SHEATH_LAW = ContactLaw(
-    stiffness=1.0, stiffening_depth_mm=0.2, relaxation_time_s=0.01, friction=0.05
-)
+#: The ureteral access sheath: a polymer tube, hydrophilic; its stiffness is that of the soft
+#: sensing tube's own silicone wall pressed on it (line load, linear).
+SHEATH_LAW = ContactLaw(stiffness=0.5, relaxation_time_s=0.005, friction=0.05)
 #: The paper's rigid probe on its force sensor (point contact, N/mm).
 PROBE_LAW = ContactLaw(stiffness=1.0, relaxation_time_s=0.005, friction=1.0, slip_speed_mm_s=5.0)

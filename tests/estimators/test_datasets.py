@@ -83,10 +83,16 @@ def test_static_contacts_are_actual_ground_truth(static_set: StrainDataset) -> N
     spacing = float(np.mean(np.diff(ds.node_arc_mm)))
     located = ds.force_location_mm[ds.contact]
     assert np.all(located >= TUBE_MM - 90.0 - spacing) and np.all(located <= TUBE_MM)
-    # Commanded values sit beside the labels and are not copied into them.
-    commanded = ds.commanded_force_n > 0
+    # Commanded values sit beside the labels and are not copied into them: the probe's force
+    # loop is ideal, so the measured force is the commanded one, but the measured location is
+    # where the deflected tube meets the probe: near, but not at, the commanded arc (the tube
+    # slides under the probe as it deflects).
+    commanded = (ds.commanded_force_n > 0) & ds.contact
     assert np.all(ds.commanded_arc_mm[commanded] >= TUBE_MM - 90.0)
-    assert not np.array_equal(ds.force_n[commanded], ds.commanded_force_n[commanded])
+    np.testing.assert_allclose(ds.force_n[commanded], ds.commanded_force_n[commanded], rtol=1e-6)
+    offsets = np.abs(ds.force_location_mm[commanded] - ds.commanded_arc_mm[commanded])
+    assert np.all(offsets > 0.0) and np.median(offsets) < spacing
+    assert np.all(offsets < 3 * spacing)
     stats = summarize(ds)
     assert stats["rows"] == 16 and 0.0 < stats["contact_fraction"] < 1.0
 

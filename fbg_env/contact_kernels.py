@@ -1,0 +1,233 @@
+"""Compiled kernels of the SDF contact (:mod:`fbg_env.sdf_contact`): no Python loop per element.
+
+``element_centres`` places the contact elements on the chain, ``wall_and_sheath_depths`` asks the
+kidney's gridded wall and the analytic sheath how deep each element reaches, and
+``element_forces`` evaluates the contact law, the friction and the rows of the contact
+Jacobian of the elements in touch. numpy assembles the stiffness and damping matrices from those
+rows (BLAS). Units: mm, s, N (forces), mN*mm (torques).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True)
+def element_centres(
+    positions: np.ndarray,
+    rotations: np.ndarray,
+    segment: np.ndarray,
+    along: np.ndarray,
+    arc: np.ndarray,
+    base_position: np.ndarray,
+    base_rotation: np.ndarray,
+) -> np.ndarray:
+    """World centres (E, 3) of elements at ``along`` (mm) past the joint of their ``segment``
+    (-1: the stub fixed to the base, at ``arc`` on the base z axis), base-frame chain frames."""
+    count = segment.shape[0]
+    out = np.empty((count, 3))
+    local = np.empty(3)
+    for e in range(count):
+        s = segment[e]
+        if s < 0:
+            local[0] = 0.0
+            local[1] = 0.0
+            local[2] = arc[e]
+        else:
+            for i in range(3):
+                local[i] = positions[s, i] + rotations[s, i, 2] * along[e]
+        for i in range(3):
+            out[e, i] = (
+                base_rotation[i, 0] * local[0]
+                + base_rotation[i, 1] * local[1]
+                + base_rotation[i, 2] * local[2]
+                + base_position[i]
+            )
+    return out
+
+
+@numba.njit(cache=True)
+def wall_and_sheath_depths(
+    centres: np.ndarray,
+    radius: float,
+    has_wall: bool,
+    values: np.ndarray,
+    origin: np.ndarray,
+    inv_h: float,
+    wall_offset: np.ndarray,
+    wall_entry: np.ndarray,
+    wall_axis: np.ndarray,
+    wall_min_depth: float,
+    has_sheath: bool,
+    sheath_entry: np.ndarray,
+    sheath_axis: np.ndarray,
+    sheath_radius: float,
+    sheath_end: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Indentation (E,) mm, outward normals (E, 3) and which field (0 sheath, 1 wall, -1 none)
+    of the deeper of a gridded wall (:class:`~fbg_env.contact_fields.WallField`) and an analytic
+    sheath (:class:`~fbg_env.contact_fields.SheathField`)."""
+    count = centres.shape[0]
+    depth = np.full(count, -np.inf)
+    normal = np.zeros((count, 3))
+    which = np.full(count, -1, dtype=np.int64)
+    shape = values.shape
+    for e in range(count):
+        if has_sheath:
+            axial = 0.0
+            for i in range(3):
+                axial += (centres[e, i] - sheath_entry[i]) * sheath_axis[i]
+            if axial < sheath_end:
+                rho2 = 0.0
+                radial = np.empty(3)
+                for i in range(3):
+                    radial[i] = centres[e, i] - sheath_entry[i] - axial * sheath_axis[i]
+                    rho2 += radial[i] * radial[i]
+                rho = np.sqrt(rho2)
+                d = rho - sheath_radius + radius
+                if d > depth[e]:
+                    depth[e] = d
+                    which[e] = 0
+                    for i in range(3):
+                        normal[e, i] = -radial[i] / max(rho, 1e-12)
+        if has_wall:
+            axial = 0.0
+            for i in range(3):
+                axial += (centres[e, i] - wall_entry[i]) * wall_axis[i]
+            if axial >= wall_min_depth:
+                # Trilinear interpolation of the grid and its exact gradient.
+                outside2 = 0.0
+                idx = np.empty(3, dtype=np.int64)
+                f = np.empty(3)
+                for a in range(3):
+                    u = (centres[e, a] - wall_offset[a] - origin[a]) * inv_h
+                    top = shape[a] - 1.0
+                    if u < 0.0:
+                        outside2 += (u / inv_h) ** 2
+                        u = 0.0
+                    elif u > top:
+                        outside2 += ((u - top) / inv_h) ** 2
+                        u = top
+                    i0 = min(int(u), shape[a] - 2)
+                    idx[a] = i0
+                    f[a] = u - i0
+                i, j, m = idx[0], idx[1], idx[2]
+                fx, fy, fz = f[0], f[1], f[2]
+                c000 = values[i, j, m]
+                c100 = values[i + 1, j, m]
+                c010 = values[i, j + 1, m]
+                c110 = values[i + 1, j + 1, m]
+                c001 = values[i, j, m + 1]
+                c101 = values[i + 1, j, m + 1]
+                c011 = values[i, j + 1, m + 1]
+                c111 = values[i + 1, j + 1, m + 1]
+                c00 = c000 + (c100 - c000) * fx
+                c10 = c010 + (c110 - c010) * fx
+                c01 = c001 + (c101 - c001) * fx
+                c11 = c011 + (c111 - c011) * fx
+                c0 = c00 + (c10 - c00) * fy
+                c1 = c01 + (c11 - c01) * fy
+                d = c0 + (c1 - c0) * fz + np.sqrt(outside2) + radius
+                if d > depth[e]:
+                    dx0 = (c100 - c000) + ((c110 - c010) - (c100 - c000)) * fy
+                    dx1 = (c101 - c001) + ((c111 - c011) - (c101 - c001)) * fy
+                    gx = dx0 + (dx1 - dx0) * fz
+                    gy = (c10 - c00) + ((c11 - c01) - (c10 - c00)) * fz
+                    gz = c1 - c0
+                    norm = max(np.sqrt(gx * gx + gy * gy + gz * gz), 1e-12)
+                    depth[e] = d
+                    which[e] = 1
+                    normal[e, 0] = -gx / norm
+                    normal[e, 1] = -gy / norm
+                    normal[e, 2] = -gz / norm
+    return depth, normal, which
+
+
+@numba.njit(cache=True)
+def element_forces(
+    joints: np.ndarray,
+    axes: np.ndarray,
+    segment: np.ndarray,
+    surface: np.ndarray,
+    normal: np.ndarray,
+    depth: np.ndarray,
+    weight: np.ndarray,
+    law: np.ndarray,
+    dead: np.ndarray,
+    qd: np.ndarray,
+    base_position: np.ndarray,
+    base_axis: np.ndarray,
+    insertion_speed: float,
+    roll_rate: float,
+) -> tuple[
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray
+]:
+    """Forces of the elements in touch at points ``surface`` (A, 3), world frame.
+
+    ``law`` rows are (stiffness, cubic 1/mm^2, relaxation s, friction, slip mm/s); ``dead`` a
+    force-controlled element's load (N) or NaN. Returns (elastic normal force (A,) N: the
+    tissue's reaction at that indentation, what ground truth reports; force (A, 3) N, normal
+    plus damping plus friction, what acts on the chain; its generalised force (2N,) mN*mm,
+    normal Jacobian rows (A, 2N) mm/rad, Jacobian rows
+    (3A, 2N), load stiffness (A,) N/mm, normal damping (A,) N*s/mm, friction damping (A,))."""
+    count = segment.shape[0]
+    dof = axes.shape[0]
+    f_el = np.empty(count)
+    force = np.empty((count, 3))
+    torque = np.zeros(dof)
+    j_n = np.zeros((count, dof))
+    jac = np.zeros((3 * count, dof))
+    k_n = np.empty(count)
+    c_n = np.empty(count)
+    c_f = np.empty(count)
+    v = np.empty(3)
+    for e in range(count):
+        last = min(2 * segment[e] + 2, dof)
+        for i in range(last):
+            joint = i // 2
+            lx = surface[e, 0] - joints[joint, 0]
+            ly = surface[e, 1] - joints[joint, 1]
+            lz = surface[e, 2] - joints[joint, 2]
+            ax, ay, az = axes[i, 0], axes[i, 1], axes[i, 2]
+            jac[3 * e, i] = ay * lz - az * ly
+            jac[3 * e + 1, i] = az * lx - ax * lz
+            jac[3 * e + 2, i] = ax * ly - ay * lx
+        # Velocity of the surface point relative to the wall: joints, insertion and roll.
+        rx = surface[e, 0] - base_position[0]
+        ry = surface[e, 1] - base_position[1]
+        rz = surface[e, 2] - base_position[2]
+        v[0] = insertion_speed * base_axis[0] + roll_rate * (base_axis[1] * rz - base_axis[2] * ry)
+        v[1] = insertion_speed * base_axis[1] + roll_rate * (base_axis[2] * rx - base_axis[0] * rz)
+        v[2] = insertion_speed * base_axis[2] + roll_rate * (base_axis[0] * ry - base_axis[1] * rx)
+        for d in range(3):
+            for i in range(last):
+                v[d] += jac[3 * e + d, i] * qd[i]
+        v_n = v[0] * normal[e, 0] + v[1] * normal[e, 1] + v[2] * normal[e, 2]
+        vt2 = 0.0
+        for d in range(3):
+            vt2 += (v[d] - v_n * normal[e, d]) ** 2
+        stiffness, cubic, relax, mu, slip = law[e, 0], law[e, 1], law[e, 2], law[e, 3], law[e, 4]
+        dd = depth[e]
+        if np.isnan(dead[e]):
+            elastic = weight[e] * stiffness * dd * (1.0 + cubic * dd * dd)
+            k_n[e] = weight[e] * stiffness * (1.0 + 3.0 * cubic * dd * dd)
+            c_n[e] = relax * k_n[e]
+        else:
+            elastic = dead[e]
+            k_n[e] = 0.0
+            c_n[e] = 0.0
+        f_el[e] = elastic
+        f_n = max(elastic - c_n[e] * v_n, 0.0)
+        c_f[e] = mu * f_n / np.sqrt(vt2 + slip * slip)
+        for d in range(3):
+            force[e, d] = f_n * normal[e, d] - c_f[e] * (v[d] - v_n * normal[e, d])
+        for i in range(last):
+            row = 0.0
+            tq = 0.0
+            for d in range(3):
+                row += jac[3 * e + d, i] * normal[e, d]
+                tq += jac[3 * e + d, i] * force[e, d]
+            j_n[e, i] = row
+            torque[i] += 1000.0 * tq
+    return f_el, force, torque, j_n, jac, k_n, c_n, c_f
