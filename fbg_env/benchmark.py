@@ -18,6 +18,7 @@ import numpy as np
 
 from fbg_env.anatomy import sample_kidney
 from fbg_env.scenes import KidneyScene
+from fbg_env.scope_config import ScopeConfig
 from fbg_env.simulator import ActuatorState, ScopeSimulator
 
 
@@ -108,6 +109,39 @@ def simulator_throughput(
         "substep": Throughput("physics substep (all of it)", timed.calls, control_run.seconds),
         "bare": Throughput("bare stepSimulation", timed.calls, timed.seconds),
     }
+
+
+def force_traces(
+    steps: int = 200, seed: int = 0, control_period_s: float = 0.05
+) -> dict[str, np.ndarray]:
+    """Largest contact force (N) per control step of one scripted actuation in a seeded
+    kidney, with the SDF tissue contact (``"sdf"``) and with pybullet's mesh contact
+    (``"mesh"``, 10 ms substeps as it needs); also the tip paths (``"sdf_tip"``,
+    ``"mesh_tip"``, world mm)."""
+    actions = scripted_actions(np.random.default_rng(seed), steps)
+    out: dict[str, np.ndarray] = {}
+    for contact in ("sdf", "mesh"):
+        config = ScopeConfig(physics_timestep_s=0.01) if contact == "mesh" else ScopeConfig()
+        scene = KidneyScene(sample_kidney(np.random.default_rng(seed)))
+        sim = ScopeSimulator(config, scene, contact=contact, mass_matrix_every=5)
+        sim.reset()
+        rates = np.array(
+            [
+                config.max_insertion_speed_mm_s,
+                config.max_roll_rate_rad_s,
+                config.max_bend_rate_rad_s,
+            ]
+        )
+        forces, tips = [], []
+        for action in actions:
+            target = sim.actuators.as_array() + action * rates * control_period_s
+            sim.step(ActuatorState.from_array(target), control_period_s)
+            truth = sim.ground_truth()
+            forces.append(truth.max_contact_force_n)
+            tips.append(truth.tip_position_world_mm)
+        sim.close()
+        out[contact], out[f"{contact}_tip"] = np.array(forces), np.array(tips)
+    return out
 
 
 def env_throughput(estimator: str, steps: int = 400, seed: int = 0) -> Throughput:

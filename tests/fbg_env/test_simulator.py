@@ -239,6 +239,8 @@ def _random_actuation_in_the_kidney(steps: int, seed: int) -> None:
         assert all(np.isfinite(c.force_n) for c in truth.contacts)
     sim.close()
     assert worst_escape < cfg.tube_radius_mm
+    # The refined redo (4x shorter substeps) is a rare rescue, not the way steps are taken.
+    assert sim.refined_steps <= 0.005 * steps
 
 
 def test_random_actuation_inside_the_kidney_stays_sane() -> None:
