@@ -1,40 +1,157 @@
-"""Env steps/s per estimator (single process) against the bare physics inside, plus a profile.
+"""Env steps/s in the kidney, with contact, as a ratio to panda-gym's PandaReach-v3.
 
-Run: ``python benchmarks/bench_env.py [--steps N] [--estimators oracle raw ...] [--profile]``.
-One run on a shared machine: read the ratios.
+Blocks of steps of PandaReach-v3 (random actions) and of FBGUreteroscope-v0 (per estimator: the
+scripted force-aware controller, which presses on the walls, and uniform random actions) are
+alternated in one process, so both see the same machine load; the ratios are what to read.
+Inside our steps it also times the physics (``ScopeSimulator.step``: pybullet, contact and the
+implicit solve) and the estimator, and counts steps in contact and refined redos.
+
+Run: ``pip install -e ".[bench]"`` then ``python benchmarks/bench_env.py`` (``--steps``,
+``--blocks``, ``--estimators``). One run on a shared machine: read the ratios.
 """
 
 from __future__ import annotations
 
 import argparse
+import time
+from dataclasses import dataclass, field
 
-from fbg_env.benchmark import env_profile, env_throughput, sensor_share, simulator_throughput
+import gymnasium as gym
+import numpy as np
+
+import fbg_env  # noqa: F401  (registers the id)
+from agents.scripted import ForceAwareController
+
+
+@dataclass
+class Tally:
+    """Accumulated time and counts of one workload."""
+
+    steps: int = 0
+    seconds: float = 0.0
+    physics_s: float = 0.0
+    estimator_s: float = 0.0
+    in_contact: int = 0
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def per_second(self) -> float:
+        return self.steps / self.seconds if self.seconds else float("nan")
+
+
+class Timed:
+    """Wraps a callable, adding up the seconds spent in it."""
+
+    def __init__(self, call) -> None:
+        self.call = call
+        self.seconds = 0.0
+
+    def __call__(self, *args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return self.call(*args, **kwargs)
+        finally:
+            self.seconds += time.perf_counter() - start
+
+
+class Workload:
+    """One env and how it is driven: ``"scripted"`` (the force-aware controller on the env's
+    own observations) or ``"random"`` (seeded uniform actions)."""
+
+    def __init__(self, estimator: str, policy: str, seed: int = 0) -> None:
+        self.env = gym.make("FBGUreteroscope-v0", estimator=estimator, target_group="reachable")
+        inner = self.env.unwrapped
+        self.physics = Timed(inner.sim.step)
+        inner.sim.step = self.physics
+        self.estimate = None
+        if inner.estimator is not None:
+            self.estimate = Timed(inner.estimator.estimate)
+            inner.estimator.estimate = self.estimate
+        self.policy = policy
+        self.rng = np.random.default_rng(seed)
+        self.controller = ForceAwareController.for_env(self.env) if policy == "scripted" else None
+        self.obs, _ = self.env.reset(seed=seed)
+        self.tally = Tally()
+
+    def run(self, steps: int) -> None:
+        physics0 = self.physics.seconds
+        estimate0 = self.estimate.seconds if self.estimate else 0.0
+        start = time.perf_counter()
+        for _ in range(steps):
+            if self.controller is not None:
+                action = self.controller(self.obs)
+            else:
+                action = self.rng.uniform(-1.0, 1.0, 3)
+            self.obs, _, terminated, truncated, info = self.env.step(action)
+            self.tally.in_contact += info["contact_force_n"] > 0.0
+            if terminated or truncated:
+                self.obs, _ = self.env.reset()
+                if self.controller is not None:
+                    self.controller.reset()
+        self.tally.seconds += time.perf_counter() - start
+        self.tally.steps += steps
+        self.tally.physics_s += self.physics.seconds - physics0
+        if self.estimate:
+            self.tally.estimator_s += self.estimate.seconds - estimate0
+
+
+def panda_block(env, steps: int, rng: np.random.Generator, tally: Tally) -> None:
+    start = time.perf_counter()
+    for _ in range(steps):
+        _, _, terminated, truncated, _ = env.step(rng.uniform(-1.0, 1.0, 3).astype(np.float32))
+        if terminated or truncated:
+            env.reset()
+    tally.seconds += time.perf_counter() - start
+    tally.steps += steps
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--steps", type=int, default=300)
-    parser.add_argument("--estimators", nargs="+", default=["oracle", "raw"])
-    parser.add_argument("--profile", action="store_true", help="print a cProfile of oracle steps")
+    parser.add_argument("--steps", type=int, default=200, help="steps per block")
+    parser.add_argument("--blocks", type=int, default=5, help="alternation rounds")
+    parser.add_argument("--estimators", nargs="+", default=["oracle", "conv1d"])
     args = parser.parse_args()
-    physics = simulator_throughput(steps=args.steps)
-    bare_per_step = physics["bare"].seconds / args.steps
-    print(f"{'estimator':<16}{'env steps/s':>12}{'step / bare physics':>22}")
-    for name in args.estimators:
-        result = env_throughput(name, steps=args.steps)
-        ratio = (result.seconds / args.steps) / bare_per_step
-        print(f"{name:<16}{result.per_second:>12.1f}{ratio:>21.2f}x")
-    print(
-        f"{'(simulator only)':<16}{physics['control'].per_second:>12.1f}"
-        f"{physics['control'].seconds / physics['bare'].seconds:>21.2f}x"
+    if args.steps < 1 or args.blocks < 1:
+        parser.error("--steps and --blocks must be >= 1")
+    try:
+        import panda_gym  # noqa: F401
+    except ImportError:
+        parser.error('PandaReach-v3 needs panda-gym: pip install -e ".[bench]"')
+    panda = gym.make("PandaReach-v3")
+    panda.reset(seed=0)
+    panda_rng = np.random.default_rng(0)
+    panda_tally = Tally()
+    workloads = {
+        (name, policy): Workload(name, policy)
+        for name in args.estimators
+        for policy in ("scripted", "random")
+    }
+    for load in workloads.values():  # warm up (compiled kernels, caches)
+        load.run(20)
+        load.tally = Tally()
+    panda_block(panda, 20, panda_rng, Tally())
+    for _ in range(args.blocks):
+        panda_block(panda, args.steps, panda_rng, panda_tally)
+        for load in workloads.values():
+            load.run(args.steps)
+    print(f"PandaReach-v3 (random actions): {panda_tally.per_second:.0f} steps/s")
+    header = (
+        f"{'estimator':<18}{'actions':<10}{'steps/s':>9}{'x Panda':>9}{'in contact':>12}"
+        f"{'step/physics':>14}{'estimator %':>13}{'refined %':>11}"
     )
-    sensor_s, step_s = sensor_share(steps=args.steps)
-    print(
-        f"FBG sensor model: {1e6 * sensor_s:.1f} us per measurement = "
-        f"{100 * sensor_s / step_s:.1f} % of an oracle env step"
-    )
-    if args.profile:
-        print(env_profile("oracle", steps=min(args.steps, 200)))
+    print(header)
+    for (name, policy), load in workloads.items():
+        t = load.tally
+        refined = load.env.unwrapped.sim.refined_steps
+        total_steps = t.steps + 20
+        print(
+            f"{name:<18}{policy:<10}{t.per_second:>9.0f}"
+            f"{t.per_second / panda_tally.per_second:>8.2f}x"
+            f"{100 * t.in_contact / t.steps:>11.0f}%"
+            f"{t.seconds / t.physics_s:>13.2f}x"
+            f"{100 * t.estimator_s / t.seconds:>12.1f}%"
+            f"{100 * refined / total_steps:>10.2f}%"
+        )
 
 
 if __name__ == "__main__":

@@ -160,13 +160,16 @@ def element_forces(
     base_axis: np.ndarray,
     insertion_speed: float,
     roll_rate: float,
+    lookahead_s: float,
 ) -> tuple[
     np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray
 ]:
     """Forces of the elements in touch at points ``surface`` (A, 3), world frame.
 
     ``law`` rows are (stiffness, cubic 1/mm^2, relaxation s, friction, slip mm/s); ``dead`` a
-    force-controlled element's load (N) or NaN. Returns (elastic normal force (A,) N: the
+    force-controlled element's load (N) or NaN. Elements not yet touching (``depth`` <= 0)
+    carry no force; they stiffen the solve if their normal speed closes the gap within
+    ``lookahead_s``. Returns (elastic normal force (A,) N: the
     tissue's reaction at that indentation, what ground truth reports; force (A, 3) N, normal
     plus damping plus friction, what acts on the chain; its generalised force (2N,) mN*mm,
     normal Jacobian rows (A, 2N) mm/rad, Jacobian rows
@@ -209,14 +212,20 @@ def element_forces(
             vt2 += (v[d] - v_n * normal[e, d]) ** 2
         stiffness, cubic, relax, mu, slip = law[e, 0], law[e, 1], law[e, 2], law[e, 3], law[e, 4]
         dd = depth[e]
-        if np.isnan(dead[e]):
-            elastic = weight[e] * stiffness * dd * (1.0 + cubic * dd * dd)
-            k_n[e] = weight[e] * stiffness * (1.0 + 3.0 * cubic * dd * dd)
-            c_n[e] = relax * k_n[e]
-        else:
+        if not np.isnan(dead[e]):
             elastic = dead[e]
             k_n[e] = 0.0
             c_n[e] = 0.0
+        elif dd <= 0.0:
+            # Not yet touching (a speculative element, see SdfContact.evaluate): no force now,
+            # but the wall's initial stiffness in the solve if this substep brings it in.
+            elastic = 0.0
+            k_n[e] = weight[e] * stiffness if dd - v_n * lookahead_s > 0.0 else 0.0
+            c_n[e] = 0.0
+        else:
+            elastic = weight[e] * stiffness * dd * (1.0 + cubic * dd * dd)
+            k_n[e] = weight[e] * stiffness * (1.0 + 3.0 * cubic * dd * dd)
+            c_n[e] = relax * k_n[e]
         f_el[e] = elastic
         f_n = max(elastic - c_n[e] * v_n, 0.0)
         c_f[e] = mu * f_n / np.sqrt(vt2 + slip * slip)

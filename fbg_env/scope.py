@@ -146,9 +146,11 @@ class ScopeChain:
         return rest
 
     # ------------------------------------------------------------------ dynamics
-    def update_mass_matrix(self) -> None:
-        """Recompute M and the implicit system at the current pose (once per control step)."""
-        q, _ = self.joint_state()
+    def update_mass_matrix(self, q: np.ndarray | None = None) -> None:
+        """Recompute M and the implicit system at joint angles ``q`` (default: the current
+        pose)."""
+        if q is None:
+            q, _ = self.joint_state()
         h = self.timestep_s
         self._mass = self.client.mass_matrix(self.name, q)
         spring_damping = (self.config.relaxation_time_s + h) * self.stiffness

@@ -23,6 +23,7 @@ grid lookup per field, no Python loop over contacts.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -34,6 +35,8 @@ from fbg_env.scope_config import ScopeConfig
 from fbg_env.sdf_grid import SdfGrid
 from fbg_env.tissue import WALL_LAW, ContactLaw
 
+#: How far short of a wall an element may be to stiffen the coming substep's solve, mm.
+SPECULATIVE_GAP_MM = 1.0
 _MN_PER_N = 1000.0  # internal forces are mN (kg mm / s^2)
 _ZERO3 = np.zeros(3)
 _Z_AXIS = np.array([0.0, 0.0, 1.0])
@@ -65,11 +68,14 @@ class SdfContact:
         #: Tube length each element stands for (the tip element: its cap), mm.
         self.element_weight_mm = np.append(np.full(count, step), radius)
         joint_arc = self.kinematics.joint_arc_mm
-        self._segment = np.searchsorted(joint_arc, self.element_arc_mm, side="right") - 1
+        self._segment = (np.searchsorted(joint_arc, self.element_arc_mm, side="right") - 1).astype(
+            np.int64
+        )
         self._along = self.element_arc_mm - np.where(
             self._segment >= 0, joint_arc[np.clip(self._segment, 0, None)], 0.0
         )
         self._dof = 2 * self.kinematics.num_joints
+        self._last_plan: _Plan | None = None
 
     # ------------------------------------------------------------------ geometry
     def frames(
@@ -89,36 +95,54 @@ class SdfContact:
             centres,
         )
 
+    def _plan(self, fields: Sequence) -> _Plan:
+        """What the evaluation needs to know of ``fields`` (cached for the last tuple seen)."""
+        if self._last_plan is not None and self._last_plan.fields is fields:
+            return self._last_plan
+        walls = [i for i, f in enumerate(fields) if isinstance(f, WallField)]
+        sheaths = [i for i, f in enumerate(fields) if isinstance(f, SheathField)]
+        points = [i for i, f in enumerate(fields) if f.point_contact]
+        others = [i for i in range(len(fields)) if i not in walls + sheaths + points]
+        plan = _Plan(
+            fields=fields,
+            names=tuple(f.name for f in fields),
+            compiled=len(walls) <= 1 and len(sheaths) <= 1 and not others,
+            wall=fields[walls[0]] if walls else None,
+            sheath=fields[sheaths[0]] if sheaths else None,
+            field_of=np.array([sheaths[0] if sheaths else -1, walls[0] if walls else -1, -1]),
+            points=points,
+            laws=np.array([_law_row(f.law) for f in fields]),
+            dead=np.array([_dead_load(f) for f in fields]),
+        )
+        self._last_plan = plan
+        return plan
+
     def depths(
         self, fields: Sequence, centres: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Indentation (E,) mm, normals (E, 3) and field index (E,) (-1: none) of the deepest
         distributed field at each element centre. One wall and one sheath go through the
         compiled kernel; any other mix asks each field in turn."""
+        return self._depths(self._plan(fields), centres)
+
+    def _depths(self, plan: _Plan, centres: np.ndarray):
         radius = self.config.tube_radius_mm
-        walls = [i for i, f in enumerate(fields) if isinstance(f, WallField)]
-        sheaths = [i for i, f in enumerate(fields) if isinstance(f, SheathField)]
-        others = [
-            i for i, f in enumerate(fields)
-            if not f.point_contact and i not in walls and i not in sheaths
-        ]  # fmt: skip
-        if len(walls) <= 1 and len(sheaths) <= 1 and not others:
-            wall = fields[walls[0]] if walls else _NO_WALL
-            sheath = fields[sheaths[0]] if sheaths else _NO_SHEATH
+        if plan.compiled:
+            wall = plan.wall if plan.wall is not None else _NO_WALL
+            sheath = plan.sheath if plan.sheath is not None else _NO_SHEATH
             grid = wall.grid
             depth, normal, which = wall_and_sheath_depths(
                 centres, radius,
-                bool(walls), grid.values, grid.origin_mm, 1.0 / grid.spacing_mm,
+                plan.wall is not None, grid.values, grid.origin_mm, 1.0 / grid.spacing_mm,
                 wall.offset_mm, wall.entry_mm, wall.axis, wall.min_depth_mm,
-                bool(sheaths), sheath.entry_mm, sheath.axis, sheath.radius_mm,
+                plan.sheath is not None, sheath.entry_mm, sheath.axis, sheath.radius_mm,
                 sheath.end_depth_mm,
             )  # fmt: skip
-            index = np.array([sheaths[0] if sheaths else -1, walls[0] if walls else -1, -1])
-            return depth, normal, index[which]
+            return depth, normal, plan.field_of[which]
         depth = np.full(centres.shape[0], -np.inf)
         normal = np.zeros_like(centres)
         body = np.full(centres.shape[0], -1)
-        for index, field in enumerate(fields):
+        for index, field in enumerate(plan.fields):
             if field.point_contact:
                 continue
             d, n = field.depth_normal(centres, radius)
@@ -135,24 +159,29 @@ class SdfContact:
         base_position: np.ndarray,
         base_rotation: np.ndarray,
         base_speed: tuple[float, float] = (0.0, 0.0),
+        lookahead_s: float = 0.0,
     ) -> ContactState:
         """Contact of the chain at joint angles ``q`` (rad) and rates ``qd`` (rad/s) with
         ``fields``; ``base_speed`` is (insertion mm/s, roll rad/s) of the base along and about
-        its z axis."""
-        names = tuple(f.name for f in fields)
+        its z axis.
+
+        With ``lookahead_s`` (the coming substep, s) elements up to :data:`SPECULATIVE_GAP_MM`
+        short of a wall are included too: with no force, but with the wall's stiffness in the
+        implicit solve when their speed would close the gap within ``lookahead_s`` (otherwise a
+        tube moving onto a wall would only feel it a substep late, deep inside it)."""
         if not fields:
-            return ContactState.empty(self._dof, names)
+            return ContactState.empty(self._dof, ())
+        plan = self._plan(fields)
         joints, axes, seg_z, centres = self.frames(q, base_position, base_rotation)
-        depth, normal, body = self.depths(fields, centres)
-        active = np.flatnonzero(depth > 0.0)
+        depth, normal, body = self._depths(plan, centres)
+        gap = SPECULATIVE_GAP_MM if lookahead_s > 0.0 else 0.0
+        active = np.flatnonzero(depth > -gap)
         segment = self._segment[active]
         arc = self.element_arc_mm[active]
         weight = self.element_weight_mm[active]
         depth, normal, body, centre = depth[active], normal[active], body[active], centres[active]
-        for index, field in enumerate(fields):
-            if not field.point_contact:
-                continue
-            extra = self._point_element(field, joints, seg_z, base_position)
+        for index in plan.points:
+            extra = self._point_element(fields[index], joints, seg_z, base_position)
             if extra is not None:
                 seg_k, arc_k, centre_k, depth_k, normal_k = extra
                 segment = np.append(segment, seg_k)
@@ -163,32 +192,20 @@ class SdfContact:
                 body = np.append(body, index)
                 centre = np.vstack([centre, centre_k])
         if depth.shape[0] == 0:
-            return ContactState.empty(self._dof, names)
-        laws = np.array([_law_row(f.law) for f in fields])[body]
-        dead = np.array([_dead_load(f) for f in fields])[body]
+            return ContactState.empty(self._dof, plan.names)
         surface = centre - self.config.tube_radius_mm * normal
         f_n, force, torque, j_n, jac, k_n, c_n, c_f = element_forces(
-            joints, axes, segment.astype(np.int64), surface, normal, depth, weight, laws, dead,
-            qd, base_position, base_rotation[:, 2], float(base_speed[0]), float(base_speed[1]),
+            joints, axes, segment, surface, normal, depth, weight, plan.laws[body],
+            plan.dead[body], qd, base_position, base_rotation[:, 2], float(base_speed[0]),
+            float(base_speed[1]), float(lookahead_s),
         )  # fmt: skip
         stiffness = (j_n.T * (k_n * _MN_PER_N)) @ j_n
-        damping = (jac.T * np.repeat(c_f * _MN_PER_N, 3)) @ jac + (
-            j_n.T * ((c_n - c_f) * _MN_PER_N)
-        ) @ j_n
+        damping = (jac.T * np.repeat(c_f * _MN_PER_N, 3)) @ jac
+        damping += (j_n.T * ((c_n - c_f) * _MN_PER_N)) @ j_n
         return ContactState(
-            body_names=names,
-            body=body,
-            segment=segment,
-            arc_mm=arc,
-            point_world_mm=surface,
-            normal_world=normal,
-            depth_mm=depth,
-            normal_force_n=f_n,
-            force_world_n=force,
-            torque=torque,
-            stiffness=stiffness,
-            damping=damping,
-        )
+            plan.names, body, segment, arc, surface, normal, depth, f_n, force, torque,
+            stiffness, damping,
+        )  # fmt: skip
 
     def _point_element(self, field, joints, seg_z, base_position):
         """The one element of a point field at the closest point of the tube's axis."""
@@ -208,6 +225,21 @@ class SdfContact:
                 + t * self.kinematics.segment_length_mm[min(segment, n - 1)]
             )
         return segment, arc, point, depth, normal
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """How one tuple of fields is evaluated (see :meth:`SdfContact._plan`)."""
+
+    fields: Sequence
+    names: tuple[str, ...]
+    compiled: bool
+    wall: WallField | None
+    sheath: SheathField | None
+    field_of: np.ndarray
+    points: list[int]
+    laws: np.ndarray
+    dead: np.ndarray
 
 
 def _law_row(law: ContactLaw) -> tuple[float, float, float, float, float]:

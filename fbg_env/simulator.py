@@ -124,6 +124,7 @@ class ScopeSimulator:
             point_seg >= 0, self.kinematics.joint_arc_mm[np.clip(point_seg, 0, None)], 0.0
         )
         self._point_layout = (point_seg.astype(np.int64), point_along, point_arcs)
+        self._pose_cache: tuple | None = None
         self.client = PhysicsClient(self.config.physics_timestep_s, gui=gui)
         mesh = contact == "mesh"
         self.scope = ScopeChain(self.client, self.config, collide=mesh)
@@ -144,6 +145,7 @@ class ScopeSimulator:
         self._state = self.scope.joint_state()
         self._base_speed = (0.0, 0.0)
         self._contact: ContactState | None = None
+        self._resistance_n = 0.0
         #: Control steps that had to be redone with refined substeps (a robustness statistic).
         self.refined_steps = 0
         #: A constant world-frame load (N) applied at the tube tip every substep (tests, probes).
@@ -184,6 +186,16 @@ class ScopeSimulator:
 
     def base_pose(self, state: ActuatorState) -> tuple[np.ndarray, np.ndarray]:
         """Tube base position (mm) and rotation matrix in the world for ``state`` (exact)."""
+        key = (state, self.scene.entry_position_mm.tobytes(), self.scene.entry_rotation.tobytes())
+        if self._pose_cache is not None and self._pose_cache[0] == key:
+            return self._pose_cache[1]
+        pose = self._base_pose(state)
+        for array in pose:
+            array.setflags(write=False)
+        self._pose_cache = (key, pose)
+        return pose
+
+    def _base_pose(self, state: ActuatorState) -> tuple[np.ndarray, np.ndarray]:
         rotation = self.scene.entry_rotation @ rot_z(state.roll_rad)
         position = (
             self.scene.entry_position_mm + self.scene.entry_rotation[:, 2] * state.insertion_mm
@@ -208,6 +220,7 @@ class ScopeSimulator:
         self.physics_fault = False
         self._max_joint_speed = 0.0
         self._base_speed = (0.0, 0.0)
+        self._resistance_n = 0.0
         state = self.clamp(
             actuators
             if actuators is not None
@@ -248,7 +261,7 @@ class ScopeSimulator:
         increment = (goal.as_array() - start) / n
         for _ in range(n):
             step = increment.copy()
-            if step[0] > 0 and self.axial_resistance_n() > self.config.max_insertion_force_n:
+            if step[0] > 0 and self._resistance_n > self.config.max_insertion_force_n:
                 step[0] = 0.0  # the insertion drive slips against the wall
             self._base_speed = (step[0] / h, step[1] / h)
             self._substep(ActuatorState.from_array(self.actuators.as_array() + step), h)
@@ -265,16 +278,17 @@ class ScopeSimulator:
 
     def _snapshot(self) -> tuple:
         return (
-            self.scope.snapshot(),
+            self._state,
             self.scene.snapshot(),
             self.actuators,
             self.time_s,
             self.substeps,
             self._base_speed,
+            self._resistance_n,
         )
 
     def _restore(self, snapshot: tuple) -> None:
-        scope, scene, actuators, time_s, substeps, self._base_speed = snapshot
+        scope, scene, actuators, time_s, substeps, self._base_speed, self._resistance_n = snapshot
         self.scope.restore(scope)
         self.scene.restore(self.client, scene)
         self.actuators, self.time_s, self.substeps = actuators, time_s, substeps
@@ -296,7 +310,7 @@ class ScopeSimulator:
         return self._contact
 
     def axial_resistance_n(self) -> float:
-        """Force (N) with which the contacts push the tube back along the entry axis."""
+        """Force (N) with which the contacts push the tube back along the entry axis now."""
         return self.contact_state().axial_resistance_n(self.scene.entry_rotation[:, 2])
 
     def settle(self, duration_s: float) -> None:
@@ -307,11 +321,17 @@ class ScopeSimulator:
         self.actuators = state
         self._place_base(state)
         if self.substeps % self.mass_matrix_every == 0:
-            self.scope.update_mass_matrix()
-        self._contact = None  # the base moved: contact at the start of this substep
-        contact = self.contact_state()
-        self.scene.before_substep(self.client, h, contact)
+            self.scope.update_mass_matrix(self._state[0])
+        # The base moved: contact at the start of this substep, looking one substep ahead.
+        position, rotation = self.base_pose(state)
         q, qd = self._state
+        contact = self.contact_model.evaluate(
+            self.scene.contact_fields(), q, qd, position, rotation, self._base_speed, h
+        )
+        # The insertion drive reads the resistance of the contact it pushes against (the next
+        # substep's decision, as a slipping friction drive would).
+        self._resistance_n = contact.axial_resistance_n(self.scene.entry_rotation[:, 2])
+        self.scene.before_substep(self.client, h, contact)
         load = self._tip_load_torque(q) if np.any(self.tip_load_n) else None
         self.scope.apply_torques(q, qd, state.bend_rad, contact, load)
         self.client.step()
