@@ -12,6 +12,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from fbg_env.chain_kinematics import chain_frames
+
 
 @numba.njit(cache=True)
 def element_centres(
@@ -240,3 +242,83 @@ def element_forces(
             j_n[e, i] = row
             torque[i] += 1000.0 * tq
     return f_el, force, torque, j_n, jac, k_n, c_n, c_f
+
+
+@numba.njit(cache=True)
+def wall_and_sheath_contact(
+    q: np.ndarray,
+    qd: np.ndarray,
+    offsets: np.ndarray,
+    segment_all: np.ndarray,
+    along_all: np.ndarray,
+    arc_all: np.ndarray,
+    weight_all: np.ndarray,
+    base_position: np.ndarray,
+    base_rotation: np.ndarray,
+    insertion_speed: float,
+    roll_rate: float,
+    lookahead_s: float,
+    gap: float,
+    radius: float,
+    has_wall: bool,
+    values: np.ndarray,
+    origin: np.ndarray,
+    inv_h: float,
+    wall_offset: np.ndarray,
+    wall_entry: np.ndarray,
+    wall_axis: np.ndarray,
+    wall_min_depth: float,
+    has_sheath: bool,
+    sheath_entry: np.ndarray,
+    sheath_axis: np.ndarray,
+    sheath_radius: float,
+    sheath_end: float,
+    laws: np.ndarray,
+):
+    """The whole SDF contact of a chain with one gridded wall and one sheath in one call:
+    frames, element centres, depths, the elements within ``gap`` of a wall, their forces, and
+    the contact stiffness and damping matrices (mN*mm/rad, mN*mm*s/rad). ``laws`` rows are the
+    sheath's and the wall's (see :func:`element_forces`). Returns (which field per element
+    (A,): 0 sheath, 1 wall; element indices (A,); surface points (A, 3); normals (A, 3);
+    depths (A,); elastic forces (A,) N; forces (A, 3) N; generalised force (2N,) mN*mm;
+    stiffness (2N, 2N); damping (2N, 2N))."""
+    positions, axes, rotations = chain_frames(q, offsets)
+    centres = element_centres(
+        positions, rotations, segment_all, along_all, arc_all, base_position, base_rotation
+    )
+    depth, normal, which = wall_and_sheath_depths(
+        centres, radius, has_wall, values, origin, inv_h, wall_offset, wall_entry, wall_axis,
+        wall_min_depth, has_sheath, sheath_entry, sheath_axis, sheath_radius, sheath_end,
+    )  # fmt: skip
+    active = np.flatnonzero(depth > -gap)
+    count = active.shape[0]
+    dof = axes.shape[0]
+    joints = positions @ base_rotation.T + base_position
+    axes_w = axes @ base_rotation.T
+    surface = np.empty((count, 3))
+    for k in range(count):
+        e = active[k]
+        for i in range(3):
+            surface[k, i] = centres[e, i] - radius * normal[e, i]
+    law = np.empty((count, 5))
+    for k in range(count):
+        law[k] = laws[which[active[k]]]
+    f_el, force, torque, j_n, jac, k_n, c_n, c_f = element_forces(
+        joints, axes_w, segment_all[active], surface, normal[active], depth[active],
+        weight_all[active], law, np.full(count, np.nan), qd, base_position,
+        np.ascontiguousarray(base_rotation[:, 2]), insertion_speed, roll_rate, lookahead_s,
+    )  # fmt: skip
+    stiffness = np.zeros((dof, dof))
+    damping = np.zeros((dof, dof))
+    if count > 0:
+        weighted = j_n.T * (1000.0 * k_n)
+        stiffness = weighted @ j_n
+        friction = np.empty(3 * count)
+        for k in range(count):
+            for d in range(3):
+                friction[3 * k + d] = 1000.0 * c_f[k]
+        damping = (jac.T * friction) @ jac + (j_n.T * (1000.0 * (c_n - c_f))) @ j_n
+    return (
+        which[active], active, surface, normal[active], depth[active], f_el, force, torque,
+        stiffness, damping,
+    )  # fmt: skip

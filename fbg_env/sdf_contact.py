@@ -29,7 +29,12 @@ import numpy as np
 
 from fbg_env.chain_kinematics import ChainKinematics, chain_frames
 from fbg_env.contact_fields import SheathField, WallField
-from fbg_env.contact_kernels import element_centres, element_forces, wall_and_sheath_depths
+from fbg_env.contact_kernels import (
+    element_centres,
+    element_forces,
+    wall_and_sheath_contact,
+    wall_and_sheath_depths,
+)
 from fbg_env.contact_state import ContactState
 from fbg_env.scope_config import ScopeConfig
 from fbg_env.sdf_grid import SdfGrid
@@ -172,6 +177,10 @@ class SdfContact:
         if not fields:
             return ContactState.empty(self._dof, ())
         plan = self._plan(fields)
+        if plan.compiled and not plan.points:
+            return self._evaluate_compiled(
+                plan, q, qd, base_position, base_rotation, base_speed, lookahead_s
+            )
         joints, axes, seg_z, centres = self.frames(q, base_position, base_rotation)
         depth, normal, body = self._depths(plan, centres)
         gap = SPECULATIVE_GAP_MM if lookahead_s > 0.0 else 0.0
@@ -205,6 +214,35 @@ class SdfContact:
         return ContactState(
             plan.names, body, segment, arc, surface, normal, depth, f_n, force, torque,
             stiffness, damping,
+        )  # fmt: skip
+
+    def _evaluate_compiled(
+        self, plan, q, qd, base_position, base_rotation, base_speed, lookahead_s
+    ) -> ContactState:
+        """:meth:`evaluate` for one wall and one sheath in a single compiled call."""
+        wall = plan.wall if plan.wall is not None else _NO_WALL
+        sheath = plan.sheath if plan.sheath is not None else _NO_SHEATH
+        grid = wall.grid
+        gap = SPECULATIVE_GAP_MM if lookahead_s > 0.0 else 0.0
+        laws = np.array([_law_row(sheath.law), _law_row(wall.law)])
+        which, index, surface, normal, depth, f_n, force, torque, stiffness, damping = (
+            wall_and_sheath_contact(
+                np.asarray(q, dtype=np.float64), np.asarray(qd, dtype=np.float64),
+                self.kinematics.joint_offsets_mm, self._segment, self._along,
+                self.element_arc_mm, self.element_weight_mm, base_position, base_rotation,
+                float(base_speed[0]), float(base_speed[1]), float(lookahead_s), gap,
+                self.config.tube_radius_mm,
+                plan.wall is not None, grid.values, grid.origin_mm, 1.0 / grid.spacing_mm,
+                wall.offset_mm, wall.entry_mm, wall.axis, wall.min_depth_mm,
+                plan.sheath is not None, sheath.entry_mm, sheath.axis, sheath.radius_mm,
+                sheath.end_depth_mm, laws,
+            )
+        )  # fmt: skip
+        if index.shape[0] == 0:
+            return ContactState.empty(self._dof, plan.names)
+        return ContactState(
+            plan.names, plan.field_of[which], self._segment[index], self.element_arc_mm[index],
+            surface, normal, depth, f_n, force, torque, stiffness, damping,
         )  # fmt: skip
 
     def _point_element(self, field, joints, seg_z, base_position):

@@ -348,3 +348,30 @@ def test_mesh_reference_and_sdf_contact_give_similar_force_traces() -> None:
     rms = float(np.sqrt(np.mean((sdf - mesh) ** 2)))
     assert rms < 0.5 * max(sdf.max(), mesh.max())
     assert not np.allclose(sdf, mesh)
+
+
+def test_one_call_kernel_equals_the_field_by_field_evaluation() -> None:
+    """The fused kernel for a wall and a sheath gives what the general path gives for the same
+    fields (forced by a far-away extra field that never touches)."""
+    scene = KidneyScene(sample_kidney(np.random.default_rng(0)))
+    sim = ScopeSimulator(scene=scene)
+    sim.reset()
+    sim.step(ActuatorState(insertion_mm=20.0, roll_rad=0.3, bend_rad=3.0), 2.0)
+    fields = scene.contact_fields()
+    far = PlaneField("far", WALL_LAW, 1e6)
+    q, qd = sim.scope.joint_state()
+    position, rotation = sim.base_pose(sim.actuators)
+    for lookahead in (0.0, 0.025):
+        fused = sim.contact_model.evaluate(fields, q, qd, position, rotation, (2.0, 0.1), lookahead)
+        general = sim.contact_model.evaluate(
+            (*fields, far), q, qd, position, rotation, (2.0, 0.1), lookahead
+        )
+        assert fused.in_contact and fused.arc_mm.shape == general.arc_mm.shape
+        for name in ("arc_mm", "depth_mm", "normal_force_n", "force_world_n", "torque"):
+            np.testing.assert_allclose(getattr(fused, name), getattr(general, name), atol=1e-9)
+        for name in ("stiffness", "damping"):
+            np.testing.assert_allclose(getattr(fused, name), getattr(general, name), rtol=1e-9)
+        assert [fused.body_names[b] for b in fused.body] == [
+            general.body_names[b] for b in general.body
+        ]
+    sim.close()
