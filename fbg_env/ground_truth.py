@@ -232,7 +232,6 @@ class GroundTruth:
 
     def is_finite(self) -> bool:
         """True when every array and every contact force is finite."""
-        arrays = [v for v in vars(self).values() if isinstance(v, np.ndarray)]
-        return all(np.all(np.isfinite(a)) for a in arrays) and all(
-            np.isfinite(c.force_n) and np.all(np.isfinite(c.point_world_mm)) for c in self.contacts
-        )
+        arrays = [v.ravel() for v in vars(self).values() if isinstance(v, np.ndarray)]
+        arrays += [np.append(c.point_world_mm, c.force_n) for c in self.contacts]
+        return bool(np.isfinite(np.concatenate(arrays)).all())

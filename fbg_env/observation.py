@@ -90,6 +90,10 @@ class ObservationBuilder:
             low=low, high=np.ones(self.size, dtype=np.float32), dtype=np.float32
         )
         self._bins = np.array_split(np.arange(self.num_nodes), k)
+        # (K, M) averaging matrix: row b is the mean over bin b's nodes.
+        self._bin_mean = np.zeros((k, self.num_nodes))
+        for row, nodes in enumerate(self._bins):
+            self._bin_mean[row, nodes] = 1.0 / len(nodes)
 
     def slices(self) -> dict[str, slice]:
         """Where each named block sits in the vector."""
@@ -131,7 +135,7 @@ class ObservationBuilder:
         kappa = estimate.curvature_per_m[index]
         phi = estimate.bend_direction_rad[index]
         components = np.stack([kappa * np.cos(phi), kappa * np.sin(phi)], axis=-1)
-        profile = np.concatenate([components[b].mean(axis=0) for b in self._bins])
+        profile = (self._bin_mean @ components).ravel()  # bin by bin: (c_x, c_y) means
         force = float(np.nan_to_num(estimate.force_n[index]))
         location = float(np.nan_to_num(estimate.force_location_mm[index]))
         parts = [

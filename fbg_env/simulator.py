@@ -84,7 +84,7 @@ class ScopeSimulator:
         scene: Scene | None = None,
         node_arc_mm: np.ndarray | None = None,
         gui: bool = False,
-        mass_matrix_every: int = 2,
+        mass_matrix_every: int = 4,
         contact: str = "sdf",
     ) -> None:
         if contact not in CONTACT_MODELS:
