@@ -259,6 +259,9 @@ def wall_and_sheath_contact(
     roll_rate: float,
     lookahead_s: float,
     gap: float,
+    q_ahead: np.ndarray,
+    base_position_ahead: np.ndarray,
+    base_rotation_ahead: np.ndarray,
     radius: float,
     has_wall: bool,
     values: np.ndarray,
@@ -276,7 +279,8 @@ def wall_and_sheath_contact(
     laws: np.ndarray,
 ):
     """The whole SDF contact of a chain with one gridded wall and one sheath in one call:
-    frames, element centres, depths, the elements within ``gap`` of a wall, their forces, and
+    frames, element centres, depths, the elements in touch or within ``gap`` of a wall and
+    brought in by the motion to ``q_ahead`` and the ``*_ahead`` base pose, their forces, and
     the contact stiffness and damping matrices (mN*mm/rad, mN*mm*s/rad). ``laws`` rows are the
     sheath's and the wall's (see :func:`element_forces`). Returns (which field per element
     (A,): 0 sheath, 1 wall; element indices (A,); surface points (A, 3); normals (A, 3);
@@ -290,7 +294,22 @@ def wall_and_sheath_contact(
         centres, radius, has_wall, values, origin, inv_h, wall_offset, wall_entry, wall_axis,
         wall_min_depth, has_sheath, sheath_entry, sheath_axis, sheath_radius, sheath_end,
     )  # fmt: skip
-    active = np.flatnonzero(depth > -gap)
+    if gap > 0.0:
+        # Elements short of a wall are candidates only if the chain's current motion (joints
+        # and base, over the lookahead) brings them in; element_forces then decides exactly.
+        p_ahead, _, r_ahead = chain_frames(q_ahead, offsets)
+        centres_ahead = element_centres(
+            p_ahead, r_ahead, segment_all, along_all, arc_all, base_position_ahead,
+            base_rotation_ahead,
+        )  # fmt: skip
+        depth_ahead, _, _ = wall_and_sheath_depths(
+            centres_ahead, radius, has_wall, values, origin, inv_h, wall_offset, wall_entry,
+            wall_axis, wall_min_depth, has_sheath, sheath_entry, sheath_axis, sheath_radius,
+            sheath_end,
+        )  # fmt: skip
+        active = np.flatnonzero((depth > 0.0) | ((depth > -gap) & (depth_ahead > 0.0)))
+    else:
+        active = np.flatnonzero(depth > 0.0)
     count = active.shape[0]
     dof = axes.shape[0]
     joints = positions @ base_rotation.T + base_position

@@ -27,8 +27,14 @@ Numbers and where they come from
   (~0.5-1 N at the 10-20 mm levers of the bending section) the tendon drive yields, and insertion
   stalls above 1.5 N of axial resistance. Both keep contacts in the range where soft tissue (and
   the simulation) behaves; the task's force limit (0.5 N) sits well inside them.
-* Contact (our choice): kidney mucosa is soft. A contact stiffness of 300 N/m lets a 0.5 N contact
-  indent 1.7 mm, less than the tube radius, and keeps the force continuous in time.
+* Contact: the tissue law lives with the scene (:mod:`fbg_env.tissue`, the kidney wall, the
+  sheath and the probe); ``contact_stiffness_n_m`` and ``contact_damping_ns_m`` here are the
+  pybullet-mesh reference contact's (``ScopeSimulator(contact="mesh")``), the first version's.
+* Substep (measured, ``benchmarks/compare_contact_models.py``): with the contact's stiffness in
+  the same substep's implicit solve, 25 ms substeps (2 per 50 ms control step) stay within
+  0.18 mm (tip) and 0.075 N (largest contact force) RMS of 5 ms ones over a scripted kidney
+  trajectory, at 3.2x their speed; 50 ms drift by 0.5 N RMS, 12.5 ms gain 0.05 N for 1.5x the
+  cost.
 """
 
 from __future__ import annotations
@@ -67,9 +73,9 @@ class ScopeConfig:
             away from its commanded shape (the drive's series compliance yields beyond it), N*m.
         max_insertion_force_n: insertion stalls while the walls resist the tube along the entry
             axis with more than this (a friction drive slips), N.
-        contact_stiffness_n_m: normal stiffness of tube-tissue contact, N/m.
-        contact_damping_ns_m: normal damping of tube-tissue contact, N*s/m.
-        physics_timestep_s: physics substep, s.
+        contact_stiffness_n_m: normal stiffness of the pybullet-mesh reference contact, N/m.
+        contact_damping_ns_m: normal damping of the pybullet-mesh reference contact, N*s/m.
+        physics_timestep_s: physics substep, s (25 ms; the mesh reference needs 10 ms).
     """
 
     tube_length_mm: float = 120.0

@@ -171,8 +171,8 @@ class SdfContact:
         its z axis.
 
         With ``lookahead_s`` (the coming substep, s) elements up to :data:`SPECULATIVE_GAP_MM`
-        short of a wall are included too: with no force, but with the wall's stiffness in the
-        implicit solve when their speed would close the gap within ``lookahead_s`` (otherwise a
+        short of a wall whose current motion brings them in within ``lookahead_s`` are included
+        too: with no force, but with the wall's stiffness in the implicit solve (otherwise a
         tube moving onto a wall would only feel it a substep late, deep inside it)."""
         if not fields:
             return ContactState.empty(self._dof, ())
@@ -183,8 +183,13 @@ class SdfContact:
             )
         joints, axes, seg_z, centres = self.frames(q, base_position, base_rotation)
         depth, normal, body = self._depths(plan, centres)
-        gap = SPECULATIVE_GAP_MM if lookahead_s > 0.0 else 0.0
-        active = np.flatnonzero(depth > -gap)
+        active = depth > 0.0
+        if lookahead_s > 0.0:
+            ahead = self._ahead(q, qd, base_position, base_rotation, base_speed, lookahead_s)
+            centres_ahead = self.frames(*ahead)[3]
+            depth_ahead = self._depths(plan, centres_ahead)[0]
+            active |= (depth > -SPECULATIVE_GAP_MM) & (depth_ahead > 0.0)
+        active = np.flatnonzero(active)
         segment = self._segment[active]
         arc = self.element_arc_mm[active]
         weight = self.element_weight_mm[active]
@@ -225,13 +230,16 @@ class SdfContact:
         grid = wall.grid
         gap = SPECULATIVE_GAP_MM if lookahead_s > 0.0 else 0.0
         laws = np.array([_law_row(sheath.law), _law_row(wall.law)])
+        q_ahead, position_ahead, rotation_ahead = self._ahead(
+            q, qd, base_position, base_rotation, base_speed, lookahead_s
+        )
         which, index, surface, normal, depth, f_n, force, torque, stiffness, damping = (
             wall_and_sheath_contact(
                 np.asarray(q, dtype=np.float64), np.asarray(qd, dtype=np.float64),
                 self.kinematics.joint_offsets_mm, self._segment, self._along,
                 self.element_arc_mm, self.element_weight_mm, base_position, base_rotation,
                 float(base_speed[0]), float(base_speed[1]), float(lookahead_s), gap,
-                self.config.tube_radius_mm,
+                q_ahead, position_ahead, rotation_ahead, self.config.tube_radius_mm,
                 plan.wall is not None, grid.values, grid.origin_mm, 1.0 / grid.spacing_mm,
                 wall.offset_mm, wall.entry_mm, wall.axis, wall.min_depth_mm,
                 plan.sheath is not None, sheath.entry_mm, sheath.axis, sheath.radius_mm,
@@ -244,6 +252,19 @@ class SdfContact:
             plan.names, plan.field_of[which], self._segment[index], self.element_arc_mm[index],
             surface, normal, depth, f_n, force, torque, stiffness, damping,
         )  # fmt: skip
+
+    @staticmethod
+    def _ahead(q, qd, base_position, base_rotation, base_speed, lookahead_s):
+        """Joint angles and base pose ``lookahead_s`` on at the current rates."""
+        insertion, roll = base_speed
+        axis = base_rotation[:, 2]
+        c, s = np.cos(roll * lookahead_s), np.sin(roll * lookahead_s)
+        turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return (
+            np.asarray(q, dtype=np.float64) + lookahead_s * np.asarray(qd, dtype=np.float64),
+            base_position + insertion * lookahead_s * axis,
+            base_rotation @ turn,
+        )
 
     def _point_element(self, field, joints, seg_z, base_position):
         """The one element of a point field at the closest point of the tube's axis."""
