@@ -23,6 +23,7 @@ The ``"raw"`` observation replaces the first six blocks with the M strains / str
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -136,8 +137,8 @@ class ObservationBuilder:
         phi = estimate.bend_direction_rad[index]
         components = np.stack([kappa * np.cos(phi), kappa * np.sin(phi)], axis=-1)
         profile = (self._bin_mean @ components).ravel()  # bin by bin: (c_x, c_y) means
-        force = float(np.nan_to_num(estimate.force_n[index]))
-        location = float(np.nan_to_num(estimate.force_location_mm[index]))
+        force = _finite_or_zero(estimate.force_n[index])
+        location = _finite_or_zero(estimate.force_location_mm[index])
         parts = [
             tip / length,
             direction,
@@ -166,3 +167,9 @@ class ObservationBuilder:
         vector = np.concatenate([np.ravel(np.asarray(p, dtype=np.float64)) for p in parts])
         vector = np.nan_to_num(vector, nan=0.0, posinf=1.0, neginf=-1.0)
         return np.clip(vector, self.space.low, self.space.high).astype(np.float32)
+
+
+def _finite_or_zero(value: float) -> float:
+    """``value`` as a float, 0 where it is NaN or infinite (an estimator without force)."""
+    number = float(value)
+    return number if math.isfinite(number) else 0.0
