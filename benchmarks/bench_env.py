@@ -2,7 +2,8 @@
 
 Blocks of steps of PandaReach-v3 (random actions) and of FBGUreteroscope-v0 (per estimator: the
 scripted force-aware controller, which presses on the walls, and uniform random actions) are
-alternated in one process, so both see the same machine load; the ratios are what to read.
+alternated in one process, so both see the same machine load; the ratios are what to read. Only
+the envs' ``step`` calls are timed (not the agent choosing the action, nor resets).
 Inside our steps it also times the physics (``ScopeSimulator.step``: pybullet, contact and the
 implicit solve) and the estimator, and counts steps in contact and refined redos.
 
@@ -76,19 +77,19 @@ class Workload:
     def run(self, steps: int) -> None:
         physics0 = self.physics.seconds
         estimate0 = self.estimate.seconds if self.estimate else 0.0
-        start = time.perf_counter()
         for _ in range(steps):
             if self.controller is not None:
                 action = self.controller(self.obs)
             else:
                 action = self.rng.uniform(-1.0, 1.0, 3)
+            start = time.perf_counter()  # the env's step only, not the agent's
             self.obs, _, terminated, truncated, info = self.env.step(action)
+            self.tally.seconds += time.perf_counter() - start
             self.tally.in_contact += info["contact_force_n"] > 0.0
             if terminated or truncated:
                 self.obs, _ = self.env.reset()
                 if self.controller is not None:
                     self.controller.reset()
-        self.tally.seconds += time.perf_counter() - start
         self.tally.steps += steps
         self.tally.physics_s += self.physics.seconds - physics0
         if self.estimate:
@@ -96,12 +97,13 @@ class Workload:
 
 
 def panda_block(env, steps: int, rng: np.random.Generator, tally: Tally) -> None:
-    start = time.perf_counter()
     for _ in range(steps):
-        _, _, terminated, truncated, _ = env.step(rng.uniform(-1.0, 1.0, 3).astype(np.float32))
+        action = rng.uniform(-1.0, 1.0, 3).astype(np.float32)
+        start = time.perf_counter()
+        _, _, terminated, truncated, _ = env.step(action)
+        tally.seconds += time.perf_counter() - start
         if terminated or truncated:
             env.reset()
-    tally.seconds += time.perf_counter() - start
     tally.steps += steps
 
 

@@ -13,6 +13,7 @@ import numba
 import numpy as np
 
 from fbg_env.chain_kinematics import chain_frames
+from fbg_env.sdf_grid import trilinear_point
 
 
 @numba.njit(cache=True)
@@ -74,7 +75,6 @@ def wall_and_sheath_depths(
     depth = np.full(count, -np.inf)
     normal = np.zeros((count, 3))
     which = np.full(count, -1, dtype=np.int64)
-    shape = values.shape
     for e in range(count):
         if has_sheath:
             axial = 0.0
@@ -98,45 +98,12 @@ def wall_and_sheath_depths(
             for i in range(3):
                 axial += (centres[e, i] - wall_entry[i]) * wall_axis[i]
             if axial >= wall_min_depth:
-                # Trilinear interpolation of the grid and its exact gradient.
-                outside2 = 0.0
-                idx = np.empty(3, dtype=np.int64)
-                f = np.empty(3)
-                for a in range(3):
-                    u = (centres[e, a] - wall_offset[a] - origin[a]) * inv_h
-                    top = shape[a] - 1.0
-                    if u < 0.0:
-                        outside2 += (u / inv_h) ** 2
-                        u = 0.0
-                    elif u > top:
-                        outside2 += ((u - top) / inv_h) ** 2
-                        u = top
-                    i0 = min(int(u), shape[a] - 2)
-                    idx[a] = i0
-                    f[a] = u - i0
-                i, j, m = idx[0], idx[1], idx[2]
-                fx, fy, fz = f[0], f[1], f[2]
-                c000 = values[i, j, m]
-                c100 = values[i + 1, j, m]
-                c010 = values[i, j + 1, m]
-                c110 = values[i + 1, j + 1, m]
-                c001 = values[i, j, m + 1]
-                c101 = values[i + 1, j, m + 1]
-                c011 = values[i, j + 1, m + 1]
-                c111 = values[i + 1, j + 1, m + 1]
-                c00 = c000 + (c100 - c000) * fx
-                c10 = c010 + (c110 - c010) * fx
-                c01 = c001 + (c101 - c001) * fx
-                c11 = c011 + (c111 - c011) * fx
-                c0 = c00 + (c10 - c00) * fy
-                c1 = c01 + (c11 - c01) * fy
-                d = c0 + (c1 - c0) * fz + np.sqrt(outside2) + radius
+                distance, gx, gy, gz = trilinear_point(
+                    values, origin, inv_h, centres[e, 0] - wall_offset[0],
+                    centres[e, 1] - wall_offset[1], centres[e, 2] - wall_offset[2],
+                )  # fmt: skip
+                d = distance + radius
                 if d > depth[e]:
-                    dx0 = (c100 - c000) + ((c110 - c010) - (c100 - c000)) * fy
-                    dx1 = (c101 - c001) + ((c111 - c011) - (c101 - c001)) * fy
-                    gx = dx0 + (dx1 - dx0) * fz
-                    gy = (c10 - c00) + ((c11 - c01) - (c10 - c00)) * fz
-                    gz = c1 - c0
                     norm = max(np.sqrt(gx * gx + gy * gy + gz * gz), 1e-12)
                     depth[e] = d
                     which[e] = 1

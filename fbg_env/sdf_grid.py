@@ -105,50 +105,63 @@ class SdfGrid:
 
 
 @numba.njit(cache=True)
+def trilinear_point(
+    values: np.ndarray, origin: np.ndarray, inv_h: float, px: float, py: float, pz: float
+) -> tuple[float, float, float, float]:
+    """Distance (mm) and its gradient (3 floats) at one point of a grid (compiled; see
+    :meth:`SdfGrid.query`): trilinear interpolation and its exact partial derivatives."""
+    shape = values.shape
+    point = (px, py, pz)
+    outside2 = 0.0
+    idx = [0, 0, 0]
+    frac = [0.0, 0.0, 0.0]
+    for a in range(3):
+        u = (point[a] - origin[a]) * inv_h
+        top = shape[a] - 1.0
+        if u < 0.0:
+            outside2 += (u / inv_h) ** 2
+            u = 0.0
+        elif u > top:
+            outside2 += ((u - top) / inv_h) ** 2
+            u = top
+        i = min(int(u), shape[a] - 2)
+        idx[a] = i
+        frac[a] = u - i
+    i, j, m = idx[0], idx[1], idx[2]
+    fx, fy, fz = frac[0], frac[1], frac[2]
+    c000 = values[i, j, m]
+    c100 = values[i + 1, j, m]
+    c010 = values[i, j + 1, m]
+    c110 = values[i + 1, j + 1, m]
+    c001 = values[i, j, m + 1]
+    c101 = values[i + 1, j, m + 1]
+    c011 = values[i, j + 1, m + 1]
+    c111 = values[i + 1, j + 1, m + 1]
+    c00 = c000 + (c100 - c000) * fx
+    c10 = c010 + (c110 - c010) * fx
+    c01 = c001 + (c101 - c001) * fx
+    c11 = c011 + (c111 - c011) * fx
+    c0 = c00 + (c10 - c00) * fy
+    c1 = c01 + (c11 - c01) * fy
+    distance = c0 + (c1 - c0) * fz + np.sqrt(outside2)
+    dx0 = (c100 - c000) + ((c110 - c010) - (c100 - c000)) * fy
+    dx1 = (c101 - c001) + ((c111 - c011) - (c101 - c001)) * fy
+    gx = (dx0 + (dx1 - dx0) * fz) * inv_h
+    gy = ((c10 - c00) + ((c11 - c01) - (c10 - c00)) * fz) * inv_h
+    gz = (c1 - c0) * inv_h
+    return distance, gx, gy, gz
+
+
+@numba.njit(cache=True)
 def _trilinear(
     points: np.ndarray, origin: np.ndarray, inv_h: float, values: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     count = points.shape[0]
-    shape = values.shape
     dist = np.empty(count)
     grad = np.empty((count, 3))
-    f = np.empty(3)
-    idx = np.empty(3, dtype=np.int64)
     for k in range(count):
-        outside2 = 0.0
-        for a in range(3):
-            u = (points[k, a] - origin[a]) * inv_h
-            top = shape[a] - 1.0
-            if u < 0.0:
-                outside2 += (u / inv_h) ** 2
-                u = 0.0
-            elif u > top:
-                outside2 += ((u - top) / inv_h) ** 2
-                u = top
-            i = min(int(u), shape[a] - 2)
-            idx[a] = i
-            f[a] = u - i
-        i, j, m = idx[0], idx[1], idx[2]
-        fx, fy, fz = f[0], f[1], f[2]
-        c000 = values[i, j, m]
-        c100 = values[i + 1, j, m]
-        c010 = values[i, j + 1, m]
-        c110 = values[i + 1, j + 1, m]
-        c001 = values[i, j, m + 1]
-        c101 = values[i + 1, j, m + 1]
-        c011 = values[i, j + 1, m + 1]
-        c111 = values[i + 1, j + 1, m + 1]
-        c00 = c000 + (c100 - c000) * fx
-        c10 = c010 + (c110 - c010) * fx
-        c01 = c001 + (c101 - c001) * fx
-        c11 = c011 + (c111 - c011) * fx
-        c0 = c00 + (c10 - c00) * fy
-        c1 = c01 + (c11 - c01) * fy
-        dist[k] = c0 + (c1 - c0) * fz + np.sqrt(outside2)
-        # Exact partial derivatives of the trilinear interpolant.
-        dx0 = (c100 - c000) + ((c110 - c010) - (c100 - c000)) * fy
-        dx1 = (c101 - c001) + ((c111 - c011) - (c101 - c001)) * fy
-        grad[k, 0] = (dx0 + (dx1 - dx0) * fz) * inv_h
-        grad[k, 1] = ((c10 - c00) + ((c11 - c01) - (c10 - c00)) * fz) * inv_h
-        grad[k, 2] = (c1 - c0) * inv_h
+        d, gx, gy, gz = trilinear_point(values, origin, inv_h, points[k, 0], points[k, 1],
+                                        points[k, 2])  # fmt: skip
+        dist[k] = d
+        grad[k, 0], grad[k, 1], grad[k, 2] = gx, gy, gz
     return dist, grad
