@@ -513,7 +513,7 @@ def train_agent(
     checkpoint = latest_checkpoint(out) if resume else None
     resume_steps = _steps(checkpoint) if checkpoint is not None else 0
     if resume and final.exists():
-        done = cls.load(final, device="cpu")
+        done = _load_model(cls, final, config.algo)
         if done.num_timesteps >= config.total_timesteps:
             return final
         if done.num_timesteps > resume_steps:
@@ -532,7 +532,7 @@ def train_agent(
     tb = _tensorboard_log(config)
     try:
         if checkpoint is not None:
-            model = cls.load(checkpoint, env=env, device="cpu", tensorboard_log=tb)
+            model = _load_model(cls, checkpoint, config.algo, env=env, tensorboard_log=tb)
             buffer = checkpoint.with_name(
                 checkpoint.name.replace(
                     f"{CHECKPOINT_PREFIX}_", f"{CHECKPOINT_PREFIX}_replay_buffer_"
@@ -564,6 +564,17 @@ def train_agent(
         env.close()
     plot_learning_curve(out / "learning_curve.csv", out / "learning_curve.png")
     return final
+
+
+def _load_model(cls, path: Path, algo: str, **kwargs):
+    """``cls.load(path)`` on the CPU; a corrupt or truncated file is a ValueError naming it."""
+    try:
+        return cls.load(path, device="cpu", **kwargs)
+    except Exception as error:  # SB3 raises many types for bad files (zip, pickle, torch, keys)
+        raise ValueError(
+            f"cannot load {path}: corrupt or not a {algo} model ({type(error).__name__}: "
+            f"{error}); delete it or pass resume=False (--no-resume)"
+        ) from error
 
 
 def _warm_start(model, config: AgentTrainConfig, out: Path, progress: bool) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -301,3 +302,95 @@ def test_residual_stats_file_roundtrip_and_errors(tmp_path) -> None:
         ResidualStats.load(path)
     with pytest.raises(ValueError, match="nodes"):
         KalmanSmoothedEstimator(ScriptedBase(), ResidualStats(np.ones((M + 1, 2))))
+
+
+# ---------------------------------------------------------------------------- independent oracles
+class TextbookFilter:
+    """One constant-velocity channel with Q, R and P0 written out here (not taken from filterpy
+    or the estimator): Q = sigma_a^2 [[dt^4/4, dt^3/2], [dt^3/2, dt^2]] (piecewise-constant white
+    acceleration), R = the residual variance, P0 = diag(R, (sigma_a * settle)^2), x0 = (z0, 0)."""
+
+    def __init__(self, r: float, sigma_a: float, settle: float, dt: float) -> None:
+        self.r, self.dt = r, dt
+        self.f = np.array([[1.0, dt], [0.0, 1.0]])
+        self.q = sigma_a**2 * np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
+        self.p0 = np.diag([r, (sigma_a * settle) ** 2])
+        self.x: np.ndarray | None = None
+
+    def step(self, z: float | None) -> float:
+        if self.x is None:
+            if z is not None:
+                self.x, self.p = np.array([z, 0.0]), self.p0.copy()
+            return z
+        self.x, self.p = self.f @ self.x, self.f @ self.p @ self.f.T + self.q
+        if z is not None:
+            gain = self.p[:, 0] / (self.p[0, 0] + self.r)
+            self.x = self.x + gain * (z - self.x[0])
+            self.p = self.p - np.outer(gain, self.p[0])
+        return float(self.x[0])
+
+
+def test_q_r_and_p0_per_channel_match_the_written_out_filter() -> None:
+    """Each channel uses its own residual variance as R and its group's acceleration std in Q
+    and P0: distinct values everywhere, compared over steps with and without contact."""
+    dt, noise = 0.1, ProcessNoise(70.0, 3.0, 15.0, rate_settle_s=0.4)
+    var = (1.0 + np.arange(2 * M, dtype=float).reshape(M, 2)) ** 2 / 4.0  # per node, per component
+    residuals = ResidualStats(var, force_var=0.02, location_var=9.0, num_samples=50)
+    base = ScriptedBase()
+    filt = KalmanSmoothedEstimator(base, residuals, noise, dt_s=dt)
+    rng = np.random.default_rng(6)
+    steps = 12
+    curvature = 20.0 + np.cumsum(rng.normal(0.0, 3.0, (steps, M, 2)), axis=0)
+    force = np.where(np.arange(steps) % 5 == 3, 0.0, 0.4 + 0.05 * rng.standard_normal(steps))
+    location = 50.0 + rng.normal(0.0, 3.0, steps)
+    out = run(filt, base, list(zip(curvature, force, location, strict=True)))
+    refs_c = [[TextbookFilter(var[n, k], 70.0, 0.4, dt) for k in range(2)] for n in range(M)]
+    ref_f, ref_l = TextbookFilter(0.02, 3.0, 0.4, dt), TextbookFilter(9.0, 15.0, 0.4, dt)
+    for t in range(steps):
+        expected_c = [[refs_c[n][k].step(curvature[t, n, k]) for k in range(2)] for n in range(M)]
+        np.testing.assert_allclose(curvature_vectors(out[t])[0], expected_c, rtol=1e-9)
+        assert out[t].force_n[0] == pytest.approx(ref_f.step(force[t]), rel=1e-9)
+        touching = force[t] > 0.02  # the scripted base's contact flag
+        expected_l = ref_l.step(location[t] if touching else None)
+        assert out[t].force_location_mm[0] == pytest.approx(expected_l, rel=1e-9)
+
+
+def test_steady_state_gain_is_the_analytic_alpha_beta() -> None:
+    """After convergence the filter is the alpha-beta filter of tracking index
+    lambda = sigma_a dt^2 / sigma_r (Kalata 1984):
+    alpha = -(l^2 + 8 l - (l + 4) sqrt(l^2 + 8 l)) / 8, beta = (l^2 + 4 l - l sqrt(l^2 + 8 l)) / 4.
+    Measured from the response to a unit innovation: the estimate jumps by alpha, and the next
+    prediction is alpha + beta."""
+    dt, sigma_a, sigma_r = 0.05, 8.0, 0.05
+    lam = sigma_a * dt**2 / sigma_r
+    root = math.sqrt(lam**2 + 8 * lam)
+    alpha = -(lam**2 + 8 * lam - (lam + 4) * root) / 8
+    beta = (lam**2 + 4 * lam - lam * root) / 4
+    residuals = ResidualStats(np.full((M, 2), sigma_r**2), sigma_r**2, 1.0, 10)
+    noise = ProcessNoise(curvature_accel_per_m_s2=sigma_a, force_accel_n_s2=sigma_a)
+    base = ScriptedBase()
+    filt = KalmanSmoothedEstimator(base, residuals, noise, dt_s=dt)
+    zero = np.zeros((M, 2))
+    run(filt, base, [(zero, 0.0, 0.0)] * 400)
+    jump = run(filt, base, [(zero + 1.0, 1.0, 0.0)])[0]
+    after = run(filt, base, [(zero, 0.0, 0.0)])[0]
+    assert jump.force_n[0] == pytest.approx(alpha, rel=1e-6)
+    np.testing.assert_allclose(curvature_vectors(jump)[0], alpha, rtol=1e-6)
+    # after a zero measurement: (1 - alpha) * prediction, the prediction being alpha + beta
+    assert after.force_n[0] == pytest.approx((1 - alpha) * (alpha + beta), rel=1e-6)
+    np.testing.assert_allclose(curvature_vectors(after)[0], (1 - alpha) * (alpha + beta), rtol=1e-6)
+    assert 0.0 < alpha < 1.0 and beta > 0.0
+
+
+def test_a_zero_residual_keeps_the_measurement_and_nan_residuals_are_finite() -> None:
+    base = ScriptedBase()
+    filt = KalmanSmoothedEstimator(base, ResidualStats(np.zeros((M, 2)), 0.0, 0.0, 1))
+    values = [np.full((M, 2), v) for v in (5.0, 9.0, -4.0)]
+    out = run(filt, base, [(c, 0.3, 40.0) for c in values])
+    for c, est in zip(values, out, strict=True):
+        np.testing.assert_allclose(curvature_vectors(est)[0], c, atol=1e-6)
+    # force measured but no force residual known: the filter still runs and stays finite
+    base = ScriptedBase()
+    filt = KalmanSmoothedEstimator(base, ResidualStats(np.ones((M, 2))))
+    out = run(filt, base, [(np.ones((M, 2)), 0.3, 40.0)] * 3)
+    assert np.isfinite(out[-1].force_n[0]) and np.isfinite(out[-1].force_location_mm[0])

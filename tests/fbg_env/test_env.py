@@ -109,15 +109,24 @@ def test_same_seed_and_actions_give_identical_trajectories() -> None:
         _assert_equal_info(i1, i2)
 
 
-def test_random_rollout_of_2000_steps_stays_finite(env) -> None:
+def _random_rollout_stays_finite(env, steps: int) -> None:
     rng = np.random.default_rng(1)
     obs, _ = env.reset(seed=1)
-    for _ in range(2000):
+    for _ in range(steps):
         obs, reward, terminated, truncated, info = env.step(rng.uniform(-1, 1, 3))
         assert np.all(np.isfinite(obs)) and np.isfinite(reward)
         assert np.isfinite(info["contact_force_n"])
         if terminated or truncated:
             obs, _ = env.reset()
+
+
+def test_random_rollout_of_300_steps_stays_finite(env) -> None:
+    _random_rollout_stays_finite(env, 300)
+
+
+@pytest.mark.expensive
+def test_random_rollout_of_2000_steps_stays_finite(env) -> None:
+    _random_rollout_stays_finite(env, 2000)
 
 
 def test_scripted_advance_and_bend_touches_a_wall_and_costs(env) -> None:

@@ -1,0 +1,176 @@
+"""ObservationBuilder on hand-built estimates: every block's value and sign, clipping, layout.
+
+The expected vectors are written out by hand from the table in ``fbg_env.observation``; the
+estimate is a plain namespace, so nothing of the estimators package is involved.
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from fbg_env.observation import ObservationBuilder, ObservationScales
+from fbg_env.scope_config import ScopeConfig
+
+SCOPE = ScopeConfig()  # tube 120 mm, insertion 0..60 mm, bend limit 1.5 pi
+M = 16  # with the default 8 bins: two nodes per bin
+
+
+def estimate(**overrides) -> SimpleNamespace:
+    """A batch of two rows; row 1 carries the values under test, row 0 decoys."""
+    nodes = np.zeros((2, M, 3))
+    nodes[1, -1] = [12.0 - 3.0, -24.0 - 4.0, 60.0]  # tip - (3, 4, 0): direction (0.6, 0.8, 0)
+    kappa = np.zeros((2, M))
+    phi = np.zeros((2, M))
+    # bin 0: (30, 0) twice; bin 1: 60 toward +y; bin 2: 30 and 90 toward -x;
+    # bin 3: 150 toward -y and 0; bins 4..7: a 45 deg bend of 15*sqrt(2) (components 15, 15).
+    kappa[1, :8] = [30, 30, 60, 60, 30, 90, 150, 0]
+    phi[1, :8] = [0, 0, math.pi / 2, math.pi / 2, math.pi, math.pi, -math.pi / 2, 0.0]
+    kappa[1, 8:] = 15.0 * math.sqrt(2.0)
+    phi[1, 8:] = math.pi / 4
+    values = {
+        "node_positions_mm": nodes,
+        "tip_mm": np.array([[1.0, 1.0, 1.0], [12.0, -24.0, 60.0]]),
+        "curvature_per_m": kappa,
+        "bend_direction_rad": phi,
+        "force_n": np.array([9.0, 0.5]),
+        "force_location_mm": np.array([9.0, 90.0]),
+        "contact": np.array([False, True]),
+    }
+    values.update(overrides)
+    return SimpleNamespace(**values)
+
+
+TARGET_BASE = np.array([42.0, -24.0, 90.0])  # target - tip = (30, 0, 30)
+ACTUATORS = np.array([0.1, -0.5, 0.3])
+
+
+def test_every_estimate_block_has_its_value_and_sign() -> None:
+    builder = ObservationBuilder("estimate", M, SCOPE)
+    obs = builder.from_estimate(estimate(), 1, TARGET_BASE, ACTUATORS)
+    profile = [0.2, 0.0, 0.0, 0.4, -0.4, 0.0, 0.0, -0.5] + [0.1, 0.1] * 4
+    expected = np.array(
+        [
+            *[0.1, -0.2, 0.5],  # tip / 120 mm
+            *[0.6, 0.8, 0.0],  # unit tip direction
+            *profile,  # mean (kappa cos phi, kappa sin phi) per bin / 150 1/m
+            *[0.25, 0.75, 1.0],  # 0.5 N / 2 N, 90 mm / 120 mm, contact
+            *[0.2, 0.0, 0.2],  # (target - tip) / 150 mm
+            *[0.1, -0.5, 0.3],  # actuators as given
+        ]
+    )
+    assert obs.dtype == np.float32 and obs.shape == (builder.size,) == (31,)
+    np.testing.assert_allclose(obs, expected, atol=1e-6)
+    parts = builder.slices()
+    np.testing.assert_allclose(obs[parts["target_relative"]], [0.2, 0.0, 0.2], atol=1e-7)
+    np.testing.assert_allclose(obs[parts["force"]], [0.25])
+
+
+def test_custom_scales_divide_each_block() -> None:
+    scales = ObservationScales(
+        curvature_scale_per_m=300.0, force_scale_n=1.0, target_scale_mm=60.0, curvature_bins=4
+    )
+    builder = ObservationBuilder("estimate", M, SCOPE, scales)
+    obs = builder.from_estimate(estimate(), 1, TARGET_BASE, ACTUATORS)
+    # four nodes per bin: bin 0 = mean of (30,0),(30,0),(0,60),(0,60); bin 1 = (-30,0),(-90,0),
+    # (0,-150),(0,0); bins 2, 3 = (15, 15); all / 300.
+    profile = [0.05, 0.1, -0.1, -0.125, 0.05, 0.05, 0.05, 0.05]
+    expected = [0.1, -0.2, 0.5, 0.6, 0.8, 0.0, *profile, 0.5, 0.75, 1.0, 0.5, 0.0, 0.5]
+    np.testing.assert_allclose(obs[:-3], expected, atol=1e-6)
+    assert builder.size == 3 + 3 + 8 + 3 + 3 + 3
+
+
+def test_values_are_clipped_to_the_space_and_nan_force_reads_zero() -> None:
+    builder = ObservationBuilder("estimate", M, SCOPE)
+    est = estimate(
+        tip_mm=np.array([[0.0, 0.0, 0.0], [500.0, -500.0, 60.0]]),
+        force_n=np.array([0.0, 7.0]),
+        force_location_mm=np.array([0.0, -5.0]),
+    )
+    est.node_positions_mm[1, -1] = [500.0, -500.0, 50.0]
+    obs = builder.from_estimate(est, 1, np.array([-1000.0, 1000.0, 0.0]), np.array([2, -2, 0]))
+    parts = builder.slices()
+    np.testing.assert_array_equal(obs[parts["tip_position"]], [1.0, -1.0, 0.5])
+    np.testing.assert_array_equal(obs[parts["force"]], [1.0])
+    np.testing.assert_array_equal(obs[parts["force_location"]], [0.0])
+    np.testing.assert_allclose(obs[parts["target_relative"]], [-1.0, 1.0, -0.4], atol=1e-7)
+    np.testing.assert_array_equal(obs[parts["actuators"]], [1.0, -1.0, 0.0])
+    nan_force = estimate(force_n=np.array([np.nan, np.nan]), force_location_mm=np.full(2, np.nan))
+    obs = builder.from_estimate(nan_force, 1, TARGET_BASE, ACTUATORS)
+    np.testing.assert_array_equal(obs[parts["force"]], [0.0])
+    np.testing.assert_array_equal(obs[parts["force_location"]], [0.0])
+    assert builder.space.contains(obs)
+
+
+def test_a_tip_on_the_last_node_points_along_z() -> None:
+    builder = ObservationBuilder("estimate", M, SCOPE)
+    est = estimate()
+    est.node_positions_mm[1, -1] = est.tip_mm[1]
+    obs = builder.from_estimate(est, 1, TARGET_BASE, ACTUATORS)
+    np.testing.assert_array_equal(obs[builder.slices()["tip_direction"]], [0.0, 0.0, 1.0])
+
+
+def test_raw_observation_scales_strains_and_measures_the_target_from_the_base() -> None:
+    builder = ObservationBuilder("raw", 4, SCOPE)
+    strains = np.array([3000.0, -6000.0, np.nan, 9000.0])
+    obs = builder.from_strains(strains, np.array([75.0, -15.0, 300.0]), ACTUATORS)
+    expected = [0.5, -1.0, 0.0, 1.0, 0.5, -0.1, 1.0, 0.1, -0.5, 0.3]
+    np.testing.assert_allclose(obs, expected, atol=1e-7)
+    assert list(builder.blocks) == ["strains", "target_relative", "actuators"]
+    assert builder.size == 10
+    custom = ObservationBuilder("raw", 4, SCOPE, ObservationScales(strain_scale_ue=1000.0))
+    obs = custom.from_strains(np.array([500.0, 0, 0, 0]), np.zeros(3), np.zeros(3))
+    assert obs[0] == pytest.approx(0.5)
+
+
+def test_actuator_block_maps_the_ranges_to_plus_minus_one() -> None:
+    builder = ObservationBuilder("estimate", M, SCOPE)
+    low, high = SCOPE.insertion_range_mm
+    np.testing.assert_allclose(builder.actuator_block(low, 0.0, 0.0), [-1.0, 0.0, 0.0])
+    np.testing.assert_allclose(builder.actuator_block(high, math.pi, 1.5 * math.pi), [1, 1, 1])
+    np.testing.assert_allclose(
+        builder.actuator_block(0.75 * high + 0.25 * low, -math.pi / 2, -0.75 * math.pi),
+        [0.5, -0.5, -0.5],
+    )
+    other = ObservationBuilder(
+        "estimate", M, ScopeConfig(insertion_range_mm=(10.0, 30.0), max_bend_rad=math.pi)
+    )
+    np.testing.assert_allclose(other.actuator_block(25.0, 0.0, math.pi / 4), [0.5, 0.0, 0.25])
+
+
+def test_space_bounds_and_block_layout() -> None:
+    builder = ObservationBuilder("estimate", 40, SCOPE)
+    assert builder.size == 31
+    names = [
+        "tip_position",
+        "tip_direction",
+        "curvature_profile",
+        "force",
+        "force_location",
+        "contact",
+        "target_relative",
+        "actuators",
+    ]
+    assert list(builder.slices()) == names
+    starts = [s.start for s in builder.slices().values()]
+    assert starts == [0, 3, 6, 22, 23, 24, 25, 28]
+    low = np.full(31, -1.0, dtype=np.float32)
+    low[22:25] = 0.0
+    np.testing.assert_array_equal(builder.space.low, low)
+    np.testing.assert_array_equal(builder.space.high, np.ones(31, dtype=np.float32))
+    assert builder.space.dtype == np.float32
+    raw = ObservationBuilder("raw", 40, SCOPE)
+    assert raw.size == 46
+    np.testing.assert_array_equal(raw.space.low, np.full(46, -1.0, dtype=np.float32))
+    with pytest.raises(ValueError, match=r"^observation kind must be 'estimate' or 'raw', got "):
+        ObservationBuilder("strains", 40, SCOPE)
+
+
+def test_default_scales_are_the_documented_ones() -> None:
+    s = ObservationScales()
+    assert (s.curvature_scale_per_m, s.force_scale_n, s.target_scale_mm) == (150.0, 2.0, 150.0)
+    assert (s.strain_scale_ue, s.curvature_bins) == (6000.0, 8)
+    assert ObservationBuilder("estimate", M, SCOPE).scales == s
