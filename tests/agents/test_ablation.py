@@ -21,7 +21,14 @@ def test_tiny_sweep_reports_and_resume(tmp_path: Path) -> None:
     rows = {r["estimator"]: r for r in result["rows"]}
     assert set(rows) == {"oracle", "model"} and rows["oracle"]["episodes"] == 2
     assert rows["oracle"]["tip_error_mm"] == pytest.approx(0.0, abs=1e-6)
-    assert 0.0 <= rows["model"]["over_limit_fraction"] <= 1.0
+    # each row is the mean of its episodes; an episode's fraction counts steps of its 5
+    model_records = [r for r in result["records"] if r["estimator"] == "model"]
+    assert len(model_records) == 2 and all(r["steps"] == 5 for r in model_records)
+    for r in model_records:
+        assert r["over_limit_fraction"] * 5 == pytest.approx(round(r["over_limit_fraction"] * 5))
+    assert rows["model"]["over_limit_fraction"] == pytest.approx(
+        sum(r["over_limit_fraction"] for r in model_records) / 2
+    )
     # paired: the same anatomy/target per seed for every estimator
     by_seed: dict[int, set] = {}
     for r in result["records"]:
@@ -145,5 +152,21 @@ def test_cli_entry_and_bootstrap(tmp_path: Path, capsys) -> None:
     )
     assert code == 0 and "| scripted | oracle | 1 |" in capsys.readouterr().out
     mean, low, high, n = ablation.bootstrap_ci([0.0, 1.0, 1.0, 0.0])
-    assert mean == 0.5 and 0.0 <= low <= mean <= high <= 1.0 and n == 4
+    # resampled means of four 0/1 values are multiples of 1/4, spread on both sides of 0.5
+    assert mean == 0.5 and n == 4
+    assert low in (0.0, 0.25) and high in (0.75, 1.0)
+    assert ablation.bootstrap_ci([0.3, 0.3, 0.3])[:3] == pytest.approx((0.3, 0.3, 0.3))
     assert ablation.bootstrap_ci([float("nan")])[3] == 0
+
+
+def test_results_do_not_depend_on_the_worker_count(tmp_path: Path) -> None:
+    grid = {"estimators": ["oracle"], "seeds": [3, 4], "max_steps": 4}
+    one = run_ablation(out_dir=tmp_path / "one", workers=1, **grid)
+    two = run_ablation(out_dir=tmp_path / "two", workers=2, **grid)
+
+    def comparable(records):  # NaN-aware; the wall time is the one field allowed to differ
+        return [json.dumps({k: v for k, v in r.items() if k != "wall_time_s"}) for r in records]
+
+    assert len(one["records"]) == 2
+    assert comparable(one["records"]) == comparable(two["records"])
+    assert one["table"] == two["table"]

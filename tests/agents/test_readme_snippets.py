@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import re
 from pathlib import Path
 
@@ -15,7 +16,25 @@ def test_readme_has_python_snippets() -> None:
     assert len(SNIPPETS) >= 2
 
 
-@pytest.mark.parametrize("index", range(len(SNIPPETS)))
-def test_readme_snippet_runs(index: int, capsys) -> None:
+def run_snippet(index: int, capsys) -> list[str]:
     exec(compile(SNIPPETS[index], f"README.md snippet {index}", "exec"), {"__name__": "__readme__"})
-    assert capsys.readouterr().out  # every snippet prints what it shows
+    return capsys.readouterr().out.splitlines()
+
+
+def test_quick_start_prints_the_reward_terms_cost_and_force_of_each_step(capsys) -> None:
+    lines = run_snippet(0, capsys)
+    assert len(lines) == 100  # one line per step
+    for line in lines:
+        terms_text, cost, force = line.rsplit(" ", 2)
+        terms = ast.literal_eval(terms_text)
+        assert set(terms) == {"progress", "force_penalty", "success", "time"}
+        # the documented task: cost 1 exactly when the contact force exceeds 0.5 N
+        assert float(cost) == (1.0 if float(force) > 0.5 else 0.0)
+        assert terms["time"] == -0.01
+        assert terms["force_penalty"] == pytest.approx(-2.0 * max(0.0, float(force) - 0.5))
+
+
+def test_controller_snippet_prints_the_outcome(capsys) -> None:
+    (line,) = run_snippet(1, capsys)
+    success, force = line.split(" ")
+    assert success in ("True", "False") and float(force) >= 0.0

@@ -131,6 +131,12 @@ def test_resume_continues_training_and_keeps_one_curve(tmp_path: Path, stand_in)
         steps = [int(r["timesteps"]) for r in second if r["source"] == source]
         assert steps == sorted(set(steps)) == [32, 64, 96], source  # no duplicates
     assert stand_in == [0, 32]
+    # The stand-in costs on steps 3 and 6 of its 8 and never succeeds: every row's cost rate is
+    # exactly 2/8 and its success rate 0, for training episodes and evaluations alike.
+    for r in second:
+        assert float(r["cost_rate"]) == 0.25 and float(r["success_rate"]) == 0.0, r
+        assert float(r["mean_return"]) < 0.0
+    assert [int(r["episodes"]) for r in second if r["source"] == "eval"] == [1, 1, 1]
 
 
 def test_a_finished_run_returns_without_training(tmp_path: Path, stand_in) -> None:

@@ -139,7 +139,23 @@ def test_kidney_trajectory_records_every_step(tmp_path: Path) -> None:
     insertion = ds.actuators[:, 0]
     assert 20.0 <= insertion.max() <= 40.0
     assert np.max(np.abs(ds.actuators[:, 2])) > math.radians(20.0)
-    assert abs(ds.actuators[-1, 2]) < 1e-9 or ds.metadata["diagnostics"]["sequences_cut_by_fault"]
+    # the scripted trajectory ends with the bend released, and this seed has no physics fault
+    assert ds.metadata["diagnostics"]["sequences_cut_by_fault"] == 0
+    assert abs(ds.actuators[-1, 2]) < 1e-9
+    # any worker count: trajectory 0 of two drawn on two workers is this one
+    two = generate_kidney(
+        2, seed=4, workers=2, progress=False, num_anatomies=1, mesh_dir=tmp_path / "meshes"
+    )
+    assert set(np.unique(two.sequence_id)) == {0, 1} and two.metadata["timing"]["workers"] == 2
+    first = two.sequence_id == 0
+    for name, value in ds._rows().items():
+        np.testing.assert_array_equal(value, getattr(two, name)[first], err_msg=name)
+
+
+def test_dynamic_is_identical_for_any_worker_count(dynamic_set: StrainDataset) -> None:
+    two = generate_dynamic(2, seed=2, workers=2, initial_bends_deg=(185.0,), **FAST)
+    _assert_same(dynamic_set, two)
+    assert two.metadata["timing"]["workers"] == 2
 
 
 # ---------------------------------------------------------------------- files

@@ -54,14 +54,40 @@ def test_pure_twist_leaves_the_centreline_straight() -> None:
 
 def test_wrong_shapes_raise() -> None:
     good = np.zeros((1, ARCS.size))
-    with pytest.raises(ValueError, match="share shape"):
+    shapes = (
+        r"^curvature, bend direction and twist must share shape \(B, M\) with M = "
+        r"len\(node_arc_mm\); got "
+    )
+    with pytest.raises(ValueError, match=shapes + r"\(1, 40\), \(1, 3\), \(1, 40\), \(40,\)$"):
         integrate_shape(good, np.zeros((1, 3)), good, ARCS, TIP)
-    with pytest.raises(ValueError, match="share shape"):
+    with pytest.raises(ValueError, match=shapes):
         integrate_shape(good, good, good, ARCS[:-1], TIP)
-    with pytest.raises(ValueError, match="increase"):
-        integrate_shape(good, good, good, ARCS[::-1], TIP)
-    with pytest.raises(ValueError, match="tip_arc_mm"):
-        integrate_shape(good, good, good, ARCS, 100.0)
+
+
+ORDER = r"^node_arc_mm must increase from >= 0 and end at or before tip_arc_mm$"
+
+
+@pytest.mark.parametrize(
+    ("arcs", "tip"),
+    [
+        (ARCS[::-1], TIP),  # decreasing
+        (np.array([1.0, 2.0, 2.0, 3.0]), TIP),  # a repeated node
+        (np.array([-1.0, 2.0, 3.0, 4.0]), TIP),  # before the base
+        (np.array([1.0, 2.0, 3.0, 4.0]), 3.5),  # tip before the last node
+        (ARCS, 100.0),
+    ],
+)
+def test_bad_arcs_raise(arcs: np.ndarray, tip: float) -> None:
+    zeros = np.zeros((1, arcs.size))
+    with pytest.raises(ValueError, match=ORDER):
+        integrate_shape(zeros, zeros, zeros, arcs, tip)
+
+
+def test_a_node_at_the_base_and_one_at_the_tip_are_allowed() -> None:
+    arcs = np.array([0.0, 40.0, 120.0])
+    nodes, tip = integrate_shape(np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3)), arcs, 120.0)
+    np.testing.assert_allclose(nodes[0], [[0, 0, 0], [0, 0, 40], [0, 0, 120]], atol=1e-12)
+    np.testing.assert_allclose(tip[0], [0, 0, 120], atol=1e-12)
 
 
 # ---------------------------------------------------------------------------- non-commuting shapes

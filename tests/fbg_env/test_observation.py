@@ -174,3 +174,34 @@ def test_default_scales_are_the_documented_ones() -> None:
     assert (s.curvature_scale_per_m, s.force_scale_n, s.target_scale_mm) == (150.0, 2.0, 150.0)
     assert (s.strain_scale_ue, s.curvature_bins) == (6000.0, 8)
     assert ObservationBuilder("estimate", M, SCOPE).scales == s
+
+
+def test_non_finite_values_map_to_zero_or_the_bound_of_their_sign() -> None:
+    builder = ObservationBuilder("estimate", M, SCOPE)
+    est = estimate(tip_mm=np.array([[0.0, 0.0, 0.0], [np.nan, np.inf, -np.inf]]))
+    est.node_positions_mm[1, -1] = [0.0, 0.0, 0.0]
+    obs = builder.from_estimate(est, 1, np.zeros(3), ACTUATORS)
+    parts = builder.slices()
+    np.testing.assert_array_equal(obs[parts["tip_position"]], [0.0, 1.0, -1.0])
+    np.testing.assert_array_equal(obs[parts["target_relative"]], [0.0, -1.0, 1.0])
+    assert np.all(np.isfinite(obs)) and builder.kind == "estimate"
+    raw = ObservationBuilder("raw", 3, SCOPE)
+    obs = raw.from_strains(np.array([np.nan, np.inf, -np.inf]), np.zeros(3), np.zeros(3))
+    np.testing.assert_array_equal(obs[:3], [0.0, 1.0, -1.0])
+    assert raw.kind == "raw"
+
+
+@pytest.mark.parametrize(
+    ("offset", "direction"),
+    [
+        ((0.5, 0.0, 0.0), (1.0, 0.0, 0.0)),  # a short last interval is still normalised
+        ((0.0, -2e-9, 0.0), (0.0, -1.0, 0.0)),  # just above the 1e-9 mm threshold
+        ((1e-9, 0.0, 0.0), (0.0, 0.0, 1.0)),  # at the threshold: the default +z
+    ],
+)
+def test_tip_direction_threshold(offset, direction) -> None:
+    builder = ObservationBuilder("estimate", M, SCOPE)
+    est = estimate(tip_mm=np.array([[0.0, 0.0, 0.0], offset]))
+    est.node_positions_mm[1, -1] = 0.0  # tip - last node is exactly ``offset``
+    obs = builder.from_estimate(est, 1, TARGET_BASE, ACTUATORS)
+    np.testing.assert_allclose(obs[builder.slices()["tip_direction"]], direction, atol=1e-7)
