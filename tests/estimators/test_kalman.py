@@ -17,6 +17,7 @@ from estimators.kalman import (
     residual_variances,
 )
 from estimators.model_based import ModelBasedEstimator
+from estimators.shape_integration import integrate_shape
 from fbg_env.fiber_layout import FiberLayout
 from fbg_env.ground_truth import CurvatureProfile, GroundTruth
 from fbg_env.sensor import FBGSensor
@@ -394,3 +395,222 @@ def test_a_zero_residual_keeps_the_measurement_and_nan_residuals_are_finite() ->
     filt = KalmanSmoothedEstimator(base, ResidualStats(np.ones((M, 2))))
     out = run(filt, base, [(np.ones((M, 2)), 0.3, 40.0)] * 3)
     assert np.isfinite(out[-1].force_n[0]) and np.isfinite(out[-1].force_location_mm[0])
+
+
+# ---------------------------------------------------------------------------- pass-through, limits
+class RecordingBase(ScriptedBase):
+    """A scripted base with a twist profile that records the truth it is handed."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.truths: list = []
+
+    def estimate(self, strains_ue, truth=None) -> Estimate:
+        self.truths.append(truth)
+        est = super().estimate(strains_ue, truth)
+        twist = np.broadcast_to(np.linspace(-20.0, 20.0, M), est.curvature_per_m.shape)
+        return Estimate(**{**vars(est), "twist_rate_rad_per_m": twist})
+
+
+def test_twist_dead_gratings_and_truth_pass_through_the_filter() -> None:
+    base = RecordingBase()
+    filt = KalmanSmoothedEstimator(base, stats())
+    base.push(np.ones((M, 2)), 0.3, 50.0)
+    strains = np.zeros((1, M))
+    strains[0, 3] = np.nan
+    truth = object()
+    out = filt.estimate(strains, truth=[truth])
+    assert base.truths == [[truth]]
+    np.testing.assert_array_equal(out.twist_rate_rad_per_m[0], np.linspace(-20.0, 20.0, M))
+    assert out.twist_rate_rad_per_m.dtype == np.float64
+    np.testing.assert_array_equal(out.dead_gratings[0], np.arange(M) == 3)
+    # the shape is integrated with the twist too
+    _, tip = integrate_shape(
+        out.curvature_per_m, out.bend_direction_rad, out.twist_rate_rad_per_m, ARCS, TIP
+    )
+    np.testing.assert_allclose(out.tip_mm, tip, atol=1e-12)
+
+
+def test_location_is_clipped_to_the_tube_and_contact_is_strictly_above_threshold() -> None:
+    base = ScriptedBase()
+    filt = KalmanSmoothedEstimator(base, ResidualStats(np.ones((M, 2)), 1e-4, 1e-4))
+    c = np.ones((M, 2))
+    first = run(filt, base, [(c, 0.02, 0.5)])[0]  # measured for the first time: exactly z
+    assert first.force_n[0] == 0.02 and not first.contact[0]  # 0.02 N is not above 0.02 N
+    assert first.force_location_mm[0] == 0.5
+    filt.reset()
+    out = run(filt, base, [(c, 0.3, TIP + 30.0)])[0]
+    assert out.force_location_mm[0] == TIP and out.contact[0]
+    filt.reset()
+    out = run(filt, base, [(c, 0.3, -4.0)])[0]
+    assert out.force_location_mm[0] == 0.0
+    np.testing.assert_allclose(
+        out.force_distribution_n,
+        gaussian_force_distribution(out.force_n, out.force_location_mm, ARCS),
+    )
+
+
+def test_a_contact_without_a_location_leaves_the_location_unmeasured() -> None:
+    base = ScriptedBase()
+    filt = KalmanSmoothedEstimator(base, stats())
+    out = run(filt, base, [(np.ones((M, 2)), 0.3, np.nan)] * 2)
+    assert np.isnan(out[-1].force_location_mm[0]) and out[-1].force_n[0] > 0.0
+
+
+def test_a_shape_only_base_keeps_its_own_force_distribution_and_contact() -> None:
+    class ShapeOnly(ScriptedBase):
+        def estimate(self, strains_ue, truth=None):
+            est = super().estimate(strains_ue, truth)
+            marker = np.full_like(est.force_distribution_n, 0.125)
+            return Estimate(**{**vars(est), "force_distribution_n": marker})
+
+    base = ShapeOnly()
+    filt = KalmanSmoothedEstimator(base, ResidualStats(np.ones((M, 2))))
+    out = run(filt, base, [(np.ones((M, 2)), np.nan, np.nan)] * 2)[-1]
+    np.testing.assert_array_equal(out.force_distribution_n, 0.125)
+    assert not out.contact[0] and np.isnan(out.force_n[0])
+
+
+def test_explicit_arcs_override_the_bases_and_missing_ones_are_an_error() -> None:
+    arcs = np.linspace(5.0, 100.0, M)
+    residuals = stats()
+    filt = KalmanSmoothedEstimator(ScriptedBase(), residuals, node_arc_mm=arcs, tip_arc_mm=110.0)
+    np.testing.assert_array_equal(filt.node_arc_mm, arcs)
+    assert filt.tip_arc_mm == 110.0 and filt.node_arc_mm.dtype == np.float64
+    assert filt.residuals is residuals
+
+    class NoArcs(ScriptedBase):
+        node_arc_mm = None
+
+    class NoTip(ScriptedBase):
+        tip_arc_mm = None
+
+    message = (
+        r"^KalmanSmoothedEstimator: pass node_arc_mm and tip_arc_mm \(the base estimator "
+        r"does not define them\)$"
+    )
+    for base in (NoArcs(), NoTip()):
+        with pytest.raises(ValueError, match=message):
+            KalmanSmoothedEstimator(base, stats())
+
+    class Bare(Estimator):
+        name = "bare"
+
+        def estimate(self, strains_ue, truth=None):
+            raise AssertionError
+
+    with pytest.raises(ValueError, match=message):
+        KalmanSmoothedEstimator(Bare(M), stats())
+    assert KalmanSmoothedEstimator(Bare(M), stats(), node_arc_mm=arcs, tip_arc_mm=120).name == (
+        "bare+kalman"
+    )
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"dt_s": 0.0}, r"^dt_s must be finite and > 0, got 0\.0$"),
+        ({"dt_s": math.inf}, r"^dt_s must be finite and > 0, got inf$"),
+        ({"backend": "torch"}, r"^backend must be 'numpy' or 'filterpy', got 'torch'$"),
+        ({"node_arc_mm": np.zeros(M + 1)}, rf"^node_arc_mm must have shape \({M},\)$"),
+    ],
+)
+def test_constructor_errors(kwargs, message) -> None:
+    with pytest.raises(ValueError, match=message):
+        KalmanSmoothedEstimator(ScriptedBase(), stats(), **kwargs)
+
+
+def test_constructor_type_errors() -> None:
+    with pytest.raises(ValueError, match=r"^KalmanSmoothedEstimator: base must be an Estimator"):
+        KalmanSmoothedEstimator(object(), stats())
+    with pytest.raises(ValueError, match=r"^residuals must be a ResidualStats, got \{\}$"):
+        KalmanSmoothedEstimator(ScriptedBase(), {})
+    filt = KalmanSmoothedEstimator(ScriptedBase(), stats())
+    base = filt.base
+    base.push(np.ones((M, 2)), 0.0, 0.0)
+    filt.estimate(np.zeros((2, M)))
+    with pytest.raises(
+        ValueError, match=r"^scripted\+kalman: batch size changed from 2 to 1; call reset\(\)$"
+    ):
+        filt.estimate(np.zeros((1, M)))
+
+
+@pytest.mark.parametrize("name", ["curvature_accel_per_m_s2", "force_accel_n_s2",
+                                  "location_accel_mm_s2", "rate_settle_s"])  # fmt: skip
+@pytest.mark.parametrize("bad", [0.0, -1.0, math.inf, math.nan])
+def test_process_noise_must_be_finite_and_positive(name: str, bad: float) -> None:
+    with pytest.raises(ValueError, match=rf"^ProcessNoise\.{name} must be finite and > 0, got "):
+        ProcessNoise(**{name: bad})
+
+
+def test_residual_stats_validation_and_conversion() -> None:
+    res = ResidualStats([[1, 2]], force_var=0, location_var=3, num_samples=7.0)
+    assert res.curvature_vector_var.dtype == np.float64
+    assert not res.curvature_vector_var.flags.writeable
+    assert res.num_nodes == 1 and res.num_samples == 7 and isinstance(res.num_samples, int)
+    assert isinstance(res.force_var, float) and res.location_var == 3.0
+    shape = r"^curvature_vector_var must have shape \(M, 2\), got "
+    for bad in (np.zeros((0, 2)), np.zeros((3, 3)), np.zeros(2), np.zeros((2, 2, 2))):
+        with pytest.raises(ValueError, match=shape):
+            ResidualStats(bad)
+    for bad in (np.full((2, 2), -1.0), np.full((2, 2), np.nan), np.full((2, 2), np.inf)):
+        with pytest.raises(ValueError, match=r"^curvature_vector_var must be finite and >= 0$"):
+            ResidualStats(bad)
+    for name in ("force_var", "location_var"):
+        for bad in (-1.0, math.inf):
+            with pytest.raises(ValueError, match=rf"^{name} must be NaN or finite and >= 0, got "):
+                ResidualStats(np.ones((2, 2)), **{name: bad})
+
+
+def test_residual_stats_dict_form() -> None:
+    res = ResidualStats(np.ones((2, 2)), force_var=0.25, location_var=math.nan, num_samples=3)
+    data = res.to_dict()
+    assert data["force_var"] == 0.25 and data["location_var"] is None  # NaN as null
+    back = ResidualStats.from_dict(data)
+    assert back.force_var == 0.25 and math.isnan(back.location_var) and back.num_samples == 3
+    del data["num_samples"]
+    assert ResidualStats.from_dict(data).num_samples == 0
+    with pytest.raises(ValueError, match=r"^ResidualStats\.from_dict: unknown keys \['extra'\]$"):
+        ResidualStats.from_dict({**data, "extra": 1})
+    with pytest.raises(ValueError, match=r"^ResidualStats\.from_dict expects a dict, got list$"):
+        ResidualStats.from_dict([1])
+
+
+def test_residual_variances_inputs_and_edge_cases() -> None:
+    import warnings
+
+    base = ScriptedBase()
+    base.push(np.ones((M, 2)), np.array([0.5, 0.02]), np.array([30.0, 99.0]))
+    zeros, truth_c = np.zeros((2, M)), np.ones((2, M, 2))
+    shapes = (
+        r"^residual_variances: strains must be \(N, M\) and truth curvature vectors "
+        r"\(N, M, 2\), got "
+    )
+    with pytest.raises(ValueError, match=shapes + r"\(8,\) and \(8, 2\)$"):
+        residual_variances(base, np.zeros(M), np.ones((M, 2)))
+    with pytest.raises(ValueError, match=shapes):
+        residual_variances(base, zeros, np.ones((2, M, 3)))
+    with pytest.raises(ValueError, match=r"^residual_variances: needs at least one sample$"):
+        residual_variances(base, np.zeros((0, M)), np.zeros((0, M, 2)))
+    one = residual_variances(scripted_with(0.5, 30.0), np.zeros((1, M)), np.ones((1, M, 2)))
+    assert one.num_samples == 1
+    np.testing.assert_allclose(one.curvature_vector_var, 0.0, atol=1e-20)
+    # no force truth: no force statistics even though the base gives a force
+    res = residual_variances(base, zeros, truth_c)
+    assert math.isnan(res.force_var) and math.isnan(res.location_var)
+    # force truth as a column; the sample at exactly the contact threshold is not "touching"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no empty-mean warning either
+        res = residual_variances(
+            base, zeros, truth_c, np.array([[0.4], [0.02]]), np.array([[33.0], [0.0]])
+        )
+        assert res.force_var == pytest.approx((0.1**2 + 0.0**2) / 2)
+        assert res.location_var == pytest.approx(9.0)  # only the first sample touches
+        res = residual_variances(base, zeros, truth_c, np.array([0.0, 0.02]), np.zeros(2))
+    assert math.isnan(res.location_var)
+
+
+def scripted_with(force: float, location: float) -> ScriptedBase:
+    base = ScriptedBase()
+    base.push(np.ones((M, 2)), force, location)
+    return base

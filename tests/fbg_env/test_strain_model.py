@@ -258,3 +258,129 @@ def test_bad_inputs_raise(layout: FiberLayout, nominal: Calibration) -> None:
         model.strains_batch(
             arc[::-1], np.zeros((3, 5, 2)), np.zeros((3, 5)), np.zeros((3, 5)), nominal
         )
+
+
+# ---------------------------------------------------------------------------- shapes, names, caches
+@pytest.mark.parametrize(
+    "name", ["curvature_vector_per_m", "twist_rate_rad_per_m", "axial_strain", "theta_rad",
+             "transfer"],
+)  # fmt: skip
+def test_helix_strain_names_the_non_finite_argument(layout: FiberLayout, name: str) -> None:
+    args = {
+        "curvature_vector_per_m": np.zeros((4, 2)),
+        "twist_rate_rad_per_m": np.zeros(4),
+        "axial_strain": np.zeros(4),
+        "theta_rad": np.zeros(4),
+        "transfer": np.full(4, ETA),
+    }
+    args[name] = np.full_like(args[name], np.nan)
+    with pytest.raises(ValueError, match=rf"^helix_strain: {name} must be finite$"):
+        helix_strain(layout, poisson_ratio=NU, **args)
+
+
+def test_helix_strain_accepts_any_leading_shape(layout: FiberLayout) -> None:
+    c = np.array([40.0, -30.0])  # a single curvature vector, shape (2,)
+    one = helix_strain(layout, c, 5.0, 1e-3, 0.7, ETA, NU)
+    # written out: eta [cos^2 psi (eps_a - r (c_x cos t + c_y sin t)) + r tau sin psi cos psi
+    #                   - nu eps_a sin^2 psi], in microstrain
+    bend = 40.0 * math.cos(0.7) - 30.0 * math.sin(0.7)
+    expected = (
+        1e6
+        * ETA
+        * (
+            math.cos(PSI) ** 2 * (1e-3 - R_T_M * bend)
+            + R_T_M * 5.0 * math.sin(PSI) * math.cos(PSI)
+            - NU * 1e-3 * math.sin(PSI) ** 2
+        )
+    )
+    assert one.shape == () and float(one) == pytest.approx(expected, rel=1e-12)
+    grid = helix_strain(layout, np.broadcast_to(c, (3, 4, 2)), 5.0, 1e-3, 0.7, ETA, NU)
+    assert grid.shape == (3, 4)
+    np.testing.assert_allclose(grid, expected, rtol=1e-12)
+    with pytest.raises(
+        ValueError,
+        match=r"^helix_strain: curvature_vector_per_m must have shape \(\.\.\., 2\), got \(\)$",
+    ):
+        helix_strain(layout, np.float64(1.0), 0.0, 0.0, 0.0, ETA, NU)
+
+
+def test_default_gauge_has_five_points_and_ideal_strains_passes_its_count(
+    layout: FiberLayout, nominal: Calibration
+) -> None:
+    profile = CurvatureProfile(
+        np.array([0.0, 60.0, 120.0]), np.array([[0.0, 0.0], [120.0, 30.0], [0.0, 0.0]]),
+        np.zeros(3), np.zeros(3),
+    )  # fmt: skip
+    assert HelixStrainModel(layout).gauge_points == 5
+    np.testing.assert_array_equal(
+        ideal_strains(layout, profile, nominal),
+        HelixStrainModel(layout, 5).strains(profile, nominal),
+    )
+    point = ideal_strains(layout, profile, nominal, gauge_points=1)
+    np.testing.assert_array_equal(point, HelixStrainModel(layout, 1).strains(profile, nominal))
+    assert np.max(np.abs(point - ideal_strains(layout, profile, nominal))) > 1.0
+
+
+def test_interpolation_on_a_single_knot_is_constant() -> None:
+    weights = interpolation_matrix(np.array([5.0]), np.array([[-3.0, 5.0], [7.0, 100.0]]))
+    np.testing.assert_array_equal(weights, np.ones((4, 1)))
+
+
+def test_batch_operators_are_recomputed_for_a_new_grid_or_calibration(layout: FiberLayout) -> None:
+    rng = np.random.default_rng(12)
+    model = HelixStrainModel(layout)
+    devices = [Calibration.sample(layout, rng) for _ in range(2)]
+    grids = [np.linspace(0.0, 120.0, 7), np.linspace(10.0, 110.0, 7), np.linspace(0, 120.0, 9)]
+    for grid, device in [(g, d) for d in devices for g in grids] * 2:  # every pair, twice
+        j = grid.shape[0]
+        curv, twist, axial = (
+            rng.normal(0, 50, (2, j, 2)),
+            rng.normal(0, 5, (2, j)),
+            np.zeros((2, j)),
+        )
+        batch = model.strains_batch(grid, curv, twist, axial, device)
+        single = model.strains(CurvatureProfile(grid, curv[1], twist[1], axial[1]), device)
+        np.testing.assert_allclose(batch[1], single, rtol=0, atol=1e-9)
+    # a one-knot grid is a constant profile
+    out = model.strains_batch(
+        np.array([60.0]), np.array([[[50.0, 0.0]]]), np.zeros((1, 1)), np.zeros((1, 1)), devices[0]
+    )
+    constant = model.strains(CurvatureProfile.constant(120.0, 50.0), devices[0])
+    np.testing.assert_allclose(out[0], constant, rtol=0, atol=1e-9)
+
+
+def test_strains_batch_errors_name_the_argument(layout: FiberLayout, nominal: Calibration) -> None:
+    model = HelixStrainModel(layout)
+    arc = np.linspace(0, 120, 5)
+    good = (np.zeros((3, 5, 2)), np.zeros((3, 5)), np.zeros((3, 5)))
+    with pytest.raises(ValueError, match=r"^strains_batch: arc_mm must have shape \(J,\), got "):
+        model.strains_batch(np.zeros(0), *good, nominal)
+    with pytest.raises(ValueError, match=r"^strains_batch: arc_mm must have shape \(J,\), got "):
+        model.strains_batch(np.zeros((5, 1)), *good, nominal)
+    increasing = r"^strains_batch: arc_mm must be finite and strictly increasing$"
+    for bad in (np.array([0.0, 1.0, 1.0, 2.0, 3.0]), np.array([0.0, 1.0, np.nan, 2.0, 3.0])):
+        with pytest.raises(ValueError, match=increasing):
+            model.strains_batch(bad, *good, nominal)
+    for index, name in ((1, "twist_rate_rad_per_m"), (2, "axial_strain")):
+        wrong = list(good)
+        wrong[index] = np.zeros((3, 4))
+        with pytest.raises(
+            ValueError, match=rf"^strains_batch: {name} must have shape \(3, 5\), got \(3, 4\)$"
+        ):
+            model.strains_batch(arc, *wrong, nominal)
+    for index, name in ((0, "curvature_vector_per_m"), (1, "twist_rate_rad_per_m"),
+                        (2, "axial_strain")):  # fmt: skip
+        wrong = [g.copy() for g in good]
+        wrong[index][0, 0] = np.inf
+        with pytest.raises(ValueError, match=rf"^strains_batch: {name} must be finite$"):
+            model.strains_batch(arc, *wrong, nominal)
+
+
+def test_wrong_argument_types_are_named(layout: FiberLayout, nominal: Calibration) -> None:
+    with pytest.raises(ValueError, match=r"^HelixStrainModel: layout must be a FiberLayout, got "):
+        HelixStrainModel({"num_samples": 40})  # type: ignore[arg-type]
+    model = HelixStrainModel(layout)
+    with pytest.raises(ValueError, match=r"^expected a CurvatureProfile, got dict$"):
+        model.strains({}, nominal)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"^expected a Calibration, got None$"):
+        model.strains(CurvatureProfile.constant(120.0), None)  # type: ignore[arg-type]
