@@ -43,13 +43,19 @@ def _stand_in_env(config, lambda_init=None, seed_offset=0):
     return make_vec_env(StandIn, n_envs=config.n_envs, seed=config.seed + seed_offset)
 
 
+LAMBDAS: list[float | None] = []  # lambda_init of every training env built
+
+
 @pytest.fixture(autouse=True)
 def stand_in(monkeypatch):
     seeds: list[int] = []
 
     def train_env(config, lambda_init=None, seed_offset=0):
         seeds.append(seed_offset)
+        LAMBDAS.append(lambda_init)
         return _stand_in_env(config, lambda_init, seed_offset)
+
+    LAMBDAS.clear()
 
     monkeypatch.setattr(training, "make_train_env", train_env)
     monkeypatch.setattr(training, "make_eval_env", lambda config: _stand_in_env(config, None, 99))
@@ -137,6 +143,7 @@ def test_resume_continues_training_and_keeps_one_curve(tmp_path: Path, stand_in)
         assert float(r["cost_rate"]) == 0.25 and float(r["success_rate"]) == 0.0, r
         assert float(r["mean_return"]) < 0.0
     assert [int(r["episodes"]) for r in second if r["source"] == "eval"] == [1, 1, 1]
+    assert (tmp_path / "learning_curve.png").read_bytes()[:4] == b"\x89PNG"
 
 
 def test_a_finished_run_returns_without_training(tmp_path: Path, stand_in) -> None:
@@ -164,7 +171,9 @@ def test_a_corrupt_agent_checkpoint_is_a_clear_error(tmp_path: Path, name: str) 
         (tmp_path / "checkpoints" / "agent_32_steps.zip").unlink()
     target = tmp_path / name
     target.write_bytes(target.read_bytes()[:100])  # truncated
-    with pytest.raises(ValueError, match=r"cannot load .*: corrupt or not a ppo model"):
+    with pytest.raises(
+        ValueError, match=r"cannot load .*: corrupt or not a ppo model \(ValueError: "
+    ):
         train_agent(config(64), tmp_path, progress=False)
 
 
@@ -194,10 +203,98 @@ def test_learning_curve_drop_after_and_last_lambda(tmp_path: Path) -> None:
     reread = LearningCurve(path, resume=True)
     assert [r["timesteps"] for r in reread.rows] == ["32", "32", "64", "96"]
     assert reread.last_lambda() == 0.7  # the newest finite training value
+    assert reread.rows[1]["lagrange_lambda"] == "" and reread.rows[0]["episodes"] == ""
     reread.drop_after(32)
     assert [r["timesteps"] for r in reread.rows] == ["32", "32"]
     assert reread.last_lambda() == 0.5
     reread.drop_after(-1)
     assert len(reread.rows) == 2
+    reread.drop_after(0)
+    assert reread.rows == [] and reread.last_lambda() is None
     assert LearningCurve(path, resume=False).rows == []
     assert LearningCurve(tmp_path / "missing.csv", resume=True).rows == []
+
+
+def test_resuming_another_algorithm_or_estimator_is_refused(tmp_path: Path) -> None:
+    train_agent(config(32), tmp_path, progress=False)
+    (tmp_path / "model.zip").unlink()
+    with pytest.raises(ValueError, match=r"algo='ppo', not 'sac': pass resume=False"):
+        train_agent(config(64, algo="sac"), tmp_path, progress=False)
+    with pytest.raises(ValueError, match=r"estimator='oracle', not 'model': pass resume=False"):
+        train_agent(config(64, estimator="model"), tmp_path, progress=False)
+
+
+def test_a_finished_shorter_run_continues_from_its_final_model(tmp_path: Path) -> None:
+    from stable_baselines3 import PPO
+
+    nested = tmp_path / "runs" / "a"  # folders are created
+    train_agent(config(32, checkpoint_every=0, eval_every=0), nested, progress=False)
+    first = weights(nested / "model.zip")
+    train_agent(config(33, checkpoint_every=0, eval_every=0), nested, progress=False)
+    # one more step asked: a whole 16-step rollout is trained on top of the final model
+    assert PPO.load(nested / "model.zip", device="cpu").num_timesteps == 48
+    assert LAMBDAS == [None, None]
+    resumed = weights(nested / "model.zip")
+    assert any(not torch.equal(first[k], resumed[k]) for k in first)
+
+
+def test_the_lagrange_multiplier_resumes_from_the_curve(tmp_path: Path) -> None:
+    train_agent(config(64), tmp_path, progress=False)
+    (tmp_path / "checkpoints" / "agent_64_steps.zip").unlink()
+    (tmp_path / "model.zip").unlink()
+    curve = LearningCurve(tmp_path / "learning_curve.csv", resume=True)
+    for row in curve.rows:
+        row["lagrange_lambda"] = "0.7" if row["source"] == "train" else ""
+    curve.append({"source": "eval", "timesteps": 40})
+    train_agent(config(64), tmp_path, progress=False)
+    assert LAMBDAS == [None, 0.7]  # the newest training row at or before the checkpoint
+
+
+def test_resume_reports_itself_and_shows_progress(tmp_path: Path, capsys) -> None:
+    train_agent(config(32), tmp_path, progress=False)
+    (tmp_path / "model.zip").unlink()
+    train_agent(config(48), tmp_path)  # progress on by default
+    captured = capsys.readouterr()
+    checkpoint = tmp_path / "checkpoints" / "agent_32_steps.zip"
+    assert f"resuming from {checkpoint} at 32 timesteps" in captured.out
+    assert "48/48" in captured.err  # the progress bar reached the total
+
+
+def test_warm_start_gets_the_new_model_and_run_settings(tmp_path: Path, monkeypatch) -> None:
+    calls = []
+    monkeypatch.setattr(training, "_warm_start", lambda *args: calls.append(args))
+    cfg = config(16, bc_episodes=1, checkpoint_every=0, eval_every=0)
+    train_agent(cfg, tmp_path, progress=False)
+    ((model, passed, out, progress),) = calls
+    assert model.num_timesteps == 16 and passed is cfg and out == tmp_path and progress is False
+    train_agent(config(32, checkpoint_every=0, eval_every=0), tmp_path / "b", progress=False)
+    assert len(calls) == 1  # no warm start without bc_episodes
+
+
+def test_sac_resume_loads_its_replay_buffer_and_ppo_never_does(tmp_path: Path, monkeypatch) -> None:
+    from stable_baselines3 import SAC
+
+    loaded = []
+    original = SAC.load_replay_buffer
+    monkeypatch.setattr(
+        SAC,
+        "load_replay_buffer",
+        lambda self, path, **kw: (loaded.append(path), original(self, path, **kw)),
+    )
+    sac = config(32, algo="sac", learning_starts=8, buffer_size=200, eval_every=0)
+    train_agent(sac, tmp_path / "sac", progress=False)
+    (tmp_path / "sac" / "model.zip").unlink()
+    train_agent(config(40, algo="sac", learning_starts=8, buffer_size=200, eval_every=0),
+                tmp_path / "sac", progress=False)  # fmt: skip
+    assert loaded == [tmp_path / "sac" / "checkpoints" / "agent_replay_buffer_32_steps.pkl"]
+    # a stray buffer file in a PPO run is ignored
+    train_agent(config(32), tmp_path / "ppo", progress=False)
+    (tmp_path / "ppo" / "model.zip").unlink()
+    (tmp_path / "ppo" / "checkpoints" / "agent_replay_buffer_32_steps.pkl").write_bytes(b"x")
+    train_agent(config(48), tmp_path / "ppo", progress=False)
+    assert len(loaded) == 1
+
+
+def test_steps_of_a_checkpoint_name() -> None:
+    assert training._steps(Path("agent_96_steps.zip")) == 96
+    assert training._steps(Path("model.zip")) == 0
