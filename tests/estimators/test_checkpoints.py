@@ -142,6 +142,10 @@ def test_optional_entries_and_a_layout_given_as_a_dict_round_trip(tmp_path: Path
     assert content["package_version"] == fbg_env.__version__
     plain = torch.load(saved[0], weights_only=True)
     assert "optimizer_state" not in plain and "epoch" not in plain
+    # a layout dict without num_samples means the default 40 gratings
+    partial = {k: v for k, v in LAYOUT.to_dict().items() if k != "num_samples"}
+    path = save_checkpoint(tmp_path / "p.pt", net.state_dict(), CONFIG, norm.to_dict(), partial, {})
+    assert load_checkpoint(path, expected_layout=FiberLayout())["network"]["num_nodes"] == 40
 
 
 def test_layout_differences_fill_missing_fields_with_the_defaults() -> None:

@@ -468,7 +468,16 @@ def test_a_shape_only_base_keeps_its_own_force_distribution_and_contact() -> Non
     filt = KalmanSmoothedEstimator(base, ResidualStats(np.ones((M, 2))))
     out = run(filt, base, [(np.ones((M, 2)), np.nan, np.nan)] * 2)[-1]
     np.testing.assert_array_equal(out.force_distribution_n, 0.125)
-    assert not out.contact[0] and np.isnan(out.force_n[0])
+    assert not out.contact[0] and np.isnan(out.force_n[0]) and out.contact.dtype == np.bool_
+
+
+def test_contact_follows_the_smoothed_force_not_the_raw_one() -> None:
+    base = ScriptedBase()
+    filt = KalmanSmoothedEstimator(base, stats(), ProcessNoise(40.0, 1.0, 10.0))
+    c = np.ones((M, 2))
+    run(filt, base, [(c, 0.3, 50.0)] * 20)
+    out = run(filt, base, [(c, 0.0, 0.0)])[0]  # the base reports no contact this step
+    assert out.force_n[0] > 0.02 and out.contact[0] and out.contact.dtype == np.bool_
 
 
 def test_explicit_arcs_override_the_bases_and_missing_ones_are_an_error() -> None:
@@ -608,6 +617,11 @@ def test_residual_variances_inputs_and_edge_cases() -> None:
         assert res.location_var == pytest.approx(9.0)  # only the first sample touches
         res = residual_variances(base, zeros, truth_c, np.array([0.0, 0.02]), np.zeros(2))
     assert math.isnan(res.location_var)
+    # both touching, truths as columns: residuals -3 and -1 mm
+    res = residual_variances(
+        base, zeros, truth_c, np.array([[0.4], [0.5]]), np.array([[33.0], [100.0]])
+    )
+    assert res.location_var == pytest.approx((9.0 + 1.0) / 2)
 
 
 def scripted_with(force: float, location: float) -> ScriptedBase:

@@ -331,7 +331,10 @@ def test_batch_operators_are_recomputed_for_a_new_grid_or_calibration(layout: Fi
     model = HelixStrainModel(layout)
     devices = [Calibration.sample(layout, rng) for _ in range(2)]
     grids = [np.linspace(0.0, 120.0, 7), np.linspace(10.0, 110.0, 7), np.linspace(0, 120.0, 9)]
-    for grid, device in [(g, d) for d in devices for g in grids] * 2:  # every pair, twice
+    # the same grid and calibration again (cached), the same grid with another calibration,
+    # another grid of the same size, one of another size
+    order = [(0, 0), (0, 0), (0, 1), (0, 1), (1, 1), (1, 0), (2, 0), (2, 1), (0, 1)]
+    for grid, device in [(grids[g].copy(), devices[d]) for g, d in order]:
         j = grid.shape[0]
         curv, twist, axial = (
             rng.normal(0, 50, (2, j, 2)),
