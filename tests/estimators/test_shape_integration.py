@@ -315,3 +315,19 @@ def test_ground_truth_cell_means_reintegrate_to_the_chain_nodes(name: str) -> No
     truth_tip, _ = chain.points_at(np.array([120.0]), positions, rotations)
     np.testing.assert_allclose(nodes[0], truth_nodes, atol=1.0)
     np.testing.assert_allclose(tip[0], truth_tip[0], atol=1.0)
+
+
+def test_float32_inputs_are_integrated_in_double_precision() -> None:
+    """Learned estimators hand over float32 arrays (torch); the integration runs in float64, so
+    the result is the float64 one of the same values, not a float32 approximation."""
+    rng = np.random.default_rng(4)
+    kappa = rng.uniform(0, 120, (2, 40)).astype(np.float32)
+    phi = rng.uniform(-3, 3, (2, 40)).astype(np.float32)
+    twist = rng.uniform(-60, 60, (2, 40)).astype(np.float32)
+    arcs = (CENTRES + rng.uniform(-0.3, 0.3, 40)).astype(np.float32)
+    nodes, tip = integrate_shape(kappa, phi, twist, arcs, 120.0)
+    wide = [a.astype(np.float64) for a in (kappa, phi, twist, arcs)]
+    nodes64, tip64 = integrate_shape(*wide, 120.0)
+    assert nodes.dtype == tip.dtype == np.float64
+    np.testing.assert_allclose(nodes, nodes64, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(tip, tip64, rtol=0, atol=1e-10)

@@ -387,3 +387,41 @@ def test_wrong_argument_types_are_named(layout: FiberLayout, nominal: Calibratio
         model.strains({}, nominal)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"^expected a Calibration, got None$"):
         model.strains(CurvatureProfile.constant(120.0), None)  # type: ignore[arg-type]
+
+
+def test_operators_and_angle_terms_are_cached_for_the_last_grid_and_calibration(
+    layout: FiberLayout,
+) -> None:
+    """The documented cache (what makes strains_batch cheap to call every step): the same grid
+    (equal, not necessarily the same array) and calibration reuse the operators."""
+    rng = np.random.default_rng(13)
+    model = HelixStrainModel(layout)
+    device, other = Calibration.sample(layout, rng), Calibration.sample(layout, rng)
+    grid = np.linspace(0.0, 120.0, 7)
+    first = model._batch_operators(grid, device)
+    assert model._batch_operators(grid.copy(), device) is first
+    assert model._batch_operators(grid, other) is not first
+    assert model._batch_operators(np.linspace(0.0, 120.0, 8), other) is not first
+    terms = model._terms(device)
+    assert model._terms(device) is terms and model._terms(other) is not terms
+
+
+def test_float32_inputs_are_computed_in_double_precision(layout: FiberLayout) -> None:
+    rng = np.random.default_rng(14)
+    args = [
+        rng.normal(0, 60, (5, 2)),
+        rng.normal(0, 20, 5),
+        rng.normal(0, 1e-3, 5),
+        rng.uniform(-3, 3, 5),
+        rng.uniform(0.015, 0.025, 5),
+    ]
+    narrow = [a.astype(np.float32) for a in args]
+    wide = [a.astype(np.float64) for a in narrow]
+    got = helix_strain(layout, *narrow, NU)
+    assert got.dtype == np.float64
+    np.testing.assert_allclose(got, helix_strain(layout, *wide, NU), rtol=1e-13, atol=0)
+    grid = np.sort(rng.uniform(0, 100, 9)).astype(np.float32)
+    query = rng.uniform(-5, 105, 30).astype(np.float32)
+    weights = interpolation_matrix(grid, query)
+    expected = interpolation_matrix(grid.astype(np.float64), query.astype(np.float64))
+    np.testing.assert_allclose(weights, expected, rtol=0, atol=1e-13)
