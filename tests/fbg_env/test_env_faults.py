@@ -118,3 +118,18 @@ def test_settled_steps_are_not_redone(env) -> None:
     for _ in range(3):
         env.step(np.zeros(3, dtype=np.float32))
     assert env.sim.refined_steps == refined
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="ScopeSimulator.step: the refined redo stops at its first unsettled substep, so a "
+    "chain that stays unsettled ends the control step after one refined substep with no "
+    "fault (fbg_env/simulator.py, under rewrite; remove this marker when fixed)",
+)
+def test_a_step_that_never_settles_covers_the_period_or_reports_a_fault(env, monkeypatch) -> None:
+    monkeypatch.setattr(ScopeSimulator, "_unsettled", lambda self: True)
+    env.reset(seed=6)
+    start = env.sim.time_s
+    _, _, _, truncated, info = env.step(FORWARD)
+    covered = env.sim.time_s - start == pytest.approx(env.control_period_s, rel=1e-9)
+    assert covered or (truncated and info["physics_fault"])
