@@ -251,12 +251,15 @@ class ScopeSimulator:
             # with substeps REFINE times shorter (stable where the default is not).
             self._restore(snapshot)
             self._set_timestep(h / REFINE)
-            self._run_substeps(goal, n * REFINE, h / REFINE)
+            # The redo covers the whole control step; only a fault stops it.
+            self._run_substeps(goal, n * REFINE, h / REFINE, stop_unsettled=False)
             self._set_timestep(h)
             self.refined_steps += 1
         return self.actuators
 
-    def _run_substeps(self, goal: ActuatorState, n: int, h: float) -> None:
+    def _run_substeps(
+        self, goal: ActuatorState, n: int, h: float, stop_unsettled: bool = True
+    ) -> None:
         start = self.actuators.as_array()
         increment = (goal.as_array() - start) / n
         for _ in range(n):
@@ -265,7 +268,7 @@ class ScopeSimulator:
                 step[0] = 0.0  # the insertion drive slips against the wall
             self._base_speed = (step[0] / h, step[1] / h)
             self._substep(ActuatorState.from_array(self.actuators.as_array() + step), h)
-            if self.physics_fault or self._unsettled():
+            if self.physics_fault or (stop_unsettled and self._unsettled()):
                 return
 
     def _unsettled(self) -> bool:

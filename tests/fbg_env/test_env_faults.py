@@ -120,12 +120,6 @@ def test_settled_steps_are_not_redone(env) -> None:
     assert env.sim.refined_steps == refined
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="ScopeSimulator.step: the refined redo stops at its first unsettled substep, so a "
-    "chain that stays unsettled ends the control step after one refined substep with no "
-    "fault (fbg_env/simulator.py, under rewrite; remove this marker when fixed)",
-)
 def test_a_step_that_never_settles_covers_the_period_or_reports_a_fault(env, monkeypatch) -> None:
     monkeypatch.setattr(ScopeSimulator, "_unsettled", lambda self: True)
     env.reset(seed=6)
