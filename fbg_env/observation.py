@@ -91,10 +91,12 @@ class ObservationBuilder:
             low=low, high=np.ones(self.size, dtype=np.float32), dtype=np.float32
         )
         self._bins = np.array_split(np.arange(self.num_nodes), k)
-        # (K, M) averaging matrix: row b is the mean over bin b's nodes.
+        # (K, M) averaging matrix: row b is the mean over bin b's nodes (an empty bin, with
+        # fewer nodes than bins, reads 0).
         self._bin_mean = np.zeros((k, self.num_nodes))
         for row, nodes in enumerate(self._bins):
-            self._bin_mean[row, nodes] = 1.0 / len(nodes)
+            if len(nodes):
+                self._bin_mean[row, nodes] = 1.0 / len(nodes)
 
     def slices(self) -> dict[str, slice]:
         """Where each named block sits in the vector."""
