@@ -89,6 +89,8 @@ def simulator_throughput(
             sim.config.max_bend_rate_rad_s,
         ]
     )
+    sim.step(sim.actuators, control_period_s)  # warm up: compiled kernels load or compile
+    sim.reset()
     timed = _TimedStep(sim.client.step)
     sim.client.step = timed  # type: ignore[method-assign]
 
