@@ -335,19 +335,6 @@ class PhysicsClient:
             physicsClientId=self._id,
         )
 
-    def apply_force(
-        self, body: str, link: int, force_mn: Sequence[float], point_world_mm: Sequence[float]
-    ) -> None:
-        """A world-frame force (mN) at a world point (mm) on ``link``, for the next step only."""
-        pb.applyExternalForce(
-            self.bodies[body],
-            link,
-            list(force_mn),
-            list(point_world_mm),
-            pb.WORLD_FRAME,
-            physicsClientId=self._id,
-        )
-
     def mass_matrix(self, body: str, q: np.ndarray) -> np.ndarray:
         """Joint-space mass matrix at ``q`` (kg*mm^2 for revolute joints)."""
         return np.asarray(
@@ -376,13 +363,6 @@ class PhysicsClient:
     def base_pose(self, body: str) -> tuple[np.ndarray, np.ndarray]:
         pos, orn = pb.getBasePositionAndOrientation(self.bodies[body], physicsClientId=self._id)
         return np.asarray(pos), np.asarray(orn)
-
-    def link_frames(self, body: str, links: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
-        """World positions (L, 3) mm and orientations (L, 4) xyzw of the links' joint frames."""
-        states = pb.getLinkStates(self.bodies[body], links, physicsClientId=self._id)
-        pos = np.array([s[4] for s in states], dtype=np.float64)
-        orn = np.array([s[5] for s in states], dtype=np.float64)
-        return pos, orn
 
     def contact_points(self, body: str) -> list[ContactPoint]:
         """Every contact point with ``body`` as body A (after the last step)."""

@@ -40,23 +40,6 @@ def rot_z(angle: np.ndarray) -> np.ndarray:
     return out
 
 
-def rotation_log(matrices: np.ndarray) -> np.ndarray:
-    """Rotation vectors (..., 3) (axis * angle, rad) of rotations (..., 3, 3), angle < pi."""
-    r = np.asarray(matrices, dtype=np.float64)
-    trace = r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2]
-    cos_angle = np.clip((trace - 1.0) / 2.0, -1.0, 1.0)
-    angle = np.arccos(cos_angle)
-    axis = np.stack(
-        [r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]],
-        axis=-1,
-    )
-    sin_angle = np.sin(angle)
-    small = sin_angle < 1e-9
-    # angle / (2 sin angle) -> 1/2 as angle -> 0
-    scale = np.where(small, 0.5, angle / (2.0 * np.where(small, 1.0, sin_angle)))
-    return axis * scale[..., None]
-
-
 def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
     """Quaternion (x, y, z, w) of one rotation matrix (3, 3)."""
     # Python floats: this runs every env step, where numpy scalars cost 5x more.
