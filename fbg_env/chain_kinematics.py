@@ -66,6 +66,15 @@ class ChainKinematics:
         jac = self.point_jacobians(q, segments, points_mm)
         return np.einsum("kdi,kd->i", jac, forces)
 
+    def locate(self, arc_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Segment (K,) int64 holding each arc position (-1: the stub before joint 0, fixed to
+        the base) and the distance (K,) mm past that segment's joint (past the base for the
+        stub)."""
+        arc = np.asarray(arc_mm, dtype=np.float64).reshape(-1)
+        segment = (np.searchsorted(self.joint_arc_mm, arc, side="right") - 1).astype(np.int64)
+        start = np.where(segment >= 0, self.joint_arc_mm[np.clip(segment, 0, None)], 0.0)
+        return segment, arc - start
+
     def points_at(
         self, arc_mm: np.ndarray, positions: np.ndarray, rotations: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -73,11 +82,10 @@ class ChainKinematics:
         arc = np.asarray(arc_mm, dtype=np.float64).reshape(-1)
         if np.any(arc < 0) or np.any(arc > self.config.tube_length_mm + 1e-9):
             raise ValueError(f"arc_mm must lie in [0, {self.config.tube_length_mm}] mm")
-        seg = np.searchsorted(self.joint_arc_mm, arc, side="right") - 1  # -1: before joint 0
+        seg, along = self.locate(arc)
         before = seg < 0
         seg_c = np.clip(seg, 0, None)
         frames = rotations[seg_c].copy()
-        along = arc - self.joint_arc_mm[seg_c]
         points = positions[seg_c] + frames[:, :, 2] * along[:, None]
         if np.any(before):
             frames[before] = np.eye(3)
@@ -116,7 +124,7 @@ class ChainKinematics:
 
     def segment_of_arc(self, arc_mm: float) -> int:
         """Index of the segment holding arc position ``arc_mm`` (0 for the proximal stub)."""
-        return int(max(np.searchsorted(self.joint_arc_mm, arc_mm, side="right") - 1, 0))
+        return max(int(self.locate(np.array([arc_mm]))[0][0]), 0)
 
     def _check_q(self, q: np.ndarray) -> np.ndarray:
         q = np.asarray(q, dtype=np.float64)

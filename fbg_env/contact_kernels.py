@@ -294,17 +294,29 @@ def wall_and_sheath_contact(
         weight_all[active], law, np.full(count, np.nan), qd, base_position,
         np.ascontiguousarray(base_rotation[:, 2]), insertion_speed, roll_rate, lookahead_s,
     )  # fmt: skip
-    stiffness = np.zeros((dof, dof))
-    damping = np.zeros((dof, dof))
-    if count > 0:
-        weighted = j_n.T * (1000.0 * k_n)
-        stiffness = weighted @ j_n
-        friction = np.empty(3 * count)
-        for k in range(count):
-            for d in range(3):
-                friction[3 * k + d] = 1000.0 * c_f[k]
-        damping = (jac.T * friction) @ jac + (j_n.T * (1000.0 * (c_n - c_f))) @ j_n
+    stiffness, damping = contact_matrices(j_n, jac, k_n, c_n, c_f, dof)
     return (
         which[active], active, surface, normal[active], depth[active], f_el, force, torque,
         stiffness, damping,
     )  # fmt: skip
+
+
+@numba.njit(cache=True)
+def contact_matrices(
+    j_n: np.ndarray, jac: np.ndarray, k_n: np.ndarray, c_n: np.ndarray, c_f: np.ndarray, dof: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Contact stiffness ``J_n^T diag(k) J_n`` (mN*mm/rad) and damping
+    ``J^T diag(c_f) J + J_n^T diag(c_n - c_f) J_n`` (mN*mm*s/rad) of the elements' normal rows
+    ``j_n`` (A, 2N) and Jacobian rows ``jac`` (3A, 2N), from the load stiffness ``k_n`` (N/mm),
+    normal damping ``c_n`` and friction damping ``c_f`` (N*s/mm) of :func:`element_forces`:
+    the normal direction has its own damping, the tangential ones friction's."""
+    count = k_n.shape[0]
+    if count == 0:
+        return np.zeros((dof, dof)), np.zeros((dof, dof))
+    stiffness = (j_n.T * (1000.0 * k_n)) @ j_n
+    friction = np.empty(3 * count)
+    for k in range(count):
+        for d in range(3):
+            friction[3 * k + d] = 1000.0 * c_f[k]
+    damping = (jac.T * friction) @ jac + (j_n.T * (1000.0 * (c_n - c_f))) @ j_n
+    return stiffness, damping

@@ -122,11 +122,9 @@ class ScopeChain:
         self.timestep_s = float(timestep_s)
         self.update_mass_matrix()
 
-    def snapshot(self) -> tuple[np.ndarray, np.ndarray]:
-        """Joint state, to roll a step back."""
-        return self.joint_state()
-
     def restore(self, snapshot: tuple[np.ndarray, np.ndarray]) -> None:
+        """Reset the joints to a ``(q, qd)`` state, e.g. :meth:`joint_state`'s, to roll a step
+        back."""
         q, qd = snapshot
         self.client.reset_joints(self.name, self.joints, q, qd)
 
@@ -173,13 +171,13 @@ class ScopeChain:
         torques handed to pybullet (mN*mm).
         """
         bias = self.client.bias_forces(self.name, q, qd)
-        rest = self.rest_angles(bend_rad)
+        rest = self.effective_rest_angles(q, bend_rad)
         has_contact = contact.stiffness is not None
         dof = len(self.joints)
         load = np.zeros(dof) if load_torque is None else load_torque
         torque = implicit_torques(
             self._mass, self._system, self._damping, self.stiffness, self._angle_limit,
-            self._bend_joints, self._push_limit_rad, q, qd, rest, bias, contact.torque, load,
+            q, qd, rest, bias, contact.torque, load,
             contact.stiffness if has_contact else np.zeros((dof, dof)),
             contact.damping if has_contact else np.zeros((dof, dof)),
             has_contact, contact.engine_applies, self.timestep_s, LOCK_STIFFNESS_FACTOR,
@@ -195,8 +193,6 @@ def implicit_torques(
     damping: np.ndarray,
     stiffness: np.ndarray,
     angle_limit: np.ndarray,
-    bend_joints: np.ndarray,
-    push_limit: np.ndarray,
     q: np.ndarray,
     qd: np.ndarray,
     rest: np.ndarray,
@@ -211,15 +207,12 @@ def implicit_torques(
     lock_factor: float,
 ) -> np.ndarray:
     """The joint torques (2N,) mN*mm of one linearly implicit substep (module docstring):
-    spring with the tendon's push limit, lock spring past the bend limit, the external
+    spring toward ``rest`` (:meth:`ScopeChain.effective_rest_angles`, with the tendon's push
+    limit), lock spring past the bend limit, the external
     generalised force ``load`` and the contact's force, stiffness and damping (which the
     solve only predicts where the engine applies the contact itself)."""
     dof = q.shape[0]
-    effective = rest.copy()
-    for k in range(bend_joints.shape[0]):
-        j = bend_joints[k]
-        effective[j] = q[j] + min(max(rest[j] - q[j], -push_limit[k]), push_limit[k])
-    elastic = -stiffness * (q - effective)
+    elastic = -stiffness * (q - rest)
     lock = np.zeros(dof)
     stop = np.zeros(dof)
     for i in range(dof):

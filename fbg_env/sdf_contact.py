@@ -30,19 +30,20 @@ import numpy as np
 from fbg_env.chain_kinematics import ChainKinematics, chain_frames
 from fbg_env.contact_fields import SheathField, WallField
 from fbg_env.contact_kernels import (
+    contact_matrices,
     element_centres,
     element_forces,
     wall_and_sheath_contact,
     wall_and_sheath_depths,
 )
 from fbg_env.contact_state import ContactState
+from fbg_env.rotations import rot_z
 from fbg_env.scope_config import ScopeConfig
 from fbg_env.sdf_grid import SdfGrid
 from fbg_env.tissue import WALL_LAW, ContactLaw
 
 #: How far short of a wall an element may be to stiffen the coming substep's solve, mm.
 SPECULATIVE_GAP_MM = 1.0
-_MN_PER_N = 1000.0  # internal forces are mN (kg mm / s^2)
 _ZERO3 = np.zeros(3)
 _Z_AXIS = np.array([0.0, 0.0, 1.0])
 #: Stand-ins for a missing wall or sheath in the kernel's arguments (never read).
@@ -72,13 +73,7 @@ class SdfContact:
         self.element_arc_mm = np.append((np.arange(count) + 0.5) * step, length)
         #: Tube length each element stands for (the tip element: its cap), mm.
         self.element_weight_mm = np.append(np.full(count, step), radius)
-        joint_arc = self.kinematics.joint_arc_mm
-        self._segment = (np.searchsorted(joint_arc, self.element_arc_mm, side="right") - 1).astype(
-            np.int64
-        )
-        self._along = self.element_arc_mm - np.where(
-            self._segment >= 0, joint_arc[np.clip(self._segment, 0, None)], 0.0
-        )
+        self._segment, self._along = self.kinematics.locate(self.element_arc_mm)
         self._dof = 2 * self.kinematics.num_joints
         self._last_plan: _Plan | None = None
 
@@ -108,16 +103,24 @@ class SdfContact:
         sheaths = [i for i, f in enumerate(fields) if isinstance(f, SheathField)]
         points = [i for i, f in enumerate(fields) if f.point_contact]
         others = [i for i in range(len(fields)) if i not in walls + sheaths + points]
+        wall = fields[walls[0]] if walls else None
+        sheath = fields[sheaths[0]] if sheaths else None
+        # What the compiled kernels read: stand-ins where a wall or sheath is missing.
+        kernel_wall = wall if wall is not None else _NO_WALL
+        kernel_sheath = sheath if sheath is not None else _NO_SHEATH
         plan = _Plan(
             fields=fields,
             names=tuple(f.name for f in fields),
             compiled=len(walls) <= 1 and len(sheaths) <= 1 and not others,
-            wall=fields[walls[0]] if walls else None,
-            sheath=fields[sheaths[0]] if sheaths else None,
+            wall=wall,
+            sheath=sheath,
             field_of=np.array([sheaths[0] if sheaths else -1, walls[0] if walls else -1, -1]),
             points=points,
             laws=np.array([_law_row(f.law) for f in fields]),
             dead=np.array([_dead_load(f) for f in fields]),
+            kernel_wall=kernel_wall,
+            kernel_sheath=kernel_sheath,
+            kernel_laws=np.array([_law_row(kernel_sheath.law), _law_row(kernel_wall.law)]),
         )
         self._last_plan = plan
         return plan
@@ -133,8 +136,7 @@ class SdfContact:
     def _depths(self, plan: _Plan, centres: np.ndarray):
         radius = self.config.tube_radius_mm
         if plan.compiled:
-            wall = plan.wall if plan.wall is not None else _NO_WALL
-            sheath = plan.sheath if plan.sheath is not None else _NO_SHEATH
+            wall, sheath = plan.kernel_wall, plan.kernel_sheath
             grid = wall.grid
             depth, normal, which = wall_and_sheath_depths(
                 centres, radius,
@@ -213,9 +215,7 @@ class SdfContact:
             plan.dead[body], qd, base_position, base_rotation[:, 2], float(base_speed[0]),
             float(base_speed[1]), float(lookahead_s),
         )  # fmt: skip
-        stiffness = (j_n.T * (k_n * _MN_PER_N)) @ j_n
-        damping = (jac.T * np.repeat(c_f * _MN_PER_N, 3)) @ jac
-        damping += (j_n.T * ((c_n - c_f) * _MN_PER_N)) @ j_n
+        stiffness, damping = contact_matrices(j_n, jac, k_n, c_n, c_f, self._dof)
         return ContactState(
             plan.names, body, segment, arc, surface, normal, depth, f_n, force, torque,
             stiffness, damping,
@@ -225,11 +225,9 @@ class SdfContact:
         self, plan, q, qd, base_position, base_rotation, base_speed, lookahead_s
     ) -> ContactState:
         """:meth:`evaluate` for one wall and one sheath in a single compiled call."""
-        wall = plan.wall if plan.wall is not None else _NO_WALL
-        sheath = plan.sheath if plan.sheath is not None else _NO_SHEATH
+        wall, sheath = plan.kernel_wall, plan.kernel_sheath
         grid = wall.grid
         gap = SPECULATIVE_GAP_MM if lookahead_s > 0.0 else 0.0
-        laws = np.array([_law_row(sheath.law), _law_row(wall.law)])
         q_ahead, position_ahead, rotation_ahead = self._ahead(
             q, qd, base_position, base_rotation, base_speed, lookahead_s
         )
@@ -243,7 +241,7 @@ class SdfContact:
                 plan.wall is not None, grid.values, grid.origin_mm, 1.0 / grid.spacing_mm,
                 wall.offset_mm, wall.entry_mm, wall.axis, wall.min_depth_mm,
                 plan.sheath is not None, sheath.entry_mm, sheath.axis, sheath.radius_mm,
-                sheath.end_depth_mm, laws,
+                sheath.end_depth_mm, plan.kernel_laws,
             )
         )  # fmt: skip
         if index.shape[0] == 0:
@@ -258,12 +256,10 @@ class SdfContact:
         """Joint angles and base pose ``lookahead_s`` on at the current rates."""
         insertion, roll = base_speed
         axis = base_rotation[:, 2]
-        c, s = np.cos(roll * lookahead_s), np.sin(roll * lookahead_s)
-        turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         return (
             np.asarray(q, dtype=np.float64) + lookahead_s * np.asarray(qd, dtype=np.float64),
             base_position + insertion * lookahead_s * axis,
-            base_rotation @ turn,
+            base_rotation @ rot_z(roll * lookahead_s),
         )
 
     def _point_element(self, field, joints, seg_z, base_position):
@@ -299,6 +295,9 @@ class _Plan:
     points: list[int]
     laws: np.ndarray
     dead: np.ndarray
+    kernel_wall: WallField
+    kernel_sheath: SheathField
+    kernel_laws: np.ndarray
 
 
 def _law_row(law: ContactLaw) -> tuple[float, float, float, float, float]:

@@ -119,11 +119,7 @@ class ScopeSimulator:
         )
         self._node_average = self._cell_average_matrix()
         point_arcs = np.append(self.node_arc_mm, self.config.tube_length_mm)
-        point_seg = np.searchsorted(self.kinematics.joint_arc_mm, point_arcs, side="right") - 1
-        point_along = point_arcs - np.where(
-            point_seg >= 0, self.kinematics.joint_arc_mm[np.clip(point_seg, 0, None)], 0.0
-        )
-        self._point_layout = (point_seg.astype(np.int64), point_along, point_arcs)
+        self._point_layout = (*self.kinematics.locate(point_arcs), point_arcs)
         self._pose_cache: tuple | None = None
         self.client = PhysicsClient(self.config.physics_timestep_s, gui=gui)
         mesh = contact == "mesh"
