@@ -19,35 +19,26 @@ from pathlib import Path
 import numpy as np
 
 from fbg_env.anatomy import sample_kidney
-from fbg_env.benchmark import force_traces, scripted_actions
+from fbg_env.benchmark import force_traces, scripted_actions, trace
 from fbg_env.scenes import KidneyScene
 from fbg_env.scope_config import ScopeConfig
-from fbg_env.simulator import ActuatorState, ScopeSimulator
+from fbg_env.simulator import ScopeSimulator
 
 
 def substep_run(timestep_s: float, actions: np.ndarray, seed: int) -> dict[str, np.ndarray]:
-    """Tip path (mm), largest contact force (N) per control step and the wall time (s) of one
-    SDF-contact run with substeps of ``timestep_s``."""
+    """Tip path (mm), largest contact force (N) per control step, wall time (s) and refined
+    redos of one SDF-contact run with substeps of ``timestep_s``."""
     config = ScopeConfig(physics_timestep_s=timestep_s)
     every = max(1, round(0.1 / timestep_s))  # the mass matrix every 0.1 s, as the default
-    sim = ScopeSimulator(config, KidneyScene(sample_kidney(np.random.default_rng(seed))),
-                         mass_matrix_every=every)  # fmt: skip
+    scene = KidneyScene(sample_kidney(np.random.default_rng(seed)))
+    sim = ScopeSimulator(config, scene, mass_matrix_every=every)
     sim.reset()
-    rates = np.array(
-        [config.max_insertion_speed_mm_s, config.max_roll_rate_rad_s, config.max_bend_rate_rad_s]
-    )
-    tips, forces = [], []
     start = time.perf_counter()
-    for action in actions:
-        sim.step(ActuatorState.from_array(sim.actuators.as_array() + action * rates * 0.05), 0.05)
-        truth = sim.ground_truth()
-        tips.append(truth.tip_position_world_mm)
-        forces.append(truth.max_contact_force_n)
+    tips, forces = trace(sim, actions)
     seconds = time.perf_counter() - start
     refined = sim.refined_steps
     sim.close()
-    return {"tip": np.array(tips), "force": np.array(forces), "seconds": seconds,
-            "refined": refined}  # fmt: skip
+    return {"tip": tips, "force": forces, "seconds": seconds, "refined": refined}
 
 
 def plot(traces: dict[str, np.ndarray], out: Path) -> None:

@@ -70,6 +70,28 @@ class _TimedStep:
         self.calls += 1
 
 
+def actuate(sim: ScopeSimulator, action: np.ndarray, control_period_s: float = 0.05) -> None:
+    """One control step of ``sim`` under a normalised action (rates as fractions of the scope's
+    limits, like the env's)."""
+    c = sim.config
+    rates = np.array([c.max_insertion_speed_mm_s, c.max_roll_rate_rad_s, c.max_bend_rate_rad_s])
+    target = sim.actuators.as_array() + np.asarray(action) * rates * control_period_s
+    sim.step(ActuatorState.from_array(target), control_period_s)
+
+
+def trace(
+    sim: ScopeSimulator, actions: np.ndarray, control_period_s: float = 0.05
+) -> tuple[np.ndarray, np.ndarray]:
+    """Tip path (K, 3) world mm and largest contact force (K,) N of ``sim`` under ``actions``."""
+    tips, forces = [], []
+    for action in actions:
+        actuate(sim, action, control_period_s)
+        truth = sim.ground_truth()
+        tips.append(truth.tip_position_world_mm)
+        forces.append(truth.max_contact_force_n)
+    return np.array(tips), np.array(forces)
+
+
 def simulator_throughput(
     steps: int = 400, seed: int = 0, control_period_s: float = 0.05, scene: str = "kidney"
 ) -> dict[str, Throughput]:
@@ -82,13 +104,6 @@ def simulator_throughput(
     sim = ScopeSimulator(scene=world)
     sim.reset()
     actions = scripted_actions(np.random.default_rng(seed), steps)
-    rates = np.array(
-        [
-            sim.config.max_insertion_speed_mm_s,
-            sim.config.max_roll_rate_rad_s,
-            sim.config.max_bend_rate_rad_s,
-        ]
-    )
     sim.step(sim.actuators, control_period_s)  # warm up: compiled kernels load or compile
     sim.reset()
     timed = _TimedStep(sim.client.step)
@@ -96,10 +111,7 @@ def simulator_throughput(
 
     def control() -> None:
         for action in actions:
-            target = ActuatorState.from_array(
-                sim.actuators.as_array() + action * rates * control_period_s
-            )
-            sim.step(target, control_period_s)
+            actuate(sim, action, control_period_s)
             sim.ground_truth()
             if sim.physics_fault:
                 sim.reset()
@@ -123,26 +135,15 @@ def force_traces(
     actions = scripted_actions(np.random.default_rng(seed), steps)
     out: dict[str, np.ndarray] = {}
     for contact in ("sdf", "mesh"):
-        config = ScopeConfig(physics_timestep_s=0.01) if contact == "mesh" else ScopeConfig()
         scene = KidneyScene(sample_kidney(np.random.default_rng(seed)))
-        sim = ScopeSimulator(config, scene, contact=contact, mass_matrix_every=5)
+        if contact == "mesh":  # the first version's settings: 10 ms substeps, M every 50 ms
+            config = ScopeConfig(physics_timestep_s=0.01)
+            sim = ScopeSimulator(config, scene, contact="mesh", mass_matrix_every=5)
+        else:
+            sim = ScopeSimulator(scene=scene)
         sim.reset()
-        rates = np.array(
-            [
-                config.max_insertion_speed_mm_s,
-                config.max_roll_rate_rad_s,
-                config.max_bend_rate_rad_s,
-            ]
-        )
-        forces, tips = [], []
-        for action in actions:
-            target = sim.actuators.as_array() + action * rates * control_period_s
-            sim.step(ActuatorState.from_array(target), control_period_s)
-            truth = sim.ground_truth()
-            forces.append(truth.max_contact_force_n)
-            tips.append(truth.tip_position_world_mm)
+        out[f"{contact}_tip"], out[contact] = trace(sim, actions, control_period_s)
         sim.close()
-        out[contact], out[f"{contact}_tip"] = np.array(forces), np.array(tips)
     return out
 
 
