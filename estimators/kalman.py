@@ -57,7 +57,7 @@ from estimators.interface import (
     Estimator,
     gaussian_force_distribution,
 )
-from estimators.shape_integration import integrate_shape
+from estimators.shape_integration import ShapeIntegrator
 from fbg_env.atomic_files import atomic_write
 from fbg_env.ground_truth import GroundTruth
 
@@ -306,6 +306,7 @@ class KalmanSmoothedEstimator(Estimator):
         if self.node_arc_mm.shape != (self.num_nodes,):
             raise ValueError(f"node_arc_mm must have shape ({self.num_nodes},)")
         self.tip_arc_mm = float(tip)
+        self._shape = ShapeIntegrator(self.node_arc_mm, self.tip_arc_mm)
         self.base = base
         self.name = f"{base.name}+kalman"
         self.residuals = residuals
@@ -441,7 +442,7 @@ class KalmanSmoothedEstimator(Estimator):
         kappa = np.hypot(c[..., 0], c[..., 1])
         phi = np.arctan2(c[..., 1], c[..., 0])
         twist = est.twist_rate_rad_per_m
-        nodes, tip = integrate_shape(kappa, phi, twist, self.node_arc_mm, self.tip_arc_mm)
+        nodes, tip = self._shape(kappa, phi, twist)
         force = np.maximum(value[:, -2], 0.0)  # NaN stays NaN
         location = np.clip(value[:, -1], 0.0, self.tip_arc_mm)
         smoothed_force = self._started[:, -2]

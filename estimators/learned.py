@@ -31,10 +31,11 @@ import numpy as np
 import torch
 
 from estimators.checkpoints import load_checkpoint
+from estimators.compiled_network import MAX_COMPILED_BATCH, compile_network
 from estimators.interface import CONTACT_THRESHOLD_N, Estimate, Estimator
 from estimators.networks import ShapeForceNet, build_network
 from estimators.normalization import Normalization
-from estimators.shape_integration import integrate_shape
+from estimators.shape_integration import ShapeIntegrator
 from fbg_env.fiber_layout import FiberLayout
 from fbg_env.ground_truth import GroundTruth
 
@@ -93,6 +94,7 @@ class LearnedEstimator(Estimator):
         )
         self.checkpoint_path = Path(checkpoint)
         self.metrics: dict[str, Any] = dict(content.get("metrics", {}))
+        self.freeze()
 
     @classmethod
     def from_parts(
@@ -132,6 +134,17 @@ class LearnedEstimator(Estimator):
         self.head = network.head
         self.node_arc_mm = np.array(layout.axial_positions_mm, dtype=np.float64)
         self.tip_arc_mm = float(layout.tube_length_mm)
+        self._shape = ShapeIntegrator(self.node_arc_mm, self.tip_arc_mm)
+        self._compiled = None
+
+    def freeze(self) -> LearnedEstimator:
+        """Evaluate small batches (up to ``MAX_COMPILED_BATCH``) with a compiled snapshot of the
+        current weights (:mod:`estimators.compiled_network`; FC and Conv1D, same values to
+        float32 rounding). Loaded checkpoints are frozen; call again after changing weights."""
+        self._compiled = compile_network(
+            self.network, self.normalization, self.node_arc_mm, CONTACT_THRESHOLD_N
+        )
+        return self
 
     # ------------------------------------------------------------------ stages
     def forward_scaled(self, z_scores: np.ndarray) -> dict[str, np.ndarray]:
@@ -144,6 +157,8 @@ class LearnedEstimator(Estimator):
         """Everything but the shape: curvature (B, M) 1/m, direction (B, M) rad, force
         distribution (B, M) N, force (B,) N, location (B,) mm, contact (B,), dead (B, M)."""
         strains, _ = self.check_strains(strains_ue)
+        if self._compiled is not None and strains.shape[0] <= MAX_COMPILED_BATCH:
+            return self._compiled.predict(strains)
         z, dead = self.normalization.strains.transform(strains)
         out = self.forward_scaled(z)
         norm = self.normalization
@@ -176,7 +191,7 @@ class LearnedEstimator(Estimator):
         p = self.predict(strains_ue)
         kappa, phi = p["curvature_per_m"], p["bend_direction_rad"]
         twist = np.zeros_like(kappa)
-        nodes, tip = integrate_shape(kappa, phi, twist, self.node_arc_mm, self.tip_arc_mm)
+        nodes, tip = self._shape(kappa, phi, twist)
         return Estimate(
             curvature_per_m=kappa,
             bend_direction_rad=phi,

@@ -47,7 +47,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from estimators.interface import Estimate, Estimator
-from estimators.shape_integration import integrate_shape
+from estimators.shape_integration import ShapeIntegrator
 from fbg_env.calibration import Calibration
 from fbg_env.fiber_layout import FiberLayout
 from fbg_env.ground_truth import GroundTruth
@@ -139,6 +139,7 @@ class ModelBasedEstimator(Estimator):
                 f"tip_arc_mm={self.tip_arc_mm} must be >= the last node "
                 f"({self.node_arc_mm[-1]:.3f} mm)"
             )
+        self._shape = ShapeIntegrator(self.node_arc_mm, self.tip_arc_mm)
         m = self.num_nodes
         # Rows [A_i, B_i, 1] of every grating: (M, 3).
         self._design = np.column_stack(
@@ -194,7 +195,7 @@ class ModelBasedEstimator(Estimator):
         kappa = np.hypot(curvature_vector[..., 0], curvature_vector[..., 1])
         phi = np.arctan2(curvature_vector[..., 1], curvature_vector[..., 0])
         twist = np.zeros_like(kappa)
-        nodes, tip = integrate_shape(kappa, phi, twist, self.node_arc_mm, self.tip_arc_mm)
+        nodes, tip = self._shape(kappa, phi, twist)
         batch = kappa.shape[0]
         return Estimate(
             curvature_per_m=kappa,

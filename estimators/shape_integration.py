@@ -64,9 +64,81 @@ def _integrate(u: np.ndarray, lengths: np.ndarray) -> np.ndarray:
                 else:
                     pz += moved
             out[b, s, 0], out[b, s, 1], out[b, s, 2] = px, py, pz
-            new = frame @ step_rot
-            frame[:] = new
+            # frame <- frame @ step_rot, in place row by row (no temporary per step).
+            for i in range(3):
+                f0, f1, f2 = frame[i, 0], frame[i, 1], frame[i, 2]
+                for j in range(3):
+                    frame[i, j] = f0 * step_rot[0, j] + f1 * step_rot[1, j] + f2 * step_rot[2, j]
     return out
+
+
+@numba.njit(cache=True)
+def _integrate_nodes(
+    kappa: np.ndarray, phi: np.ndarray, tau: np.ndarray, lengths: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Node positions (B, M, 3) and tip (B, 3) mm of node values (B, M) (1/m, rad, rad/m) over
+    cell halves ``lengths`` (2M,) mm: node i's rate holds over halves 2i and 2i + 1."""
+    batch, m = kappa.shape
+    u = np.empty((batch, 2 * m, 3))
+    for b in range(batch):
+        for i in range(m):
+            # Rates u = (-c_y, c_x, tau) in rad/mm.
+            ux = -kappa[b, i] * np.sin(phi[b, i]) / 1000.0
+            uy = kappa[b, i] * np.cos(phi[b, i]) / 1000.0
+            uz = tau[b, i] / 1000.0
+            for half in (2 * i, 2 * i + 1):
+                u[b, half, 0], u[b, half, 1], u[b, half, 2] = ux, uy, uz
+    points = _integrate(u, lengths)
+    nodes = np.empty((batch, m, 3))
+    tip = np.empty((batch, 3))
+    for b in range(batch):
+        for i in range(m):
+            nodes[b, i] = points[b, 2 * i]
+        tip[b] = points[b, 2 * m - 1]
+    return nodes, tip
+
+
+class ShapeIntegrator:
+    """:func:`integrate_shape` for one fixed node layout (the cell lengths computed once).
+
+    Args:
+        node_arc_mm: (M,) increasing arc positions of the nodes, mm (>= 0).
+        tip_arc_mm: arc position of the tip, mm (>= the last node).
+    """
+
+    def __init__(self, node_arc_mm: np.ndarray, tip_arc_mm: float) -> None:
+        arcs = np.asarray(node_arc_mm, dtype=np.float64)
+        if arcs.ndim != 1 or arcs.shape[0] < 1:
+            raise ValueError(f"node_arc_mm must have shape (M,), got {arcs.shape}")
+        if np.any(np.diff(arcs) <= 0) or arcs[0] < 0 or tip_arc_mm < arcs[-1]:
+            raise ValueError("node_arc_mm must increase from >= 0 and end at or before tip_arc_mm")
+        middles = 0.5 * (arcs[1:] + arcs[:-1])
+        before = arcs - np.concatenate([[0.0], middles])  # cell start -> node
+        after = np.concatenate([middles, [float(tip_arc_mm)]]) - arcs  # node -> cell end
+        self.num_nodes = int(arcs.shape[0])
+        self._lengths = np.ascontiguousarray(np.column_stack([before, after]).ravel())
+
+    def __call__(
+        self,
+        curvature_per_m: np.ndarray,
+        bend_direction_rad: np.ndarray,
+        twist_rate_rad_per_m: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Node positions (B, M, 3) and tip (B, 3), mm in the tube base frame, of (B, M) (or
+        (M,)) curvature (1/m), bending direction (rad) and twist rate (rad/m)."""
+        kappa = np.atleast_2d(np.asarray(curvature_per_m, dtype=np.float64))
+        phi = np.atleast_2d(np.asarray(bend_direction_rad, dtype=np.float64))
+        tau = np.atleast_2d(np.asarray(twist_rate_rad_per_m, dtype=np.float64))
+        if not (kappa.shape == phi.shape == tau.shape) or kappa.shape[1] != self.num_nodes:
+            raise ValueError(
+                "curvature, bend direction and twist must share shape (B, M) with M = "
+                f"len(node_arc_mm); got {kappa.shape}, {phi.shape}, {tau.shape}, "
+                f"({self.num_nodes},)"
+            )
+        return _integrate_nodes(
+            np.ascontiguousarray(kappa), np.ascontiguousarray(phi), np.ascontiguousarray(tau),
+            self._lengths,
+        )  # fmt: skip
 
 
 def integrate_shape(
@@ -81,7 +153,8 @@ def integrate_shape(
     The tube starts at the origin along +z with the material frame equal to the base frame. Each
     node's strain state holds over its cell, from halfway to the previous node to halfway to the
     next (the first cell starts at the base, the last ends at ``tip_arc_mm``): the convention of
-    the simulator's ground truth, whose node values are cell means.
+    the simulator's ground truth, whose node values are cell means. For many calls on one layout,
+    :class:`ShapeIntegrator` computes the cells once.
 
     Args:
         curvature_per_m: (B, M) curvature magnitude, 1/m.
@@ -90,23 +163,5 @@ def integrate_shape(
         node_arc_mm: (M,) increasing arc positions of the nodes, mm.
         tip_arc_mm: arc position of the tip, mm (>= the last node).
     """
-    kappa = np.atleast_2d(np.asarray(curvature_per_m, dtype=np.float64))
-    phi = np.atleast_2d(np.asarray(bend_direction_rad, dtype=np.float64))
-    tau = np.atleast_2d(np.asarray(twist_rate_rad_per_m, dtype=np.float64))
-    arcs = np.asarray(node_arc_mm, dtype=np.float64)
-    if not (kappa.shape == phi.shape == tau.shape) or kappa.shape[1] != arcs.shape[0]:
-        raise ValueError(
-            "curvature, bend direction and twist must share shape (B, M) with M = "
-            f"len(node_arc_mm); got {kappa.shape}, {phi.shape}, {tau.shape}, {arcs.shape}"
-        )
-    if np.any(np.diff(arcs) <= 0) or arcs[0] < 0 or tip_arc_mm < arcs[-1]:
-        raise ValueError("node_arc_mm must increase from >= 0 and end at or before tip_arc_mm")
-    # Rates u = (-c_y, c_x, tau) in rad/mm.
-    cx, cy = kappa * np.cos(phi), kappa * np.sin(phi)
-    u = np.stack([-cy, cx, tau], axis=-1) / 1000.0  # (B, M, 3)
-    middles = 0.5 * (arcs[1:] + arcs[:-1])
-    before = arcs - np.concatenate([[0.0], middles])  # cell start -> node
-    after = np.concatenate([middles, [float(tip_arc_mm)]]) - arcs  # node -> cell end
-    lengths = np.column_stack([before, after]).ravel()
-    points = _integrate(np.ascontiguousarray(np.repeat(u, 2, axis=1)), lengths)
-    return points[:, 0::2].copy(), points[:, -1].copy()
+    integrator = ShapeIntegrator(node_arc_mm, tip_arc_mm)
+    return integrator(curvature_per_m, bend_direction_rad, twist_rate_rad_per_m)

@@ -36,6 +36,12 @@ class ChainKinematics:
         self.segment_length_mm = self.segment_end_mm - self.joint_arc_mm
         #: Distance from each joint to the previous one (the first: from the tube base), mm.
         self.joint_offsets_mm = np.diff(np.concatenate([[0.0], self.joint_arc_mm]))
+        self._knots = self.profile_knots_mm
+        if np.any(np.diff(self._knots) <= 0.0):
+            raise ValueError(f"every piece must be longer than {2 * PROFILE_EDGE_MM} mm")
+        self._knots.setflags(write=False)
+        self._zero_axial = np.zeros(2 * self.num_joints)
+        self._zero_axial.setflags(write=False)
 
     def joint_frames(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Positions (N, 3) mm and orientations (N, 3, 3) of the segment frames at each joint."""
@@ -108,12 +114,18 @@ class ChainKinematics:
         """The piecewise-constant profile of :meth:`piece_strains` ``strains`` (N, 3)."""
         # Piecewise constant over each joint's piece: two knots per piece, PROFILE_EDGE_MM inside
         # its ends, so linear interpolation steps between pieces.
-        twice = np.repeat(strains, 2, axis=0)
-        return CurvatureProfile(
-            arc_mm=self.profile_knots_mm,
-            curvature_vector_per_m=twice[:, :2],
-            twist_rate_rad_per_m=twice[:, 2],
-            axial_strain=np.zeros(2 * self.num_joints),
+        values = np.asarray(strains, dtype=np.float64)
+        if values.shape != (self.num_joints, 3) or not np.isfinite(values).all():
+            raise ValueError(
+                f"profile_of: expected finite strains of shape ({self.num_joints}, 3), got "
+                f"{values.shape}"
+            )
+        twice = np.repeat(values, 2, axis=0)
+        return CurvatureProfile.trusted(
+            self._knots,
+            np.ascontiguousarray(twice[:, :2]),
+            np.ascontiguousarray(twice[:, 2]),
+            self._zero_axial,
         )
 
     @property

@@ -226,9 +226,6 @@ def wall_and_sheath_contact(
     roll_rate: float,
     lookahead_s: float,
     gap: float,
-    q_ahead: np.ndarray,
-    base_position_ahead: np.ndarray,
-    base_rotation_ahead: np.ndarray,
     radius: float,
     has_wall: bool,
     values: np.ndarray,
@@ -247,7 +244,8 @@ def wall_and_sheath_contact(
 ):
     """The whole SDF contact of a chain with one gridded wall and one sheath in one call:
     frames, element centres, depths, the elements in touch or within ``gap`` of a wall and
-    brought in by the motion to ``q_ahead`` and the ``*_ahead`` base pose, their forces, and
+    brought in within ``lookahead_s`` by the current motion (joint rates, insertion and roll at
+    ``insertion_speed`` mm/s and ``roll_rate`` rad/s), their forces, and
     the contact stiffness and damping matrices (mN*mm/rad, mN*mm*s/rad). ``laws`` rows are the
     sheath's and the wall's (see :func:`element_forces`). Returns (which field per element
     (A,): 0 sheath, 1 wall; element indices (A,); surface points (A, 3); normals (A, 3);
@@ -264,11 +262,19 @@ def wall_and_sheath_contact(
     if gap > 0.0:
         # Elements short of a wall are candidates only if the chain's current motion (joints
         # and base, over the lookahead) brings them in; element_forces then decides exactly.
+        q_ahead = q + lookahead_s * qd
+        axis = base_rotation[:, 2]
+        position_ahead = base_position + (insertion_speed * lookahead_s) * axis
+        angle = roll_rate * lookahead_s
+        turn = np.eye(3)
+        turn[0, 0] = turn[1, 1] = np.cos(angle)
+        turn[1, 0] = np.sin(angle)
+        turn[0, 1] = -turn[1, 0]
+        rotation_ahead = base_rotation @ turn  # the roll is about the base's own z axis
         p_ahead, _, r_ahead = chain_frames(q_ahead, offsets)
         centres_ahead = element_centres(
-            p_ahead, r_ahead, segment_all, along_all, arc_all, base_position_ahead,
-            base_rotation_ahead,
-        )  # fmt: skip
+            p_ahead, r_ahead, segment_all, along_all, arc_all, position_ahead, rotation_ahead
+        )
         depth_ahead, _, _ = wall_and_sheath_depths(
             centres_ahead, radius, has_wall, values, origin, inv_h, wall_offset, wall_entry,
             wall_axis, wall_min_depth, has_sheath, sheath_entry, sheath_axis, sheath_radius,

@@ -73,6 +73,27 @@ class CurvatureProfile:
         object.__setattr__(self, "axial_strain", axial)
 
     @classmethod
+    def trusted(
+        cls,
+        arc_mm: np.ndarray,
+        curvature_vector_per_m: np.ndarray,
+        twist_rate_rad_per_m: np.ndarray,
+        axial_strain: np.ndarray,
+    ) -> CurvatureProfile:
+        """A profile from float64 arrays a producer has already made valid (the simulator's, every
+        step), without the checks of the constructor; the arrays are frozen, not copied."""
+        profile = object.__new__(cls)
+        for name, value in (
+            ("arc_mm", arc_mm),
+            ("curvature_vector_per_m", curvature_vector_per_m),
+            ("twist_rate_rad_per_m", twist_rate_rad_per_m),
+            ("axial_strain", axial_strain),
+        ):
+            value.setflags(write=False)
+            object.__setattr__(profile, name, value)
+        return profile
+
+    @classmethod
     def constant(
         cls,
         length_mm: float,
@@ -212,6 +233,17 @@ class GroundTruth:
                 frozen = np.array(value, dtype=np.float64)
                 frozen.setflags(write=False)
                 object.__setattr__(self, name, frozen)
+
+    @classmethod
+    def trusted(cls, **fields) -> GroundTruth:
+        """A record from float64 arrays its producer made (the simulator's, every step): frozen
+        in place, not copied."""
+        truth = object.__new__(cls)
+        for name, value in fields.items():
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+            object.__setattr__(truth, name, value)
+        return truth
 
     @property
     def num_nodes(self) -> int:

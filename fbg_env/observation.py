@@ -90,6 +90,8 @@ class ObservationBuilder:
         self.space = spaces.Box(
             low=low, high=np.ones(self.size, dtype=np.float32), dtype=np.float32
         )
+        self._low64 = self.space.low.astype(np.float64)
+        self._high64 = self.space.high.astype(np.float64)
         self._bins = np.array_split(np.arange(self.num_nodes), k)
         # (K, M) averaging matrix: row b is the mean over bin b's nodes (an empty bin, with
         # fewer nodes than bins, reads 0).
@@ -130,28 +132,27 @@ class ObservationBuilder:
         """
         s = self.scales
         length = self.scope.tube_length_mm
-        nodes = estimate.node_positions_mm[index]
         tip = estimate.tip_mm[index]
-        direction = tip - nodes[-1]
-        norm = np.linalg.norm(direction)
-        direction = direction / norm if norm > 1e-9 else np.array([0.0, 0.0, 1.0])
+        direction = tip - estimate.node_positions_mm[index, -1]
+        norm = math.sqrt(float(direction @ direction))
+        direction = direction / norm if norm > 1e-9 else _AXIAL
         kappa = estimate.curvature_per_m[index]
         phi = estimate.bend_direction_rad[index]
-        components = np.stack([kappa * np.cos(phi), kappa * np.sin(phi)], axis=-1)
-        profile = (self._bin_mean @ components).ravel()  # bin by bin: (c_x, c_y) means
-        force = _finite_or_zero(estimate.force_n[index])
-        location = _finite_or_zero(estimate.force_location_mm[index])
-        parts = [
-            tip / length,
-            direction,
-            profile / s.curvature_scale_per_m,
-            [force / s.force_scale_n],
-            [location / length],
-            [float(estimate.contact[index])],
-            (target_base_mm - tip) / s.target_scale_mm,
-            actuators,
-        ]
-        return self._finish(parts)
+        # bin by bin: the (c_x, c_y) means, interleaved
+        profile = np.empty(2 * self.scales.curvature_bins)
+        profile[0::2] = self._bin_mean @ (kappa * np.cos(phi))
+        profile[1::2] = self._bin_mean @ (kappa * np.sin(phi))
+        out = np.empty(self.size)
+        k2 = profile.shape[0]
+        out[0:3] = tip / length
+        out[3:6] = direction
+        out[6 : 6 + k2] = profile / s.curvature_scale_per_m
+        out[6 + k2] = _finite_or_zero(estimate.force_n[index]) / s.force_scale_n
+        out[7 + k2] = _finite_or_zero(estimate.force_location_mm[index]) / length
+        out[8 + k2] = float(estimate.contact[index])
+        out[9 + k2 : 12 + k2] = (target_base_mm - tip) / s.target_scale_mm
+        out[12 + k2 :] = actuators
+        return self._bounded(out)
 
     def from_strains(
         self, strains_ue: np.ndarray, target_base_mm: np.ndarray, actuators: np.ndarray
@@ -166,9 +167,20 @@ class ObservationBuilder:
         return self._finish(parts)
 
     def _finish(self, parts) -> np.ndarray:
-        vector = np.concatenate([np.ravel(np.asarray(p, dtype=np.float64)) for p in parts])
-        vector = np.nan_to_num(vector, nan=0.0, posinf=1.0, neginf=-1.0)
-        return np.clip(vector, self.space.low, self.space.high).astype(np.float32)
+        return self._bounded(
+            np.concatenate([np.ravel(np.asarray(p, dtype=np.float64)) for p in parts])
+        )
+
+    def _bounded(self, vector: np.ndarray) -> np.ndarray:
+        """``vector`` (float64) as float32, NaN as 0, clipped into the space."""
+        np.nan_to_num(vector, copy=False, nan=0.0, posinf=1.0, neginf=-1.0)
+        np.clip(vector, self._low64, self._high64, out=vector)
+        return vector.astype(np.float32)
+
+
+#: The tube axis in its base frame: the tip direction when the estimate gives none.
+_AXIAL = np.array([0.0, 0.0, 1.0])
+_AXIAL.setflags(write=False)
 
 
 def _finite_or_zero(value: float) -> float:

@@ -398,6 +398,7 @@ class SceneRenderer:
         width: int | None = None,
         height: int | None = None,
     ) -> np.ndarray:
+        self.sim.sync_engine_pose()
         return self.sim.client.render(
             width or self.width,
             height or self.height,

@@ -303,6 +303,7 @@ class KidneyScene(Scene):
         )
         self.anatomy_index = 0
         self.target_index = 0
+        self._target_cache: tuple[tuple[int, int], np.ndarray] | None = None
         self._client: PhysicsClient | None = None
         self._place_entry()
 
@@ -323,7 +324,13 @@ class KidneyScene(Scene):
 
     @property
     def target_mm(self) -> np.ndarray:
-        return self.targets_mm[self.target_index]
+        """The active target, world frame, mm (read-only)."""
+        key = (self.anatomy_index, self.target_index)
+        if self._target_cache is None or self._target_cache[0] != key:
+            target = self.targets_mm[self.target_index]
+            target.setflags(write=False)
+            self._target_cache = (key, target)
+        return self._target_cache[1]
 
     def signed_distance(self, points_world_mm: np.ndarray) -> np.ndarray:
         """Distance (mm) of world points to the active anatomy's wall, negative in the lumen."""

@@ -228,16 +228,13 @@ class SdfContact:
         wall, sheath = plan.kernel_wall, plan.kernel_sheath
         grid = wall.grid
         gap = SPECULATIVE_GAP_MM if lookahead_s > 0.0 else 0.0
-        q_ahead, position_ahead, rotation_ahead = self._ahead(
-            q, qd, base_position, base_rotation, base_speed, lookahead_s
-        )
         which, index, surface, normal, depth, f_n, force, torque, stiffness, damping = (
             wall_and_sheath_contact(
                 np.asarray(q, dtype=np.float64), np.asarray(qd, dtype=np.float64),
                 self.kinematics.joint_offsets_mm, self._segment, self._along,
                 self.element_arc_mm, self.element_weight_mm, base_position, base_rotation,
                 float(base_speed[0]), float(base_speed[1]), float(lookahead_s), gap,
-                q_ahead, position_ahead, rotation_ahead, self.config.tube_radius_mm,
+                self.config.tube_radius_mm,
                 plan.wall is not None, grid.values, grid.origin_mm, 1.0 / grid.spacing_mm,
                 wall.offset_mm, wall.entry_mm, wall.axis, wall.min_depth_mm,
                 plan.sheath is not None, sheath.entry_mm, sheath.axis, sheath.radius_mm,

@@ -121,6 +121,7 @@ class ScopeSimulator:
         point_arcs = np.append(self.node_arc_mm, self.config.tube_length_mm)
         self._point_layout = (*self.kinematics.locate(point_arcs), point_arcs)
         self._pose_cache: tuple | None = None
+        self._base_quat: tuple | None = None
         self.client = PhysicsClient(self.config.physics_timestep_s, gui=gui)
         mesh = contact == "mesh"
         self.scope = ScopeChain(self.client, self.config, collide=mesh)
@@ -131,8 +132,14 @@ class ScopeSimulator:
             if mesh
             else SdfContact(self.config)
         )
+        # With the SDF contact pybullet needs the base pose only to draw (the chain is fixed-base
+        # and weightless in the engine, its dynamics do not depend on where the base is), so
+        # the pose is handed over lazily (sync_engine_pose); the mesh contact and the GUI need it
+        # at every substep.
+        self._engine_pose_lazy = not (mesh or gui)
+        self._engine_pose: ActuatorState | None = None
         self.actuators = self.clamp(ActuatorState(insertion_mm=self.config.insertion_range_mm[0]))
-        self._place_base(self.actuators)
+        self.sync_engine_pose()
         self._initial_state = self.client.save_state()
         self.time_s = 0.0
         self.substeps = 0
@@ -199,8 +206,21 @@ class ScopeSimulator:
         return position, rotation
 
     def _place_base(self, state: ActuatorState) -> None:
+        if self._engine_pose_lazy:
+            self._engine_pose = None  # handed to pybullet when it is next drawn
+        else:
+            self._set_engine_pose(state)
+
+    def _set_engine_pose(self, state: ActuatorState) -> None:
         position, rotation = self.base_pose(state)
         self.scope.set_base_pose(position, matrix_to_quaternion(rotation))
+        self._engine_pose = state
+
+    def sync_engine_pose(self) -> None:
+        """Place pybullet's copy of the tube base at the current actuator state (done lazily
+        with the SDF contact: call before reading link poses from pybullet, e.g. to render)."""
+        if self._engine_pose != self.actuators:
+            self._set_engine_pose(self.actuators)
 
     # ------------------------------------------------------------------ lifecycle
     def reset(self, actuators: ActuatorState | None = None, relaxed: bool = True) -> None:
@@ -331,7 +351,7 @@ class ScopeSimulator:
         # substep's decision, as a slipping friction drive would).
         self._resistance_n = contact.axial_resistance_n(self.scene.entry_rotation[:, 2])
         self.scene.before_substep(self.client, h, contact)
-        load = self._tip_load_torque(q) if np.any(self.tip_load_n) else None
+        load = self._tip_load_torque(q) if self.tip_load_n.any() else None
         self.scope.apply_torques(q, qd, state.bend_rad, contact, load)
         self.client.step()
         self.substeps += 1
@@ -339,11 +359,10 @@ class ScopeSimulator:
         q, qd = self._state = self.scope.joint_state()
         self._contact = None
         self._max_joint_speed = float(np.max(np.abs(qd)))
+        # NaN and inf fail these comparisons too (the max of an array with a NaN is NaN).
         if not (
-            np.all(np.isfinite(q))
-            and np.all(np.isfinite(qd))
-            and self._max_joint_speed < _FAULT_JOINT_SPEED
-            and np.max(np.abs(q)) < _FAULT_JOINT_ANGLE
+            self._max_joint_speed < _FAULT_JOINT_SPEED
+            and float(np.max(np.abs(q))) < _FAULT_JOINT_ANGLE
         ):
             self.physics_fault = True
 
@@ -392,26 +411,31 @@ class ScopeSimulator:
         means = self._node_average @ strains  # exact cell means of the piecewise profile
         curvature, twist, axial = means[:, :2], means[:, 2], np.zeros(len(means))
         base_position, base_rotation = self.base_pose(self.actuators)
-        to_world = lambda p: p @ base_rotation.T + base_position  # noqa: E731
-        tip_frame = rotations[-1:]
-        return GroundTruth(
+        world = points @ base_rotation.T + base_position
+        return GroundTruth.trusted(
             node_arc_mm=self.node_arc_mm,
             node_positions_base_mm=node_points,
-            node_positions_world_mm=to_world(node_points),
-            curvature_vector_per_m=curvature,
-            curvature_per_m=np.linalg.norm(curvature, axis=-1),
+            node_positions_world_mm=world[:-1],
+            curvature_vector_per_m=np.ascontiguousarray(curvature),
+            curvature_per_m=np.hypot(curvature[:, 0], curvature[:, 1]),
             bend_direction_rad=np.arctan2(curvature[:, 1], curvature[:, 0]),
-            twist_rate_rad_per_m=twist,
+            twist_rate_rad_per_m=np.ascontiguousarray(twist),
             axial_strain=axial,
-            tip_position_world_mm=to_world(tip_point)[0],
+            tip_position_world_mm=world[-1],
             tip_position_base_mm=tip_point[0],
-            tip_orientation_world=matrix_to_quaternion(base_rotation @ tip_frame[0]),
+            tip_orientation_world=matrix_to_quaternion(base_rotation @ rotations[-1]),
             base_position_world_mm=base_position,
-            base_orientation_world=matrix_to_quaternion(base_rotation),
+            base_orientation_world=self._base_quaternion(base_rotation),
             contacts=self.contacts(),
             profile=profile,
             time_s=self.time_s,
         )
+
+    def _base_quaternion(self, rotation: np.ndarray) -> np.ndarray:
+        """Quaternion (x, y, z, w) of the base rotation, kept with it (it changes with roll)."""
+        if self._base_quat is None or self._base_quat[0] is not rotation:
+            self._base_quat = (rotation, matrix_to_quaternion(rotation))
+        return self._base_quat[1].copy()
 
     def contacts(self) -> tuple[Contact, ...]:
         """Contacts on the tube now, merged per touching body and run along the tube (elements

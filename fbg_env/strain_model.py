@@ -185,20 +185,15 @@ class HelixStrainModel:
         """
         if not isinstance(profile, CurvatureProfile):
             raise ValueError(f"expected a CurvatureProfile, got {type(profile).__name__}")
-        cos_t, sin_t, eta_ue, (k_axial, k_bend, k_twist) = self._terms(calibration)
-        q = self._query_mm
-        arc = profile.arc_mm
-        curv = profile.curvature_vector_per_m
-        cx = np.interp(q, arc, curv[:, 0])
-        cy = np.interp(q, arc, curv[:, 1])
-        twist = np.interp(q, arc, profile.twist_rate_rad_per_m)
-        axial = np.interp(q, arc, profile.axial_strain)
-        m, p = self.num_samples, self.gauge_points
-        point = k_axial * axial + k_twist * twist - k_bend * (cx * cos_t + cy * sin_t)
-        strains = eta_ue * (point.reshape(m, p) @ self._weights)
-        mean_cx = cx.reshape(m, p) @ self._weights
-        mean_cy = cy.reshape(m, p) @ self._weights
-        return strains, np.hypot(mean_cx, mean_cy)
+        # Linear maps from knot values to gauge-averaged strains, cached for the last knots and
+        # calibration (a simulator's chain has the same knots every step), as in strains_batch.
+        op_axial, op_twist, op_curv, op_mean = self._batch_operators(profile.arc_mm, calibration)
+        curv = np.ascontiguousarray(profile.curvature_vector_per_m)
+        strains = curv.reshape(-1) @ op_curv
+        strains += profile.axial_strain @ op_axial
+        strains += profile.twist_rate_rad_per_m @ op_twist
+        mean = curv.T @ op_mean  # (2, M): gauge-averaged (c_x, c_y)
+        return strains, np.hypot(mean[0], mean[1])
 
     def strains(self, profile: CurvatureProfile, calibration: Calibration) -> np.ndarray:
         """Gauge-averaged ideal strains (M,) of one profile, µε."""
@@ -234,6 +229,7 @@ class HelixStrainModel:
             np.ascontiguousarray(op_axial.T),
             np.ascontiguousarray(op_twist.T),
             np.ascontiguousarray(op_curv),
+            np.ascontiguousarray(mean_op.T),  # (J, M): the gauge average of a knot field
         )
         self._batch_key = (calibration, arc_mm.copy())
         return self._batch_ops
@@ -285,7 +281,7 @@ class HelixStrainModel:
         ):
             if not np.all(np.isfinite(value)):
                 raise ValueError(f"strains_batch: {name} must be finite")
-        op_axial, op_twist, op_curv = self._batch_operators(arc, calibration)
+        op_axial, op_twist, op_curv, _ = self._batch_operators(arc, calibration)
         out = curv.reshape(b, 2 * j) @ op_curv
         out += axial @ op_axial
         out += twist @ op_twist

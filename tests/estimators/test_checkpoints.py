@@ -38,7 +38,7 @@ def saved(tmp_path: Path, data):
 def test_round_trip_gives_identical_outputs(saved, data) -> None:
     path, net, norm = saved
     loaded = LearnedEstimator(path, expected_layout=LAYOUT)
-    reference = LearnedEstimator.from_parts(net, norm, LAYOUT, "fc")
+    reference = LearnedEstimator.from_parts(net, norm, LAYOUT, "fc").freeze()
     a, b = loaded.estimate(data.strains_ue), reference.estimate(data.strains_ue)
     for field in ("curvature_per_m", "bend_direction_rad", "tip_mm", "force_n"):
         np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
