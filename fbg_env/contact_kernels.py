@@ -241,6 +241,7 @@ def wall_and_sheath_contact(
     sheath_radius: float,
     sheath_end: float,
     laws: np.ndarray,
+    matrices: bool,
 ):
     """The whole SDF contact of a chain with one gridded wall and one sheath in one call:
     frames, element centres, depths, the elements in touch or within ``gap`` of a wall and
@@ -250,7 +251,8 @@ def wall_and_sheath_contact(
     sheath's and the wall's (see :func:`element_forces`). Returns (which field per element
     (A,): 0 sheath, 1 wall; element indices (A,); surface points (A, 3); normals (A, 3);
     depths (A,); elastic forces (A,) N; forces (A, 3) N; generalised force (2N,) mN*mm;
-    stiffness (2N, 2N); damping (2N, 2N))."""
+    stiffness (2N, 2N); damping (2N, 2N)). Without ``matrices`` (a read-out, no solve) the two
+    matrices are empty (0, 0)."""
     positions, axes, rotations = chain_frames(q, offsets)
     centres = element_centres(
         positions, rotations, segment_all, along_all, arc_all, base_position, base_rotation
@@ -300,7 +302,10 @@ def wall_and_sheath_contact(
         weight_all[active], law, np.full(count, np.nan), qd, base_position,
         np.ascontiguousarray(base_rotation[:, 2]), insertion_speed, roll_rate, lookahead_s,
     )  # fmt: skip
-    stiffness, damping = contact_matrices(j_n, jac, k_n, c_n, c_f, dof)
+    if matrices:
+        stiffness, damping = contact_matrices(j_n, jac, k_n, c_n, c_f, dof)
+    else:
+        stiffness, damping = np.zeros((0, 0)), np.zeros((0, 0))
     return (
         which[active], active, surface, normal[active], depth[active], f_el, force, torque,
         stiffness, damping,

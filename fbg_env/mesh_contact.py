@@ -47,10 +47,11 @@ class MeshContact:
         base_rotation: np.ndarray,
         base_speed: tuple[float, float] = (0.0, 0.0),
         lookahead_s: float = 0.0,
+        matrices: bool = True,
     ) -> ContactState:
-        """The contact pybullet computed on its last step (``fields``, ``base_speed`` and
-        ``lookahead_s`` are unused: the meshes are bodies of the client, which finds the
-        contacts itself)."""
+        """The contact pybullet computed on its last step (``fields``, ``base_speed``,
+        ``lookahead_s`` and ``matrices`` are unused: the meshes are bodies of the client, which
+        finds the contacts itself)."""
         points = [p for p in self.client.contact_points(self.body) if p.normal_force_mn > 0]
         names = tuple(self.client.bodies)
         if not points:

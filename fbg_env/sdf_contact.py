@@ -167,6 +167,7 @@ class SdfContact:
         base_rotation: np.ndarray,
         base_speed: tuple[float, float] = (0.0, 0.0),
         lookahead_s: float = 0.0,
+        matrices: bool = True,
     ) -> ContactState:
         """Contact of the chain at joint angles ``q`` (rad) and rates ``qd`` (rad/s) with
         ``fields``; ``base_speed`` is (insertion mm/s, roll rad/s) of the base along and about
@@ -175,13 +176,16 @@ class SdfContact:
         With ``lookahead_s`` (the coming substep, s) elements up to :data:`SPECULATIVE_GAP_MM`
         short of a wall whose current motion brings them in within ``lookahead_s`` are included
         too: with no force, but with the wall's stiffness in the implicit solve (otherwise a
-        tube moving onto a wall would only feel it a substep late, deep inside it)."""
+        tube moving onto a wall would only feel it a substep late, deep inside it).
+
+        Without ``matrices`` (a read-out of the contact, not a solve) the state carries no
+        stiffness and damping matrices (None)."""
         if not fields:
             return ContactState.empty(self._dof, ())
         plan = self._plan(fields)
         if plan.compiled and not plan.points:
             return self._evaluate_compiled(
-                plan, q, qd, base_position, base_rotation, base_speed, lookahead_s
+                plan, q, qd, base_position, base_rotation, base_speed, lookahead_s, matrices
             )
         joints, axes, seg_z, centres = self.frames(q, base_position, base_rotation)
         depth, normal, body = self._depths(plan, centres)
@@ -222,7 +226,7 @@ class SdfContact:
         )  # fmt: skip
 
     def _evaluate_compiled(
-        self, plan, q, qd, base_position, base_rotation, base_speed, lookahead_s
+        self, plan, q, qd, base_position, base_rotation, base_speed, lookahead_s, matrices
     ) -> ContactState:
         """:meth:`evaluate` for one wall and one sheath in a single compiled call."""
         wall, sheath = plan.kernel_wall, plan.kernel_sheath
@@ -238,11 +242,13 @@ class SdfContact:
                 plan.wall is not None, grid.values, grid.origin_mm, 1.0 / grid.spacing_mm,
                 wall.offset_mm, wall.entry_mm, wall.axis, wall.min_depth_mm,
                 plan.sheath is not None, sheath.entry_mm, sheath.axis, sheath.radius_mm,
-                sheath.end_depth_mm, plan.kernel_laws,
+                sheath.end_depth_mm, plan.kernel_laws, matrices,
             )
         )  # fmt: skip
         if index.shape[0] == 0:
             return ContactState.empty(self._dof, plan.names)
+        if not matrices:
+            stiffness = damping = None
         return ContactState(
             plan.names, plan.field_of[which], self._segment[index], self.element_arc_mm[index],
             surface, normal, depth, f_n, force, torque, stiffness, damping,

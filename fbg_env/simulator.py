@@ -319,12 +319,19 @@ class ScopeSimulator:
         self._contact = None
 
     def contact_state(self) -> ContactState:
-        """The tube's contact now (evaluated once per state and cached)."""
+        """The tube's contact now (evaluated once per state and cached; a read-out, without
+        the solve's stiffness and damping matrices)."""
         if self._contact is None:
             q, qd = self._state
             position, rotation = self.base_pose(self.actuators)
             self._contact = self.contact_model.evaluate(
-                self.scene.contact_fields(), q, qd, position, rotation, self._base_speed
+                self.scene.contact_fields(),
+                q,
+                qd,
+                position,
+                rotation,
+                self._base_speed,
+                matrices=False,
             )
         return self._contact
 
