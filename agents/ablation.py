@@ -36,8 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from fbg_env.atomic_files import atomic_write
-from fbg_env.cli_args import non_negative_int, positive_int
+from fbg_env.utils.atomic_files import atomic_write
+from fbg_env.utils.cli_args import non_negative_int, positive_int
 
 ENV_ID = "fbg_env:FBGUreteroscope-v0"
 SCRIPTED = "scripted"

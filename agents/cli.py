@@ -11,7 +11,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from fbg_env.cli_args import positive_int
+from fbg_env.utils.cli_args import positive_int
 
 
 def _render(argv: Sequence[str]) -> int:
@@ -84,7 +84,12 @@ def _bench(argv: Sequence[str]) -> int:
     parser.add_argument("--estimators", nargs="+", default=["oracle", "raw"])
     parser.add_argument("--profile", action="store_true", help="print where env time goes")
     args = parser.parse_args(list(argv))
-    from fbg_env.benchmark import env_profile, env_throughput, sensor_share, simulator_throughput
+    from fbg_env.utils.benchmark import (
+        env_profile,
+        env_throughput,
+        sensor_share,
+        simulator_throughput,
+    )
 
     for scene in ("free", "kidney"):
         result = simulator_throughput(steps=args.steps, scene=scene)

@@ -73,7 +73,7 @@ def collect_scripted_demos(
     import gymnasium as gym
 
     from agents.scripted import ControllerConfig, ForceAwareController
-    from fbg_env.observation import ObservationBuilder, ObservationScales
+    from fbg_env.envs.observation import ObservationBuilder, ObservationScales
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")

@@ -1,7 +1,8 @@
 """A scripted, force-aware steering controller that sees only the observation vector.
 
 :class:`ForceAwareController` maps an ``"estimate"`` observation of ``FBGUreteroscope-v0`` (see
-:mod:`fbg_env.observation`) to an action in ``[-1, 1]^3`` (insertion, roll, bend rates). It never
+:mod:`fbg_env.envs.observation`)
+to an action in ``[-1, 1]^3`` (insertion, roll, bend rates). It never
 reads ground truth: whatever the estimator gets wrong, the controller gets wrong too, which is
 what the ablation (:mod:`agents.ablation`) measures.
 
@@ -42,8 +43,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from fbg_env.observation import ObservationBuilder, ObservationScales
-from fbg_env.scope_config import ScopeConfig
+from fbg_env.envs.observation import ObservationBuilder, ObservationScales
+from fbg_env.sim.scope_config import ScopeConfig
 
 __all__ = ["ControllerConfig", "ForceAwareController"]
 
@@ -124,7 +125,7 @@ class ForceAwareController:
     """Steers the estimated tip to the target; backs off as the estimated force nears the limit.
 
     Args:
-        observer: the env's :class:`~fbg_env.observation.ObservationBuilder`
+        observer: the env's :class:`~fbg_env.envs.observation.ObservationBuilder`
             (``env.unwrapped.observer``); must be of kind ``"estimate"``.
         config: the controller's :class:`ControllerConfig`.
 

@@ -32,8 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from fbg_env.atomic_files import atomic_write
-from fbg_env.cli_args import non_negative_int, positive_int
+from fbg_env.utils.atomic_files import atomic_write
+from fbg_env.utils.cli_args import non_negative_int, positive_int
 
 ENV_ID = "fbg_env:FBGUreteroscope-v0"
 ALGOS: tuple[str, ...] = ("ppo", "sac")
@@ -784,7 +784,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--target-group",
         choices=TARGET_GROUPS,
         default=d.target_group,
-        help="calyces targets are drawn from (default: reachable, see fbg_env.reachability)",
+        help=(
+            "calyces targets are drawn from (default: reachable, see fbg_env.anatomy.reachability)"
+        ),
     )
     p.add_argument(
         "--cost-penalty",

@@ -18,10 +18,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from fbg_env.calibration import Calibration
-from fbg_env.fiber_layout import FiberLayout
-from fbg_env.ground_truth import CurvatureProfile
-from fbg_env.sensor import FBGSensor
+from fbg_env.sensing.calibration import Calibration
+from fbg_env.sensing.fiber_layout import FiberLayout
+from fbg_env.sensing.sensor import FBGSensor
+from fbg_env.sim.ground_truth import CurvatureProfile
 
 
 def median_seconds(fn: Callable[[], object], number: int, repeats: int = 7) -> float:

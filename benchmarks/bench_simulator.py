@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from fbg_env.benchmark import simulator_throughput
+from fbg_env.utils.benchmark import simulator_throughput
 
 
 def main() -> None:

@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from fbg_env.anatomy import sample_kidney
-from fbg_env.benchmark import force_traces, scripted_actions, trace
-from fbg_env.scenes import KidneyScene
-from fbg_env.scope_config import ScopeConfig
-from fbg_env.simulator import ScopeSimulator
+from fbg_env.anatomy.kidney import sample_kidney
+from fbg_env.sim.scenes import KidneyScene
+from fbg_env.sim.scope_config import ScopeConfig
+from fbg_env.sim.simulator import ScopeSimulator
+from fbg_env.utils.benchmark import force_traces, scripted_actions, trace
 
 
 def substep_run(timestep_s: float, actions: np.ndarray, seed: int) -> dict[str, np.ndarray]:

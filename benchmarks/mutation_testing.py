@@ -48,13 +48,13 @@ class Target:
 
 
 TARGETS: dict[str, Target] = {
-    "task": Target("fbg_env/task.py", ("tests/fbg_env/test_task.py",)),
-    "observation": Target("fbg_env/observation.py", ("tests/fbg_env/test_observation.py",)),
+    "task": Target("fbg_env/envs/task.py", ("tests/fbg_env/test_task.py",)),
+    "observation": Target("fbg_env/envs/observation.py", ("tests/fbg_env/test_observation.py",)),
     "shape_integration": Target(
         "estimators/shape_integration.py", ("tests/estimators/test_shape_integration.py",)
     ),
     "kalman": Target("estimators/kalman.py", ("tests/estimators/test_kalman.py",)),
-    "strain_model": Target("fbg_env/strain_model.py", ("tests/fbg_env/test_strain_model.py",)),
+    "strain_model": Target("fbg_env/sensing/strain_model.py", ("tests/fbg_env/test_strain_model.py",)),
     "checkpoints": Target("estimators/checkpoints.py", ("tests/estimators/test_checkpoints.py",)),
     # Only the resume logic of agents/training.py (the rest needs real training runs).
     "resume": Target(

@@ -8,7 +8,8 @@ None only), so it loads with ``torch.load(..., weights_only=True)`` (no pickled 
 * ``model_state``: the ``state_dict``;
 * ``config``: the training configuration (JSON-safe dict);
 * ``normalization``: :meth:`estimators.normalization.Normalization.to_dict`;
-* ``layout``: :meth:`fbg_env.fiber_layout.FiberLayout.to_dict` of the sensor it was trained for;
+* ``layout``: :meth:`fbg_env.sensing.fiber_layout.FiberLayout.to_dict` of the sensor it was
+  trained for;
 * ``metrics``: validation metrics (JSON-safe dict);
 * optionally ``optimizer_state`` and ``epoch`` (and any ``extra`` entries, e.g. training state for
   resuming).
@@ -27,8 +28,8 @@ from typing import Any
 
 import torch
 
-from fbg_env.atomic_files import atomic_write
-from fbg_env.fiber_layout import FiberLayout
+from fbg_env.sensing.fiber_layout import FiberLayout
+from fbg_env.utils.atomic_files import atomic_write
 
 #: Version of the checkpoint format; :func:`load_checkpoint` refuses any other.
 FORMAT_VERSION = 1
@@ -54,7 +55,8 @@ def _package_version() -> str:
 
 
 def atomic_torch_save(obj: Any, path: str | os.PathLike[str]) -> Path:
-    """``torch.save(obj)`` to ``path`` atomically (:func:`fbg_env.atomic_files.atomic_write`)."""
+    """``torch.save(obj)`` to ``path`` atomically
+    (:func:`fbg_env.utils.atomic_files.atomic_write`)."""
     return atomic_write(path, lambda stream: torch.save(obj, stream))
 
 

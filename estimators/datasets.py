@@ -42,8 +42,8 @@ from typing import Any
 
 import numpy as np
 
-from fbg_env.atomic_files import atomic_write
-from fbg_env.cli_args import non_negative_int, positive_int
+from fbg_env.utils.atomic_files import atomic_write
+from fbg_env.utils.cli_args import non_negative_int, positive_int
 
 #: Version of the on-disk format; :meth:`StrainDataset.load` refuses any other.
 FORMAT_VERSION = 1
@@ -338,7 +338,7 @@ class StrainDataset:
             raise ValueError(f"{where}: {error}") from error
         layout = metadata.get("layout")
         if isinstance(layout, dict):
-            from fbg_env.fiber_layout import FiberLayout
+            from fbg_env.sensing.fiber_layout import FiberLayout
 
             try:
                 expected = np.asarray(FiberLayout.from_dict(layout).axial_positions_mm)
@@ -426,10 +426,10 @@ class _Generator:
     """One simulator and one sensor, producing rows for sample / trajectory seeds."""
 
     def __init__(self, settings: _Settings) -> None:
-        from fbg_env.scenes import KidneyScene, ProbeScene
-        from fbg_env.sensor import FBGSensor
-        from fbg_env.sensor_noise import SensorNoiseConfig
-        from fbg_env.simulator import ScopeSimulator
+        from fbg_env.sensing.sensor import FBGSensor
+        from fbg_env.sensing.sensor_noise import SensorNoiseConfig
+        from fbg_env.sim.scenes import KidneyScene, ProbeScene
+        from fbg_env.sim.simulator import ScopeSimulator
 
         self.settings = settings
         spread = {}
@@ -545,7 +545,7 @@ class _Generator:
 
     # ------------------------------------------------------------------ kinds
     def _static(self, index: int, rng: np.random.Generator) -> tuple[list[dict], dict]:
-        from fbg_env.simulator import ActuatorState
+        from fbg_env.sim.simulator import ActuatorState
 
         s = self.settings
         max_bend = self.sim.config.max_bend_rad
@@ -566,7 +566,7 @@ class _Generator:
         raise RuntimeError(f"static sample {index}: physics fault in 4 attempts")
 
     def _dynamic(self, index: int, rng: np.random.Generator) -> tuple[list[dict], dict]:
-        from fbg_env.simulator import ActuatorState
+        from fbg_env.sim.simulator import ActuatorState
 
         s = self.settings
         base = s.initial_bends_deg[index % len(s.initial_bends_deg)]
@@ -596,7 +596,7 @@ class _Generator:
         return rows, {"settle_s": settle, "retries": 0, "dropped_steps": dropped}
 
     def _kidney(self, index: int, rng: np.random.Generator) -> tuple[list[dict], dict]:
-        from fbg_env.simulator import ActuatorState
+        from fbg_env.sim.simulator import ActuatorState
 
         s = self.settings
         scene = self.sim.scene
@@ -651,7 +651,7 @@ class _Generator:
 
 
 def _anatomies(seeds: Sequence[Sequence[int]]) -> list:
-    from fbg_env.anatomy import sample_kidney
+    from fbg_env.anatomy.kidney import sample_kidney
 
     return [sample_kidney(np.random.default_rng(list(seed))) for seed in seeds]
 
@@ -741,8 +741,8 @@ def _assemble(
     rows: list[dict], infos: list[dict], timing: dict, settings: _Settings, seed: int, extra: dict
 ) -> StrainDataset:
     from fbg_env import __version__
-    from fbg_env.fiber_layout import FiberLayout
-    from fbg_env.scope_config import ScopeConfig
+    from fbg_env.sensing.fiber_layout import FiberLayout
+    from fbg_env.sim.scope_config import ScopeConfig
 
     if not rows:
         raise RuntimeError("no rows were generated (every sequence faulted at its start)")
@@ -780,7 +780,7 @@ def _assemble(
 
 
 def _noise_dict(noise: Any) -> dict:
-    from fbg_env.sensor_noise import SensorNoiseConfig
+    from fbg_env.sensing.sensor_noise import SensorNoiseConfig
 
     config = SensorNoiseConfig() if noise is None else noise
     if not isinstance(config, SensorNoiseConfig):
@@ -838,7 +838,7 @@ def generate_static(
         seed: seed of the ``np.random.SeedSequence`` spawning one child per sample.
         workers: worker processes (None: all cores); the result is the same for any count.
         progress: show a tqdm bar.
-        noise: a :class:`~fbg_env.sensor_noise.SensorNoiseConfig` (default: its defaults).
+        noise: a :class:`~fbg_env.sensing.sensor_noise.SensorNoiseConfig` (default: its defaults).
         contact_threshold_n: label ``contact`` is ``force_n`` above this, N.
         chunk_size: samples per worker task.
         mp_context: multiprocessing start method of the pool ("spawn", "fork", "forkserver").
@@ -899,7 +899,7 @@ def generate_dynamic(
     +/-``bend_jitter_deg``, with a random sign; one device per trajectory. The probe engages at an
     arc uniform in the distal ``contact_span_mm`` with a force uniform in (``min_force_n``,
     ``max_force_n``] N from a random side, the chain settles, then the probe holds its position
-    (:meth:`~fbg_env.scenes.ProbeScene.hold`) while the bend sweeps at the rate limit to 270 deg
+    (:meth:`~fbg_env.sim.scenes.ProbeScene.hold`) while the bend sweeps at the rate limit to 270 deg
     and back, one row per ``control_period_s`` (s) step (the temperature drifts between rows).
     Forces beyond ``max_force_n`` or lost contacts are what the held fixture gives.
 
@@ -997,7 +997,7 @@ def generate_kidney(
         turn_back_force_n=float(turn_back_force_n),
     )
     # Mesh the walls once here, so parallel workers only read the cache (no racing writers).
-    from fbg_env.scenes import KidneyScene
+    from fbg_env.sim.scenes import KidneyScene
 
     scene = KidneyScene(_anatomies(anatomy_seeds), voxel_mm=voxel_mm, mesh_dir=settings.mesh_dir)
     for anatomy in scene.anatomies:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fbg_env.ground_truth import GroundTruth
+from fbg_env.sim.ground_truth import GroundTruth
 
 #: Force (N) above which an estimate reports contact.
 CONTACT_THRESHOLD_N = 0.02

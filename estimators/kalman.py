@@ -58,8 +58,8 @@ from estimators.interface import (
     gaussian_force_distribution,
 )
 from estimators.shape_integration import ShapeIntegrator
-from fbg_env.atomic_files import atomic_write
-from fbg_env.ground_truth import GroundTruth
+from fbg_env.sim.ground_truth import GroundTruth
+from fbg_env.utils.atomic_files import atomic_write
 
 #: Smallest measurement variance used (a perfect validation residual would give R = 0).
 _MIN_VARIANCE = 1e-12

@@ -36,8 +36,8 @@ from estimators.interface import CONTACT_THRESHOLD_N, Estimate, Estimator
 from estimators.networks import ShapeForceNet, build_network
 from estimators.normalization import Normalization
 from estimators.shape_integration import ShapeIntegrator
-from fbg_env.fiber_layout import FiberLayout
-from fbg_env.ground_truth import GroundTruth
+from fbg_env.sensing.fiber_layout import FiberLayout
+from fbg_env.sim.ground_truth import GroundTruth
 
 #: Folder of the checkpoints shipped with the package: ``{fc,lstm,conv1d}.pt``.
 PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"

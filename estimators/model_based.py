@@ -1,10 +1,11 @@
 """Model-based shape estimation from the helical single-core FBG (the paper's section II-B).
 
-Each grating i measures (see :mod:`fbg_env.strain_model`, gauge-averaged)::
+Each grating i measures (see :mod:`fbg_env.sensing.strain_model`, gauge-averaged)::
 
     eps_i = A_i c_x + B_i c_y + eps0
 
-where ``(c_x, c_y)`` is the curvature vector (1/m) of :mod:`fbg_env.ground_truth` at the grating,
+where ``(c_x, c_y)`` is the curvature vector (1/m) of :mod:`fbg_env.sim.ground_truth` at the
+grating,
 ``A_i, B_i`` (µε per 1/m) are the grating's sensitivities to it and ``eps0`` (µε) is a strain bias
 that collects everything the bend does not explain: axial strain, twist (``eta r_t tau sin(psi)
 cos(psi)``) and temperature. This is the paper's eq. 3,
@@ -16,7 +17,8 @@ equations for the three unknowns, assumed constant over the triplet: node s uses
 
 The sensitivities are computed from the *nominal* calibration (the design drawing: equal strain
 transfer, no angle errors) and include the gauge average of each grating with the same quadrature
-points and weights as :class:`~fbg_env.strain_model.HelixStrainModel`. Noise-free strains of the
+points and weights as :class:`~fbg_env.sensing.strain_model.HelixStrainModel`. Noise-free strains of
+the
 nominal device under a constant bend are therefore inverted exactly (to rounding); a manufactured
 device (:meth:`Calibration.sample`) differs grating by grating, which the model cannot know: that
 is the error the paper attributes to model-based sensing.
@@ -48,10 +50,10 @@ import numpy as np
 
 from estimators.interface import Estimate, Estimator
 from estimators.shape_integration import ShapeIntegrator
-from fbg_env.calibration import Calibration
-from fbg_env.fiber_layout import FiberLayout
-from fbg_env.ground_truth import GroundTruth
-from fbg_env.strain_model import helix_strain
+from fbg_env.sensing.calibration import Calibration
+from fbg_env.sensing.fiber_layout import FiberLayout
+from fbg_env.sensing.strain_model import helix_strain
+from fbg_env.sim.ground_truth import GroundTruth
 
 #: Relative condition-number limit above which a consecutive triplet is rejected at construction.
 _MAX_CONDITION = 1e8
@@ -71,7 +73,7 @@ def grating_sensitivities(
     """(M, 2) gauge-averaged strain per unit curvature vector component, µε per 1/m.
 
     Column 0 is d eps_i / d c_x, column 1 d eps_i / d c_y, from
-    :func:`fbg_env.strain_model.helix_strain` averaged over the gauge with the layout's
+    :func:`fbg_env.sensing.strain_model.helix_strain` averaged over the gauge with the layout's
     Gauss-Legendre points and weights (the sensor's own quadrature).
     """
     calibration.check_layout(layout)

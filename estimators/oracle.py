@@ -12,7 +12,7 @@ from estimators.interface import (
     Estimator,
     gaussian_force_distribution,
 )
-from fbg_env.ground_truth import GroundTruth
+from fbg_env.sim.ground_truth import GroundTruth
 
 
 class OracleEstimator(Estimator):

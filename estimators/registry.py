@@ -25,7 +25,7 @@ def _oracle(num_nodes: int, **_: object) -> Estimator:
 
 def _model(num_nodes: int, layout=None, calibration=None, **_: object) -> Estimator:
     from estimators.model_based import ModelBasedEstimator
-    from fbg_env.fiber_layout import FiberLayout
+    from fbg_env.sensing.fiber_layout import FiberLayout
 
     layout = layout if layout is not None else FiberLayout(num_samples=num_nodes)
     if layout.num_samples != num_nodes:
@@ -95,7 +95,7 @@ def make_estimator(name: str, num_nodes: int = 40, dt_s: float = 0.05, **kwargs)
         residuals = ResidualStats(np.full((num_nodes, 2), 1e-9), 1e-9, 1e-9, 0)
     else:
         residuals = ResidualStats.load(residuals_path(base_name))
-    from fbg_env.fiber_layout import FiberLayout
+    from fbg_env.sensing.fiber_layout import FiberLayout
 
     layout = kwargs.get("layout") or FiberLayout(num_samples=num_nodes)
     smoothed = KalmanSmoothedEstimator(

@@ -20,7 +20,7 @@ import numpy as np
 from estimators.evaluation import METRICS, evaluate, format_table
 from estimators.pretrained_files import SPLIT_SEED, VALIDATION_FRACTION
 from estimators.registry import KALMAN_SUFFIX, available_estimators, make_estimator
-from fbg_env.atomic_files import atomic_write
+from fbg_env.utils.atomic_files import atomic_write
 
 _DISPLAY = {
     "model": "Model",

@@ -52,8 +52,8 @@ from estimators.interface import gaussian_force_distribution
 from estimators.learned import LearnedEstimator
 from estimators.networks import HEADS, KINDS, ShapeForceNet, build_network, resolve_hyperparameters
 from estimators.normalization import Normalization, wrap_angle
-from fbg_env.cli_args import non_negative_int, positive_int
-from fbg_env.fiber_layout import FiberLayout
+from fbg_env.sensing.fiber_layout import FiberLayout
+from fbg_env.utils.cli_args import non_negative_int, positive_int
 
 #: Config fields that may change when resuming (they do not alter the epochs already run).
 _RESUMABLE_CHANGES = ("max_epochs", "patience", "num_threads")

@@ -17,7 +17,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from fbg_env.atomic_files import atomic_write
+from fbg_env.utils.atomic_files import atomic_write
 
 PANELS = (
     ("mean_return", "mean episode return"),

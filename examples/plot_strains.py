@@ -16,9 +16,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from fbg_env.scenes import ProbeScene
-from fbg_env.sensor import FBGSensor
-from fbg_env.simulator import ActuatorState, ScopeSimulator
+from fbg_env.sensing.sensor import FBGSensor
+from fbg_env.sim.scenes import ProbeScene
+from fbg_env.sim.simulator import ActuatorState, ScopeSimulator
 
 BENDS_DEG = (30.0, 85.0, 120.0, 185.0)
 

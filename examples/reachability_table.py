@@ -1,7 +1,7 @@
 """Which calyces can the 40 mm bending section reach? Path intrusion per calyx group.
 
 Samples ``--anatomies`` default kidneys (seeds 0, 1, ...), runs the kinematic workspace check of
-:mod:`fbg_env.reachability` on every target and prints a Markdown table per calyx group: the
+:mod:`fbg_env.anatomy.reachability` on every target and prints a Markdown table per calyx group: the
 path intrusion (how far, in mm, the walls must give way on the best path to the target) and the
 fraction of targets the ``target_group="reachable"`` draw keeps at ``--tolerance``.
 
@@ -14,9 +14,9 @@ import argparse
 
 import numpy as np
 
-from fbg_env.anatomy import GROUPS, sample_kidney
-from fbg_env.cli_args import positive_int
-from fbg_env.reachability import DEFAULT_TOLERANCE_MM, target_reachability
+from fbg_env.anatomy.kidney import GROUPS, sample_kidney
+from fbg_env.anatomy.reachability import DEFAULT_TOLERANCE_MM, target_reachability
+from fbg_env.utils.cli_args import positive_int
 
 
 def reachability_rows(anatomies: int, tolerance_mm: float) -> list[dict[str, float | str]]:

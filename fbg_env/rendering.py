@@ -1,6 +1,7 @@
 """Pictures of the simulation: the scope coloured by contact force, in its scene, and a tip camera.
 
-Everything goes through :class:`~fbg_env.physics_client.PhysicsClient` (TinyRenderer when headless,
+Everything goes through :class:`~fbg_env.sim.physics_client.PhysicsClient` (TinyRenderer when
+headless,
 the GUI's OpenGL renderer otherwise), so this works with pybullet DIRECT and no display.
 
 * :func:`force_to_rgba` maps a segment's contact force (N) to a colour: the tube's blue when
@@ -13,7 +14,8 @@ the GUI's OpenGL renderer otherwise), so this works with pybullet DIRECT and no 
 * :func:`render_kidney_png` builds a kidney, drives the scope into it and writes a PNG; it is the
   core of ``examples/render_kidney.py``.
 
-Why the kidney does not hide the scope: the wall meshes of :mod:`fbg_env.meshing` are wound with
+Why the kidney does not hide the scope: the wall meshes of :mod:`fbg_env.anatomy.meshing` are wound
+with
 their normals pointing into the lumen, and TinyRenderer culls back faces. Seen from outside, the
 near wall faces away from the camera and disappears, while the far wall shows its inner surface:
 a natural cut-away with the scope and target in front of it. From the tip camera (inside the
@@ -32,9 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
-from fbg_env.ground_truth import GroundTruth
-from fbg_env.rotations import quaternion_to_matrix
-from fbg_env.scope import TUBE_RGBA
+from fbg_env.sim.ground_truth import GroundTruth
+from fbg_env.sim.scope import TUBE_RGBA
+from fbg_env.utils.rotations import quaternion_to_matrix
 
 __all__ = [
     "DEFAULT_BEND_DEG",
@@ -215,15 +217,15 @@ def default_camera(
 ) -> Camera:
     """A fixed view that frames the scene and shows the scope's bend in profile.
 
-    * :class:`~fbg_env.scenes.KidneyScene`: the active collecting system (pelvis, calyces and the
-      last ``ureter_shown_mm`` of the ureter) seen along the kidney's antero-posterior axis
+    * :class:`~fbg_env.sim.scenes.KidneyScene`: the active collecting system (pelvis, calyces and
+      the last ``ureter_shown_mm`` of the ureter) seen along the kidney's antero-posterior axis
       ``e_ap``, so the lateral plane the calyces spread in (and a scope rolled toward ``e_lat``)
       lies in the image, with the entry axis pointing up.
     * Any other scene: the tube (base at the scene's entry point, along its z axis) and room for
       its bend toward the entry frame's +-x, seen along the entry frame's -y with x up, so the
       tube runs from left (base) to right (tip).
     """
-    from fbg_env.scenes import KidneyScene
+    from fbg_env.sim.scenes import KidneyScene
 
     aspect = width / height
     scene = sim.scene
@@ -244,7 +246,7 @@ def default_camera(
 
 
 class SceneRenderer:
-    """Renders a :class:`~fbg_env.simulator.ScopeSimulator` with its scope coloured by force.
+    """Renders a :class:`~fbg_env.sim.simulator.ScopeSimulator` with its scope coloured by force.
 
     Args:
         sim: the simulator to draw (its client is used, never modified beyond visual colours).
@@ -415,7 +417,7 @@ class SceneRenderer:
 def drive_scope(
     sim, target, pre_insertion_mm: float = 12.0, settle_s: float = 1.0, chunk_s: float = 0.1
 ) -> bool:
-    """Reset ``sim`` and drive its scope to the :class:`~fbg_env.simulator.ActuatorState`
+    """Reset ``sim`` and drive its scope to the :class:`~fbg_env.sim.simulator.ActuatorState`
     ``target``, robustly enough for a picture.
 
     The scope is first inserted straight by ``pre_insertion_mm`` (its tip just past the end of the
@@ -427,7 +429,7 @@ def drive_scope(
     Returns:
         True when the target was reached without a physics fault.
     """
-    from fbg_env.simulator import ActuatorState
+    from fbg_env.sim.simulator import ActuatorState
 
     cfg = sim.config
     start_mm = min(float(target.insertion_mm), float(pre_insertion_mm))
@@ -512,9 +514,9 @@ def render_kidney_png(
     """
     import imageio.v3 as iio
 
-    from fbg_env.anatomy import sample_kidney
-    from fbg_env.scenes import KidneyScene
-    from fbg_env.simulator import ActuatorState, ScopeSimulator
+    from fbg_env.anatomy.kidney import sample_kidney
+    from fbg_env.sim.scenes import KidneyScene
+    from fbg_env.sim.simulator import ActuatorState, ScopeSimulator
 
     anatomy = sample_kidney(np.random.default_rng(seed))
     sim = ScopeSimulator(scene=KidneyScene(anatomy))

@@ -7,16 +7,16 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from fbg_env.anatomy import KidneyConfig, sample_kidney
-from fbg_env.ground_truth import GroundTruth
-from fbg_env.observation import ObservationBuilder, ObservationScales
-from fbg_env.reachability import DEFAULT_TOLERANCE_MM, ReachGrid, reachable_targets
-from fbg_env.scenes import KidneyScene
-from fbg_env.scope_config import ScopeConfig
-from fbg_env.sensor import FBGSensor
-from fbg_env.sensor_noise import SensorNoiseConfig
-from fbg_env.simulator import ActuatorState, ScopeSimulator
-from fbg_env.task import ReachTargetTask, TaskConfig
+from fbg_env.anatomy.kidney import KidneyConfig, sample_kidney
+from fbg_env.anatomy.reachability import DEFAULT_TOLERANCE_MM, ReachGrid, reachable_targets
+from fbg_env.envs.observation import ObservationBuilder, ObservationScales
+from fbg_env.envs.task import ReachTargetTask, TaskConfig
+from fbg_env.sensing.sensor import FBGSensor
+from fbg_env.sensing.sensor_noise import SensorNoiseConfig
+from fbg_env.sim.ground_truth import GroundTruth
+from fbg_env.sim.scenes import KidneyScene
+from fbg_env.sim.scope_config import ScopeConfig
+from fbg_env.sim.simulator import ActuatorState, ScopeSimulator
 
 #: Target sets an episode's target can be drawn from: all calyces, one calyx group, or the
 #: calyces the scope can reach kinematically (:mod:`fbg_env.reachability`).

@@ -60,8 +60,8 @@ def test_tiny_sweep_reports_and_resume(tmp_path: Path) -> None:
 def test_target_group_draws_paired_reachable_targets(tmp_path: Path) -> None:
     import numpy as np
 
-    from fbg_env.anatomy import sample_kidney
-    from fbg_env.reachability import reachable_targets
+    from fbg_env.anatomy.kidney import sample_kidney
+    from fbg_env.anatomy.reachability import reachable_targets
 
     result = run_ablation(
         ["oracle"], seeds=[0, 1, 2, 5], max_steps=2, anatomies=2, out_dir=tmp_path

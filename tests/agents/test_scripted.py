@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from agents.scripted import ControllerConfig, ForceAwareController
-from fbg_env.observation import ObservationBuilder
-from fbg_env.scope_config import ScopeConfig
+from fbg_env.envs.observation import ObservationBuilder
+from fbg_env.sim.scope_config import ScopeConfig
 
 SCOPE = ScopeConfig()
 

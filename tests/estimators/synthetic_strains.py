@@ -12,9 +12,9 @@ import numpy as np
 
 from estimators.datasets import FORMAT_VERSION, StrainDataset
 from estimators.shape_integration import integrate_shape
-from fbg_env.fiber_layout import FiberLayout
-from fbg_env.ground_truth import CurvatureProfile
-from fbg_env.sensor import FBGSensor
+from fbg_env.sensing.fiber_layout import FiberLayout
+from fbg_env.sensing.sensor import FBGSensor
+from fbg_env.sim.ground_truth import CurvatureProfile
 
 LAYOUT = FiberLayout()
 

@@ -14,7 +14,7 @@ from estimators.checkpoints import FORMAT_VERSION, load_checkpoint, save_checkpo
 from estimators.learned import LearnedEstimator
 from estimators.networks import build_network
 from estimators.normalization import Normalization
-from fbg_env.fiber_layout import FiberLayout
+from fbg_env.sensing.fiber_layout import FiberLayout
 
 CONFIG = {"kind": "fc", "head": "paper", "hyperparameters": {"hidden_sizes": [8, 8]}}
 

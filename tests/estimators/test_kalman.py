@@ -18,10 +18,10 @@ from estimators.kalman import (
 )
 from estimators.model_based import ModelBasedEstimator
 from estimators.shape_integration import integrate_shape
-from fbg_env.fiber_layout import FiberLayout
-from fbg_env.ground_truth import CurvatureProfile, GroundTruth
-from fbg_env.sensor import FBGSensor
-from fbg_env.sensor_noise import SensorNoiseConfig
+from fbg_env.sensing.fiber_layout import FiberLayout
+from fbg_env.sensing.sensor import FBGSensor
+from fbg_env.sensing.sensor_noise import SensorNoiseConfig
+from fbg_env.sim.ground_truth import CurvatureProfile, GroundTruth
 
 M = 8
 ARCS = np.linspace(10.0, 110.0, M)

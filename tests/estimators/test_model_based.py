@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from estimators.model_based import ModelBasedEstimator, grating_sensitivities, triplet_indices
-from fbg_env.calibration import Calibration
-from fbg_env.fiber_layout import FiberLayout
-from fbg_env.ground_truth import CurvatureProfile
-from fbg_env.sensor import FBGSensor
-from fbg_env.sensor_noise import SensorNoiseConfig
+from fbg_env.sensing.calibration import Calibration
+from fbg_env.sensing.fiber_layout import FiberLayout
+from fbg_env.sensing.sensor import FBGSensor
+from fbg_env.sensing.sensor_noise import SensorNoiseConfig
+from fbg_env.sim.ground_truth import CurvatureProfile
 
 LAYOUT = FiberLayout()
 TUBE_MM = LAYOUT.tube_length_mm

@@ -18,7 +18,7 @@ from estimators.networks import build_network
 from estimators.normalization import Normalization
 from estimators.oracle import OracleEstimator
 from estimators.registry import available_estimators, make_estimator, register_estimator
-from fbg_env.fiber_layout import FiberLayout
+from fbg_env.sensing.fiber_layout import FiberLayout
 
 
 @pytest.fixture(scope="module")

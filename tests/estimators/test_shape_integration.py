@@ -242,8 +242,8 @@ def test_batch_rows_are_integrated_independently() -> None:
 
 # ------------------------------------------------------------------------ the chain's kinematics
 def chain_cases() -> dict[str, np.ndarray]:
-    from fbg_env.chain_kinematics import ChainKinematics
-    from fbg_env.scope_config import ScopeConfig
+    from fbg_env.sim.chain_kinematics import ChainKinematics
+    from fbg_env.sim.scope_config import ScopeConfig
 
     n = ChainKinematics(ScopeConfig()).num_joints  # 10 shaft joints, then 10 bending joints
     two_plane, s_bend, mixed = np.zeros(2 * n), np.zeros(2 * n), np.zeros(2 * n)
@@ -265,8 +265,8 @@ CHAIN_CASES = chain_cases()
 def chain_profile_at_cell_centres(q: np.ndarray):
     """The chain's piecewise-constant profile at the centres of 1 mm cells (every joint piece
     is a whole number of cells), the chain and its joint frames."""
-    from fbg_env.chain_kinematics import ChainKinematics
-    from fbg_env.scope_config import ScopeConfig
+    from fbg_env.sim.chain_kinematics import ChainKinematics
+    from fbg_env.sim.scope_config import ScopeConfig
 
     chain = ChainKinematics(ScopeConfig())
     centres = np.arange(120) + 0.5
@@ -300,7 +300,7 @@ def test_ground_truth_cell_means_reintegrate_to_the_chain_nodes(name: str) -> No
     """The simulator's convention, rebuilt kinematically: node curvature and twist are the means
     of the chain's profile over each node's cell (base / midpoints / tip) and node positions are
     the chain's centreline there; integrating the means gives back the nodes."""
-    from fbg_env.fiber_layout import FiberLayout
+    from fbg_env.sensing.fiber_layout import FiberLayout
 
     q = CHAIN_CASES[name]
     chain, *_ = chain_profile_at_cell_centres(q)

@@ -1,4 +1,4 @@
-"""Tests of the procedural kidney anatomy (fbg_env.anatomy)."""
+"""Tests of the procedural kidney anatomy (fbg_env.anatomy.kidney)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from fbg_env.anatomy import GROUPS, KidneyAnatomy, KidneyConfig, sample_kidney
+from fbg_env.anatomy.kidney import GROUPS, KidneyAnatomy, KidneyConfig, sample_kidney
 
 TUBE_RADIUS_MM = 2.0
 SEEDS = range(8)
@@ -159,7 +159,7 @@ def test_signed_distance_shapes_and_signs() -> None:
 
 
 def test_pelvis_estimate_is_exact_for_a_sphere_and_on_the_surface() -> None:
-    from fbg_env.anatomy import _ellipsoid_sdf
+    from fbg_env.anatomy.kidney import _ellipsoid_sdf
 
     rng = np.random.default_rng(0)
     points = rng.normal(size=(500, 3)) * 10

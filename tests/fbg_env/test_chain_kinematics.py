@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fbg_env.chain_kinematics import ChainKinematics
-from fbg_env.scope_config import ScopeConfig
+from fbg_env.sim.chain_kinematics import ChainKinematics
+from fbg_env.sim.scope_config import ScopeConfig
 
 
 @pytest.fixture(scope="module")
@@ -105,7 +105,7 @@ def test_profile_steps_between_pieces_and_averages_exactly(kin: ChainKinematics)
 
 
 def test_batched_quaternions_match_single_conversion() -> None:
-    from fbg_env.rotations import (
+    from fbg_env.utils.rotations import (
         matrix_to_quaternion,
         quaternion_to_matrix,
         quaternions_to_matrices,

@@ -13,13 +13,13 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from fbg_env.anatomy import sample_kidney
-from fbg_env.contact_state import ContactState
-from fbg_env.scenes import KidneyScene, ProbeScene, Scene
-from fbg_env.scope_config import ScopeConfig
-from fbg_env.sdf_contact import SdfContact
-from fbg_env.simulator import ActuatorState, ScopeSimulator
-from fbg_env.tissue import PROBE_LAW, SHEATH_LAW, WALL_LAW, ContactLaw
+from fbg_env.anatomy.kidney import sample_kidney
+from fbg_env.sim.contact_state import ContactState
+from fbg_env.sim.scenes import KidneyScene, ProbeScene, Scene
+from fbg_env.sim.scope_config import ScopeConfig
+from fbg_env.sim.sdf_contact import SdfContact
+from fbg_env.sim.simulator import ActuatorState, ScopeSimulator
+from fbg_env.sim.tissue import PROBE_LAW, SHEATH_LAW, WALL_LAW, ContactLaw
 
 
 @dataclass(frozen=True)
@@ -139,7 +139,7 @@ def test_contact_stiffness_and_damping_are_the_derivatives_of_the_normal_forces(
 def _normal_rows(model: SdfContact, state: ContactState, q: np.ndarray) -> np.ndarray:
     """J_n (A, 2N): normal components of the elements' point Jacobians (finite differences of
     the elements' surface points, independent of the compiled kernel)."""
-    from fbg_env.chain_kinematics import chain_frames
+    from fbg_env.sim.chain_kinematics import chain_frames
 
     dof = q.shape[0]
     rows = np.zeros((state.arc_mm.shape[0], dof))
@@ -340,7 +340,7 @@ def test_mesh_reference_and_sdf_contact_give_similar_force_traces() -> None:
     """The same actuation with pybullet's mesh contact (10 ms substeps, its own 1000 N/m walls)
     and with the SDF tissue contact: both press on the walls, the SDF walls are softer, so
     their forces differ but stay of the same size (the README's force-trace plot)."""
-    from fbg_env.benchmark import force_traces
+    from fbg_env.utils.benchmark import force_traces
 
     traces = force_traces(steps=120, seed=0)
     sdf, mesh = traces["sdf"], traces["mesh"]

@@ -189,7 +189,7 @@ def test_privileged_observation_is_the_teachers_view() -> None:
 
 
 def test_reachable_target_group_draws_only_reachable_targets() -> None:
-    from fbg_env.reachability import reachable_targets
+    from fbg_env.anatomy.reachability import reachable_targets
 
     environment = FBGUreteroscopeEnv(target_group="reachable", num_anatomies=2)
     try:

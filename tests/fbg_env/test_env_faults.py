@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from fbg_env.envs.ureteroscope_v0 import FBGUreteroscopeEnv
-from fbg_env.simulator import ScopeSimulator
+from fbg_env.sim.simulator import ScopeSimulator
 
 ZERO_TERMS = {"progress": 0.0, "force_penalty": 0.0, "success": 0.0, "time": 0.0}
 FORWARD = np.array([1.0, 0.0, 0.0], dtype=np.float32)

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from fbg_env.fiber_layout import FiberLayout
+from fbg_env.sensing.fiber_layout import FiberLayout
 
 # Independent closed forms for the default helix (r_t = 2 mm, h_s = 30 mm).
 FIBER_PER_TURN = math.sqrt(30.0**2 + (2 * math.pi * 2.0) ** 2)

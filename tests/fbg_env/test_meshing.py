@@ -1,4 +1,4 @@
-"""Tests of Surface Nets meshing and OBJ writing (fbg_env.meshing)."""
+"""Tests of Surface Nets meshing and OBJ writing (fbg_env.anatomy.meshing)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fbg_env import meshing
-from fbg_env.anatomy import KidneyAnatomy, sample_kidney
-from fbg_env.meshing import mesh_cache_path, read_obj, surface_mesh, write_obj
+from fbg_env.anatomy import meshing
+from fbg_env.anatomy.kidney import KidneyAnatomy, sample_kidney
+from fbg_env.anatomy.meshing import mesh_cache_path, read_obj, surface_mesh, write_obj
 
 CENTER = np.array([0.3, -0.2, 0.1])
 RADIUS = 5.0

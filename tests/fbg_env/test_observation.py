@@ -1,6 +1,6 @@
 """ObservationBuilder on hand-built estimates: every block's value and sign, clipping, layout.
 
-The expected vectors are written out by hand from the table in ``fbg_env.observation``; the
+The expected vectors are written out by hand from the table in ``fbg_env.envs.observation``; the
 estimate is a plain namespace, so nothing of the estimators package is involved.
 """
 
@@ -12,8 +12,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from fbg_env.observation import ObservationBuilder, ObservationScales
-from fbg_env.scope_config import ScopeConfig
+from fbg_env.envs.observation import ObservationBuilder, ObservationScales
+from fbg_env.sim.scope_config import ScopeConfig
 
 SCOPE = ScopeConfig()  # tube 120 mm, insertion 0..60 mm, bend limit 1.5 pi
 M = 16  # with the default 8 bins: two nodes per bin

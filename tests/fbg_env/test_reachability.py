@@ -1,4 +1,4 @@
-"""Tests of the kinematic workspace check (fbg_env.reachability)."""
+"""Tests of the kinematic workspace check (fbg_env.anatomy.reachability)."""
 
 from __future__ import annotations
 
@@ -7,16 +7,16 @@ import math
 import numpy as np
 import pytest
 
-from fbg_env.anatomy import sample_kidney
-from fbg_env.chain_kinematics import ChainKinematics
-from fbg_env.reachability import (
+from fbg_env.anatomy.kidney import sample_kidney
+from fbg_env.anatomy.reachability import (
     ReachGrid,
     _bottleneck,
     arc_centreline,
     reachable_targets,
     target_reachability,
 )
-from fbg_env.scope_config import ScopeConfig
+from fbg_env.sim.chain_kinematics import ChainKinematics
+from fbg_env.sim.scope_config import ScopeConfig
 
 
 @pytest.fixture(scope="module")

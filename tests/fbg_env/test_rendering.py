@@ -11,17 +11,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fbg_env.anatomy import sample_kidney
-from fbg_env.ground_truth import Contact
+from fbg_env.anatomy.kidney import sample_kidney
 from fbg_env.rendering import (
     SceneRenderer,
     default_camera,
     force_to_rgba,
     segment_forces_n,
 )
-from fbg_env.scenes import KidneyScene
-from fbg_env.scope import TUBE_RGBA
-from fbg_env.simulator import ActuatorState, ScopeSimulator
+from fbg_env.sim.ground_truth import Contact
+from fbg_env.sim.scenes import KidneyScene
+from fbg_env.sim.scope import TUBE_RGBA
+from fbg_env.sim.simulator import ActuatorState, ScopeSimulator
 
 ROOT = Path(__file__).resolve().parents[2]
 

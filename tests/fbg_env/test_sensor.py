@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from fbg_env.calibration import Calibration
-from fbg_env.fiber_layout import FiberLayout
-from fbg_env.ground_truth import CurvatureProfile
-from fbg_env.sensor import FBGSensor
-from fbg_env.sensor_noise import SensorNoiseConfig
+from fbg_env.sensing.calibration import Calibration
+from fbg_env.sensing.fiber_layout import FiberLayout
+from fbg_env.sensing.sensor import FBGSensor
+from fbg_env.sensing.sensor_noise import SensorNoiseConfig
+from fbg_env.sim.ground_truth import CurvatureProfile
 
 PSI = math.atan(2 * math.pi * 2.0 / 30.0)
 R_T_M = 2.0e-3

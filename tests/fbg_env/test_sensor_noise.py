@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from fbg_env.ground_truth import CurvatureProfile
-from fbg_env.sensor import FBGSensor
-from fbg_env.sensor_noise import SensorNoiseConfig, TemperatureDrift
+from fbg_env.sensing.sensor import FBGSensor
+from fbg_env.sensing.sensor_noise import SensorNoiseConfig, TemperatureDrift
+from fbg_env.sim.ground_truth import CurvatureProfile
 
 KAPPA_MAX = 1000.0 / 7.5
 

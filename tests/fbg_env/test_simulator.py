@@ -8,10 +8,10 @@ import os
 import numpy as np
 import pytest
 
-from fbg_env.beam_theory import cantilever_compliance_mm_per_n
-from fbg_env.scenes import ProbeScene
-from fbg_env.scope_config import ScopeConfig
-from fbg_env.simulator import ActuatorState, ScopeSimulator
+from fbg_env.sim.beam_theory import cantilever_compliance_mm_per_n
+from fbg_env.sim.scenes import ProbeScene
+from fbg_env.sim.scope_config import ScopeConfig
+from fbg_env.sim.simulator import ActuatorState, ScopeSimulator
 
 
 @pytest.fixture(scope="module")
@@ -216,8 +216,8 @@ def test_bad_arguments_raise_clear_errors(free_sim: ScopeSimulator) -> None:
 def _random_actuation_in_the_kidney(steps: int, seed: int) -> None:
     """Uniform random rate commands, control steps of 0.05 s: finite ground truth, every node
     centre within one tube radius of the lumen, finite contact forces."""
-    from fbg_env.anatomy import sample_kidney
-    from fbg_env.scenes import KidneyScene
+    from fbg_env.anatomy.kidney import sample_kidney
+    from fbg_env.sim.scenes import KidneyScene
 
     rng = np.random.default_rng(seed)
     sim = ScopeSimulator(scene=KidneyScene(sample_kidney(np.random.default_rng(0))))

@@ -7,15 +7,15 @@ import math
 import numpy as np
 import pytest
 
-from fbg_env.calibration import Calibration
-from fbg_env.fiber_layout import FiberLayout
-from fbg_env.ground_truth import CurvatureProfile
-from fbg_env.strain_model import (
+from fbg_env.sensing.calibration import Calibration
+from fbg_env.sensing.fiber_layout import FiberLayout
+from fbg_env.sensing.strain_model import (
     HelixStrainModel,
     helix_strain,
     ideal_strains,
     interpolation_matrix,
 )
+from fbg_env.sim.ground_truth import CurvatureProfile
 
 R_T_M = 2.0e-3  # tube radius, m
 PITCH_MM = 30.0

@@ -1,7 +1,7 @@
 """ReachTargetTask on hand-built ground truths: exact reward terms, cost and success boundaries.
 
 Every expected value is written out from the task's definition (module docstring of
-``fbg_env.task`` and the env's "Rewards" section), never recomputed with the task's own code.
+``fbg_env.envs.task`` and the env's "Rewards" section), never recomputed with the task's own code.
 """
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from fbg_env.ground_truth import Contact, CurvatureProfile, GroundTruth
-from fbg_env.task import ReachTargetTask, TaskConfig, TaskStep
+from fbg_env.envs.task import ReachTargetTask, TaskConfig, TaskStep
+from fbg_env.sim.ground_truth import Contact, CurvatureProfile, GroundTruth
 
 
 def contact(force_n: float) -> Contact:

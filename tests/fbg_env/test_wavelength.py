@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fbg_env.wavelength import strain_to_wavelength_shift_pm, wavelength_shift_to_strain_ue
+from fbg_env.sensing.wavelength import strain_to_wavelength_shift_pm, wavelength_shift_to_strain_ue
 
 
 def test_known_sensitivity_at_1550_nm() -> None:

@@ -2,7 +2,7 @@
 
 World units inside this facade are those of the rest of the package: lengths in mm, masses in kg,
 time in s, so forces come out in kg*mm/s^2 = mN and torques in mN*mm. The facade converts nothing;
-callers convert to N at their boundary (see :mod:`fbg_env.scope`).
+callers convert to N at their boundary (see :mod:`fbg_env.sim.scope`).
 """
 
 from __future__ import annotations

@@ -27,20 +27,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fbg_env.chain_kinematics import ChainKinematics, chain_frames
-from fbg_env.contact_fields import SheathField, WallField
-from fbg_env.contact_kernels import (
+from fbg_env.anatomy.sdf_grid import SdfGrid
+from fbg_env.sim.chain_kinematics import ChainKinematics, chain_frames
+from fbg_env.sim.contact_fields import SheathField, WallField
+from fbg_env.sim.contact_kernels import (
     contact_matrices,
     element_centres,
     element_forces,
     wall_and_sheath_contact,
     wall_and_sheath_depths,
 )
-from fbg_env.contact_state import ContactState
-from fbg_env.rotations import rot_z
-from fbg_env.scope_config import ScopeConfig
-from fbg_env.sdf_grid import SdfGrid
-from fbg_env.tissue import WALL_LAW, ContactLaw
+from fbg_env.sim.contact_state import ContactState
+from fbg_env.sim.scope_config import ScopeConfig
+from fbg_env.sim.tissue import WALL_LAW, ContactLaw
+from fbg_env.utils.rotations import rot_z
 
 #: How far short of a wall an element may be to stiffen the coming substep's solve, mm.
 SPECULATIVE_GAP_MM = 1.0

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fbg_env.scope_config import ScopeConfig
+from fbg_env.sim.scope_config import ScopeConfig
 
 
 def bending_stiffness_at(config: ScopeConfig, arc_mm: np.ndarray) -> np.ndarray:

@@ -1,9 +1,10 @@
 """One instant of contact on the tube: per-element forces and their generalised terms.
 
-Both contact models (:mod:`fbg_env.sdf_contact`, the default, and the pybullet-mesh reference
-:mod:`fbg_env.mesh_contact`) produce a :class:`ContactState`. The chain's implicit solve uses its
-generalised force, stiffness and damping (:meth:`fbg_env.scope.ScopeChain.apply_torques`);
-ground truth, the probe's force loop and the insertion drive read its element forces.
+Both contact models (:mod:`fbg_env.sim.sdf_contact`, the default, and the pybullet-mesh
+reference :mod:`fbg_env.sim.mesh_contact`) produce a :class:`ContactState`. The chain's implicit
+solve uses its generalised force, stiffness and damping
+(:meth:`fbg_env.sim.scope.ScopeChain.apply_torques`); ground truth, the probe's force loop and the
+insertion drive read its element forces.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from fbg_env.ground_truth import Contact
+from fbg_env.sim.ground_truth import Contact
 
 
 @dataclass(frozen=True)

@@ -10,17 +10,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fbg_env.chain_kinematics import ChainKinematics
-from fbg_env.contact_kernels import element_centres
-from fbg_env.contact_state import ContactState
-from fbg_env.ground_truth import Contact, GroundTruth
-from fbg_env.mesh_contact import MeshContact
-from fbg_env.physics_client import PhysicsClient
-from fbg_env.rotations import matrix_to_quaternion, rot_z
-from fbg_env.scenes import ProbeScene, Scene
-from fbg_env.scope import ScopeChain
-from fbg_env.scope_config import ScopeConfig
-from fbg_env.sdf_contact import SdfContact
+from fbg_env.sim.chain_kinematics import ChainKinematics
+from fbg_env.sim.contact_kernels import element_centres
+from fbg_env.sim.contact_state import ContactState
+from fbg_env.sim.ground_truth import Contact, GroundTruth
+from fbg_env.sim.mesh_contact import MeshContact
+from fbg_env.sim.physics_client import PhysicsClient
+from fbg_env.sim.scenes import ProbeScene, Scene
+from fbg_env.sim.scope import ScopeChain
+from fbg_env.sim.scope_config import ScopeConfig
+from fbg_env.sim.sdf_contact import SdfContact
+from fbg_env.utils.rotations import matrix_to_quaternion, rot_z
 
 _ORIGIN = np.zeros(3)
 _IDENTITY = np.eye(3)
@@ -57,7 +57,7 @@ class ActuatorState:
 
 def default_node_arcs(config: ScopeConfig, num_nodes: int = 40) -> np.ndarray:
     """Node arc positions (mm) of the default fiber layout (3.3 mm fiber spacing on the helix)."""
-    from fbg_env.fiber_layout import FiberLayout
+    from fbg_env.sensing.fiber_layout import FiberLayout
 
     layout = FiberLayout(num_samples=num_nodes, tube_length_mm=config.tube_length_mm)
     return np.asarray(layout.axial_positions_mm)

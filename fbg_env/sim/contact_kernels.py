@@ -12,8 +12,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from fbg_env.chain_kinematics import chain_frames
-from fbg_env.sdf_grid import trilinear_point
+from fbg_env.anatomy.sdf_grid import trilinear_point
+from fbg_env.sim.chain_kinematics import chain_frames
 
 
 @numba.njit(cache=True)

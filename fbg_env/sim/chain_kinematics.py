@@ -14,8 +14,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from fbg_env.ground_truth import CurvatureProfile
-from fbg_env.scope_config import ScopeConfig
+from fbg_env.sim.ground_truth import CurvatureProfile
+from fbg_env.sim.scope_config import ScopeConfig
 
 #: Half-width (mm) of the linear step between two pieces of the chain's strain profile.
 PROFILE_EDGE_MM = 1e-3

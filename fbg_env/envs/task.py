@@ -10,7 +10,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from fbg_env.ground_truth import GroundTruth
+from fbg_env.sim.ground_truth import GroundTruth
 
 
 @dataclass(frozen=True)

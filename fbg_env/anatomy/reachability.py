@@ -36,9 +36,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from fbg_env.anatomy import KidneyAnatomy
-from fbg_env.rotations import frame_with_z
-from fbg_env.scope_config import ScopeConfig
+from fbg_env.anatomy.kidney import KidneyAnatomy
+from fbg_env.sim.scope_config import ScopeConfig
+from fbg_env.utils.rotations import frame_with_z
 
 #: Default path-intrusion tolerance of :func:`reachable_targets`, mm.
 DEFAULT_TOLERANCE_MM = 2.0

@@ -1,6 +1,6 @@
 """A signed distance field sampled on a regular grid, read back by trilinear interpolation.
 
-The kidney's analytic field (:meth:`fbg_env.anatomy.KidneyAnatomy.signed_distance`, a smooth
+The kidney's analytic field (:meth:`fbg_env.anatomy.kidney.KidneyAnatomy.signed_distance`, a smooth
 union of 14 primitives) costs ~1 us per point in numpy; the contact model asks for ~120 points
 per substep, so the field is sampled once on a 0.5 mm grid (a few MB, cached on disk like the
 meshes) and interpolated by a compiled kernel. Trilinear interpolation of a smooth field on a
@@ -20,8 +20,8 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from fbg_env.atomic_files import atomic_write
-from fbg_env.meshing import sample_grid
+from fbg_env.anatomy.meshing import sample_grid
+from fbg_env.utils.atomic_files import atomic_write
 
 #: Bumped whenever grids are sampled differently (invalidates cached files).
 GRID_FORMAT_VERSION = 1

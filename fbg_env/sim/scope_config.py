@@ -18,8 +18,8 @@ Numbers and where they come from
   load 90 mm out bends the shaft by ~20 mm and its base curvature (4.5 1/m, ~150 microstrain) is
   well above the sensor noise.
 * Dynamics (our choice): a ureteroscope in irrigation fluid moves quasi-statically. Joint torques
-  are linearly implicit (see :mod:`fbg_env.scope`), damped in proportion to stiffness and to mass
-  (fluid drag), and segment masses and inertias are set for fast, stable settling (~0.1 s after
+  are linearly implicit (see :mod:`fbg_env.sim.scope`), damped in proportion to stiffness and to
+  mass (fluid drag), and segment masses and inertias are set for fast, stable settling (~0.1 s after
   a step change) rather than to the tube's true 40 mg per segment: only equilibria and their slow
   evolution matter for the sensor and the task.
 * Actuator limits (our choice): a tendon drive does not push with unbounded force when the tip
@@ -27,7 +27,7 @@ Numbers and where they come from
   (~0.5-1 N at the 10-20 mm levers of the bending section) the tendon drive yields, and insertion
   stalls above 1.5 N of axial resistance. Both keep contacts in the range where soft tissue (and
   the simulation) behaves; the task's force limit (0.5 N) sits well inside them.
-* Contact: the tissue law lives with the scene (:mod:`fbg_env.tissue`, the kidney wall, the
+* Contact: the tissue law lives with the scene (:mod:`fbg_env.sim.tissue`, the kidney wall, the
   sheath and the probe); ``contact_stiffness_n_m`` and ``contact_damping_ns_m`` here are the
   pybullet-mesh reference contact's (``ScopeSimulator(contact="mesh")``), the first version's.
 * Substep (measured, ``benchmarks/compare_contact_models.py``): with the contact's stiffness in

@@ -5,7 +5,7 @@ meshes, bullet's solver computes the contact forces during ``stepSimulation``, a
 implicit solve sees them one substep late (their generalised force ``J^T f`` from the points
 bullet reported on the previous step, plus a linearised normal stiffness so that the lagged
 force falls as the tube moves off a wall). It needs 10 ms substeps and is ~10x slower than the
-SDF contact (:mod:`fbg_env.sdf_contact`); it stays as a reference that a test compares force
+SDF contact (:mod:`fbg_env.sim.sdf_contact`); it stays as a reference that a test compares force
 traces against.
 """
 
@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from fbg_env.chain_kinematics import ChainKinematics, chain_frames, point_jacobians
-from fbg_env.contact_state import ContactState
-from fbg_env.physics_client import PhysicsClient
-from fbg_env.scope_config import ScopeConfig
+from fbg_env.sim.chain_kinematics import ChainKinematics, chain_frames, point_jacobians
+from fbg_env.sim.contact_state import ContactState
+from fbg_env.sim.physics_client import PhysicsClient
+from fbg_env.sim.scope_config import ScopeConfig
 
 
 class MeshContact:

@@ -1,8 +1,9 @@
 """The helically wrapped single-core FBG sensor: ground-truth strain state in, M strains out.
 
-:class:`FBGSensor` composes the fiber layout (:mod:`fbg_env.fiber_layout`), the helix strain model
-(:mod:`fbg_env.strain_model`), one device calibration (:mod:`fbg_env.calibration`) and the
-measurement errors (:mod:`fbg_env.sensor_noise`).
+:class:`FBGSensor` composes the fiber layout (:mod:`fbg_env.sensing.fiber_layout`), the helix
+strain model (:mod:`fbg_env.sensing.strain_model`), one device calibration
+(:mod:`fbg_env.sensing.calibration`) and the measurement errors
+(:mod:`fbg_env.sensing.sensor_noise`).
 
 Device calibration, three ways:
 
@@ -24,7 +25,7 @@ import math
 
 import numpy as np
 
-from fbg_env.calibration import (
+from fbg_env.sensing.calibration import (
     DEFAULT_ANGLE_STD_RAD,
     DEFAULT_TRANSFER_STD_REL,
     NOMINAL_TRANSFER,
@@ -32,15 +33,15 @@ from fbg_env.calibration import (
     Calibration,
     check_spread,
 )
-from fbg_env.fiber_layout import FiberLayout
-from fbg_env.ground_truth import CurvatureProfile
-from fbg_env.sensor_noise import SensorNoiseConfig, TemperatureDrift
-from fbg_env.strain_model import HelixStrainModel
-from fbg_env.wavelength import (
+from fbg_env.sensing.fiber_layout import FiberLayout
+from fbg_env.sensing.sensor_noise import SensorNoiseConfig, TemperatureDrift
+from fbg_env.sensing.strain_model import HelixStrainModel
+from fbg_env.sensing.wavelength import (
     DEFAULT_BRAGG_WAVELENGTH_NM,
     DEFAULT_PHOTOELASTIC,
     strain_to_wavelength_shift_pm,
 )
+from fbg_env.sim.ground_truth import CurvatureProfile
 
 
 def _check_rng(rng: object, where: str) -> np.random.Generator:

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from gymnasium import spaces
 
-from fbg_env.scope_config import ScopeConfig
+from fbg_env.sim.scope_config import ScopeConfig
 
 
 @dataclass(frozen=True)

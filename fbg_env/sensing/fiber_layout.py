@@ -3,8 +3,9 @@
 The fiber lies in a helical groove on the outer surface of the silicone tube (radius ``r_t``,
 pitch ``h_s``). Strain samples (OFDR gauges) are spaced evenly *along the fiber*; this module turns
 that into where each sample sits *on the tube*: its axial position ``z_s`` (mm from the proximal end
-of the tube, which is also the arc length used by :class:`~fbg_env.ground_truth.CurvatureProfile`)
-and its angle ``theta_s`` around the tube in the material frame (rad, from x toward y).
+of the tube, which is also the arc length used by
+:class:`~fbg_env.sim.ground_truth.CurvatureProfile`) and its angle ``theta_s`` around the tube in
+the material frame (rad, from x toward y).
 
 Helix relations (``psi`` is the helix angle between the fiber and the tube axis)::
 

@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from fbg_env.fiber_layout import FiberLayout
+    from fbg_env.sensing.fiber_layout import FiberLayout
 
 NOMINAL_TRANSFER = 0.02
 """Nominal strain transfer eta from tube surface to fiber (dimensionless); see module docstring."""

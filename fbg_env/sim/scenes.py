@@ -13,12 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
-from fbg_env.contact_fields import SheathField, SphereField, WallField
-from fbg_env.contact_state import ContactState
-from fbg_env.physics_client import PhysicsClient
-from fbg_env.rotations import frame_with_z
-from fbg_env.sdf_grid import SdfGrid
-from fbg_env.tissue import PROBE_LAW, SHEATH_LAW, WALL_LAW, ContactLaw
+from fbg_env.anatomy.sdf_grid import SdfGrid
+from fbg_env.sim.contact_fields import SheathField, SphereField, WallField
+from fbg_env.sim.contact_state import ContactState
+from fbg_env.sim.physics_client import PhysicsClient
+from fbg_env.sim.tissue import PROBE_LAW, SHEATH_LAW, WALL_LAW, ContactLaw
+from fbg_env.utils.rotations import frame_with_z
 
 #: (stiffness N/m, damping N*s/m) of pybullet contact with the scene's bodies (mesh reference).
 MeshCompliance = tuple[float, float]
@@ -368,7 +368,7 @@ class KidneyScene(Scene):
         cheaply than a fine mesh of the same tube; the rest is the collecting system, meshed from
         the anatomy's signed distance.
         """
-        from fbg_env.meshing import mesh_cache_path, surface_mesh, tube_mesh, write_obj
+        from fbg_env.anatomy.meshing import mesh_cache_path, surface_mesh, tube_mesh, write_obj
 
         key = {
             "anatomy": anatomy.to_dict(),

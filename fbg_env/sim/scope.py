@@ -27,10 +27,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from fbg_env.chain_kinematics import ChainKinematics
-from fbg_env.contact_state import ContactState
-from fbg_env.physics_client import LinkSpec, PhysicsClient
-from fbg_env.scope_config import ScopeConfig
+from fbg_env.sim.chain_kinematics import ChainKinematics
+from fbg_env.sim.contact_state import ContactState
+from fbg_env.sim.physics_client import LinkSpec, PhysicsClient
+from fbg_env.sim.scope_config import ScopeConfig
 
 #: Stiffening of a joint bent past its mechanical limit (relative to its bending stiffness).
 LOCK_STIFFNESS_FACTOR = 20.0

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from fbg_env.atomic_files import atomic_write
+from fbg_env.utils.atomic_files import atomic_write
 
 __all__ = ["mesh_cache_path", "read_obj", "surface_mesh", "tube_mesh", "write_obj"]
 

@@ -16,10 +16,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fbg_env.anatomy import sample_kidney
-from fbg_env.scenes import KidneyScene
-from fbg_env.scope_config import ScopeConfig
-from fbg_env.simulator import ActuatorState, ScopeSimulator
+from fbg_env.anatomy.kidney import sample_kidney
+from fbg_env.sim.scenes import KidneyScene
+from fbg_env.sim.scope_config import ScopeConfig
+from fbg_env.sim.simulator import ActuatorState, ScopeSimulator
 
 
 @dataclass(frozen=True)

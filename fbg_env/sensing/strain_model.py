@@ -11,10 +11,10 @@ stretched along the fiber direction by::
 * ``eps_a`` axial strain of the centreline; ``nu`` the tube's Poisson ratio (the hoop contraction
   ``-nu eps_a`` acts along the circumferential component of the fiber);
 * ``kappa cos(theta - phi_b) = c_x cos(theta) + c_y sin(theta)`` with ``(c_x, c_y)`` the curvature
-  vector (1/m) of :mod:`fbg_env.ground_truth`, pointing toward the centre of curvature, so the fiber
-  on the inside of the bend is compressed;
+  vector (1/m) of :mod:`fbg_env.sim.ground_truth`, pointing toward the centre of curvature, so the
+  fiber on the inside of the bend is compressed;
 * ``tau`` the twist rate (rad/m), which shears the surface by ``r_t tau``;
-* ``eta`` the strain transfer from the tube into the fiber (see :mod:`fbg_env.calibration`).
+* ``eta`` the strain transfer from the tube into the fiber (see :mod:`fbg_env.sensing.calibration`).
 
 Units: ``r_t`` is given in mm by the layout and converted to m here; curvature in 1/m, twist in
 rad/m, axial strain dimensionless; strains are returned in microstrain (µε, 1e-6).
@@ -29,9 +29,9 @@ import math
 
 import numpy as np
 
-from fbg_env.calibration import Calibration
-from fbg_env.fiber_layout import FiberLayout
-from fbg_env.ground_truth import CurvatureProfile
+from fbg_env.sensing.calibration import Calibration
+from fbg_env.sensing.fiber_layout import FiberLayout
+from fbg_env.sim.ground_truth import CurvatureProfile
 
 MICROSTRAIN = 1e6
 """Microstrain per unit strain."""

@@ -4,7 +4,7 @@ A field answers, for points on the tube's centreline (world, mm), how deep the t
 (radius ``r``) reaches into it (``depth`` > 0 in contact, mm) and the unit normal that pushes
 the tube back out. Distributed fields (the kidney wall, the access sheath) give a line load
 per element of tube; a point field (the probe) gives one contact at the closest point of the
-tube's axis. Scenes own their fields (:meth:`fbg_env.scenes.Scene.contact_fields`).
+tube's axis. Scenes own their fields (:meth:`fbg_env.sim.scenes.Scene.contact_fields`).
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fbg_env.sdf_grid import SdfGrid
-from fbg_env.tissue import ContactLaw
+from fbg_env.anatomy.sdf_grid import SdfGrid
+from fbg_env.sim.tissue import ContactLaw
 
 
 @dataclass(frozen=True)
@@ -24,7 +24,7 @@ class WallField:
 
     Attributes:
         name: the body's name in ground truth (e.g. ``"kidney0"``).
-        law: its :class:`~fbg_env.tissue.ContactLaw` (line load).
+        law: its :class:`~fbg_env.sim.tissue.ContactLaw` (line load).
         grid: the anatomy's field, in the anatomy's frame.
         offset_mm: (3,) world position of the anatomy frame's origin, mm.
         entry_mm: (3,) world point of the axial plane (the ureteropelvic junction), mm.
@@ -61,7 +61,7 @@ class SheathField:
 
     Attributes:
         name: the body's name in ground truth (e.g. ``"sheath0"``).
-        law: its :class:`~fbg_env.tissue.ContactLaw` (line load).
+        law: its :class:`~fbg_env.sim.tissue.ContactLaw` (line load).
         entry_mm: (3,) world point on the axis (the ureteropelvic junction), mm.
         axis: (3,) unit entry axis.
         radius_mm: inner radius of the sheath, mm.
@@ -97,7 +97,7 @@ class SphereField:
 
     Attributes:
         name: the body's name in ground truth (``"probe"``).
-        law: its :class:`~fbg_env.tissue.ContactLaw` (point contact, N/mm).
+        law: its :class:`~fbg_env.sim.tissue.ContactLaw` (point contact, N/mm).
         centre_mm: (3,) world centre, mm.
         radius_mm: sphere radius, mm.
         force_n: if set, the sphere is force-controlled: while it touches, it presses with

@@ -1,0 +1,1 @@
+"""The helical FBG sensor: fiber layout, strain model, calibration, noise, wavelengths, sensor."""
