@@ -1,102 +1,17 @@
-"""The estimator interface: batched FBG strains in, shape and contact-force estimates out.
+"""The estimator interface, re-exported from :mod:`fbg_env.estimation.interface` (the
+environment owns the seam), plus the paper's Gaussian force distribution shared by the
+implementations.
 
-Every estimator (oracle, model-based, learned, Kalman-smoothed) implements :class:`Estimator`.
-A single sample is a batch of one. Units: mm, N, 1/m, rad, rad/m, microstrain.
+Units: mm, N, 1/m, rad, rad/m, microstrain.
 """
 
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
-from collections.abc import Sequence
-from dataclasses import dataclass
-
 import numpy as np
 
-from fbg_env.sim.ground_truth import GroundTruth
+from fbg_env.estimation.interface import CONTACT_THRESHOLD_N, Estimate, Estimator
 
-#: Force (N) above which an estimate reports contact.
-CONTACT_THRESHOLD_N = 0.02
-
-
-@dataclass(frozen=True)
-class Estimate:
-    """Shape and force estimates for a batch of B strain vectors at M sensing nodes.
-
-    Attributes:
-        curvature_per_m: (B, M) curvature magnitude, 1/m.
-        bend_direction_rad: (B, M) bending-plane angle in the material frame, rad.
-        twist_rate_rad_per_m: (B, M) material twist rate, rad/m.
-        node_positions_mm: (B, M, 3) node positions in the tube base frame, mm.
-        tip_mm: (B, 3) distal end of the tube in the tube base frame, mm.
-        force_distribution_n: (B, M) contact force spread over the nodes (paper's Gaussian), N.
-        force_n: (B,) contact force magnitude, N (NaN where the estimator gives none).
-        force_location_mm: (B,) contact location along the tube from its proximal end, mm
-            (NaN where none).
-        contact: (B,) whether a contact is estimated.
-        dead_gratings: (B, M) gratings that were NaN in the input (masked or imputed).
-    """
-
-    curvature_per_m: np.ndarray
-    bend_direction_rad: np.ndarray
-    twist_rate_rad_per_m: np.ndarray
-    node_positions_mm: np.ndarray
-    tip_mm: np.ndarray
-    force_distribution_n: np.ndarray
-    force_n: np.ndarray
-    force_location_mm: np.ndarray
-    contact: np.ndarray
-    dead_gratings: np.ndarray
-
-    @property
-    def batch_size(self) -> int:
-        return int(self.curvature_per_m.shape[0])
-
-    @property
-    def has_force(self) -> bool:
-        """False for estimators that give shape only (their force fields are NaN)."""
-        return bool(np.all(np.isfinite(self.force_n)))
-
-
-class Estimator(ABC):
-    """Turns (B, M) strains (microstrain) into an :class:`Estimate`.
-
-    ``truth`` is passed by the environment so that the oracle can read the ground truth; every
-    other estimator must ignore it.
-    """
-
-    #: Registry name, e.g. "oracle", "conv1d+kalman".
-    name: str = "estimator"
-
-    def __init__(self, num_nodes: int) -> None:
-        if num_nodes < 3:
-            raise ValueError(f"num_nodes must be >= 3, got {num_nodes}")
-        self.num_nodes = int(num_nodes)
-
-    @abstractmethod
-    def estimate(
-        self, strains_ue: np.ndarray, truth: Sequence[GroundTruth] | None = None
-    ) -> Estimate:
-        """Estimate shape and force from strains of shape (B, M) or (M,), microstrain."""
-
-    def reset(self) -> None:  # noqa: B027 - stateless estimators need no reset
-        """Clear temporal state (start of an episode)."""
-
-    def check_strains(self, strains_ue: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Strains as a float64 (B, M) array and the (B, M) mask of dead (NaN) gratings.
-
-        Raises ValueError for the wrong shape or infinite values.
-        """
-        strains = np.asarray(strains_ue, dtype=np.float64)
-        if strains.ndim == 1:
-            strains = strains[None, :]
-        if strains.ndim != 2 or strains.shape[1] != self.num_nodes:
-            raise ValueError(
-                f"{self.name}: strains must have shape (B, {self.num_nodes}) or "
-                f"({self.num_nodes},), got {np.shape(strains_ue)}"
-            )
-        if np.any(np.isinf(strains)):
-            raise ValueError(f"{self.name}: strains must not be infinite")
-        return strains, np.isnan(strains)
+__all__ = ["CONTACT_THRESHOLD_N", "Estimate", "Estimator", "gaussian_force_distribution"]
 
 
 def gaussian_force_distribution(

@@ -23,7 +23,7 @@ Units: µε, 1/m, rad, mm, N.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -38,14 +38,6 @@ from estimators.normalization import Normalization
 from estimators.shape_integration import ShapeIntegrator
 from fbg_env.sensing.fiber_layout import FiberLayout
 from fbg_env.sim.ground_truth import GroundTruth
-
-#: Folder of the checkpoints shipped with the package: ``{fc,lstm,conv1d}.pt``.
-PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
-
-
-def pretrained_path(kind: str) -> Path:
-    """Path of the shipped checkpoint of ``kind`` ("fc", "lstm", "conv1d")."""
-    return PRETRAINED_DIR / f"{kind}.pt"
 
 
 class LearnedEstimator(Estimator):
@@ -206,36 +198,4 @@ class LearnedEstimator(Estimator):
         )
 
 
-def learned_factory(kind: str) -> Callable[..., Estimator]:
-    """Registry factory for ``kind``: ``factory(num_nodes=40, checkpoint=None, layout=None)``.
-
-    ``kind`` names the shipped checkpoint ``pretrained/<kind>.pt`` ("fc", "lstm", "conv1d", or a
-    variant such as "conv1d_components"). ``checkpoint`` overrides that path; ``layout``
-    (a FiberLayout), if given, must match the checkpoint's. Other keyword arguments are ignored,
-    like the other registry factories do.
-    """
-
-    def factory(
-        num_nodes: int = 40,
-        checkpoint: str | os.PathLike[str] | None = None,
-        layout: FiberLayout | None = None,
-        **_: Any,
-    ) -> Estimator:
-        path = pretrained_path(kind) if checkpoint is None else Path(checkpoint)
-        if checkpoint is None and not path.is_file():
-            raise FileNotFoundError(
-                f"no pretrained {kind} checkpoint at {path}; train one with "
-                f"`fbg train-estimator --kind {kind.split('_')[0]} --data DATA --out {path}`"
-            )
-        estimator = LearnedEstimator(path, expected_layout=layout)
-        if estimator.num_nodes != num_nodes:
-            raise ValueError(
-                f"{kind}: the checkpoint {path} has {estimator.num_nodes} nodes, "
-                f"num_nodes={num_nodes} was asked"
-            )
-        return estimator
-
-    return factory
-
-
-__all__ = ["PRETRAINED_DIR", "LearnedEstimator", "learned_factory", "pretrained_path"]
+__all__ = ["LearnedEstimator"]

@@ -1,32 +1,42 @@
 """Estimator names -> instances. The env's ``estimator=`` kwarg and the CLI resolve through here.
 
 Names: ``oracle``, ``model`` and the learned ``fc``, ``lstm``, ``conv1d`` (when their pretrained
-checkpoints ship in ``estimators/pretrained/``), each also as ``<name>+kalman``.
+checkpoints ship in ``estimators/pretrained/``), each also as ``<name>+kalman``. Every name is
+registered with the environment's registry (:mod:`fbg_env.estimation.registry`) under the entry
+point ``"estimators.registry:make_estimator"``, so ``gym.make(..., estimator=name)`` finds it
+without ``fbg_env`` importing this package.
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
+from numbers import Integral, Real
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from estimators.interface import Estimator
+from estimators.kalman import KalmanSmoothedEstimator, ResidualStats
+from estimators.model_based import ModelBasedEstimator
+from estimators.oracle import OracleEstimator
 from estimators.pretrained_files import checkpoint_path, residuals_path
+from fbg_env.estimation import registry as env_registry
+from fbg_env.sensing.fiber_layout import FiberLayout
+
+#: The entry point the environment's registry resolves this package's names through.
+ENTRY_POINT = "estimators.registry:make_estimator"
 
 KALMAN_SUFFIX = "+kalman"
 LEARNED_KINDS = ("fc", "lstm", "conv1d", "conv1d_components")
 
 
 def _oracle(num_nodes: int, **_: object) -> Estimator:
-    from estimators.oracle import OracleEstimator
-
     return OracleEstimator(num_nodes)
 
 
 def _model(num_nodes: int, layout=None, calibration=None, **_: object) -> Estimator:
-    from estimators.model_based import ModelBasedEstimator
-    from fbg_env.sensing.fiber_layout import FiberLayout
-
     layout = layout if layout is not None else FiberLayout(num_samples=num_nodes)
     if layout.num_samples != num_nodes:
         raise ValueError(f"model: layout has {layout.num_samples} samples, need {num_nodes}")
@@ -34,16 +44,23 @@ def _model(num_nodes: int, layout=None, calibration=None, **_: object) -> Estima
 
 
 def _learned(kind: str) -> Callable[..., Estimator]:
-    def factory(num_nodes: int, checkpoint=None, **_: object) -> Estimator:
-        from estimators.learned import LearnedEstimator
+    def factory(
+        num_nodes: int,
+        checkpoint: str | os.PathLike[str] | None = None,
+        layout: FiberLayout | None = None,
+        **_: object,
+    ) -> Estimator:
+        from estimators.learned import LearnedEstimator  # lazy: torch costs seconds to import
 
-        path = checkpoint if checkpoint is not None else checkpoint_path(kind)
-        if not path.exists():
+        if checkpoint is not None and not isinstance(checkpoint, (str, os.PathLike)):
+            raise TypeError(f"{kind}: checkpoint must be a path, got {type(checkpoint).__name__}")
+        path = Path(checkpoint) if checkpoint is not None else checkpoint_path(kind)
+        if not path.is_file():
             raise ValueError(
                 f"{kind}: no checkpoint at {path}; train one with "
                 f"`fbg train-estimator --kind {kind} --out {path}`"
             )
-        estimator = LearnedEstimator(path)
+        estimator = LearnedEstimator(path, expected_layout=layout)
         if estimator.num_nodes != num_nodes:
             raise ValueError(
                 f"{kind}: checkpoint has {estimator.num_nodes} nodes, need {num_nodes}"
@@ -59,10 +76,19 @@ for _kind in LEARNED_KINDS:
 
 
 def register_estimator(name: str, factory: Callable[..., Estimator]) -> None:
-    """Add ``factory(num_nodes=..., **kwargs) -> Estimator`` under ``name``."""
-    if not name or "+" in name:
-        raise ValueError(f"estimator names are non-empty and have no '+', got {name!r}")
+    """Add ``factory(num_nodes=..., **kwargs) -> Estimator`` under ``name`` (here and in the
+    environment's registry, so ``gym.make(..., estimator=name)`` finds it too)."""
+    if not isinstance(name, str):
+        raise TypeError(f"estimator names are strings, got {type(name).__name__}")
+    if not name or "+" in name or name == env_registry.RAW:
+        raise ValueError(
+            f"estimator names are non-empty and have no '+' (and are not "
+            f"{env_registry.RAW!r}), got {name!r}"
+        )
+    if not callable(factory):
+        raise TypeError(f"factory must be callable, got {type(factory).__name__}")
     _FACTORIES[name] = factory
+    env_registry.register(name, ENTRY_POINT)
 
 
 def _usable(name: str) -> bool:
@@ -78,8 +104,20 @@ def available_estimators() -> tuple[str, ...]:
     return tuple(bases + smoothed)
 
 
-def make_estimator(name: str, num_nodes: int = 40, dt_s: float = 0.05, **kwargs) -> Estimator:
-    """The estimator registered as ``name`` (``<base>+kalman`` for a smoothed one)."""
+def make_estimator(name: str, num_nodes: int = 40, dt_s: float = 0.05, **kwargs: Any) -> Estimator:
+    """The estimator registered as ``name`` (``<base>+kalman`` for a smoothed one).
+
+    ``num_nodes`` is the number of sensing nodes (gratings), ``dt_s`` the control period the
+    ``+kalman`` filter predicts over, s; other keyword arguments go to the factory (e.g.
+    ``layout``, ``calibration``, ``checkpoint``). Raises TypeError for arguments of the wrong
+    type and ValueError for an unknown name or bad values.
+    """
+    if not isinstance(name, str):
+        raise TypeError(f"estimator names are strings, got {type(name).__name__}")
+    if isinstance(num_nodes, bool) or not isinstance(num_nodes, Integral):
+        raise TypeError(f"num_nodes must be an int, got {type(num_nodes).__name__}")
+    if isinstance(dt_s, bool) or not isinstance(dt_s, Real) or not dt_s > 0:
+        raise ValueError(f"dt_s must be a number > 0, got {dt_s!r}")
     base_name = name.removesuffix(KALMAN_SUFFIX)
     if base_name not in _FACTORIES or (name != base_name and name not in available_estimators()):
         raise ValueError(
@@ -89,14 +127,10 @@ def make_estimator(name: str, num_nodes: int = 40, dt_s: float = 0.05, **kwargs)
     base.name = base_name
     if name == base_name:
         return base
-    from estimators.kalman import KalmanSmoothedEstimator, ResidualStats
-
     if base_name == "oracle":  # exact: a vanishing measurement noise makes the filter a no-op
         residuals = ResidualStats(np.full((num_nodes, 2), 1e-9), 1e-9, 1e-9, 0)
     else:
         residuals = ResidualStats.load(residuals_path(base_name))
-    from fbg_env.sensing.fiber_layout import FiberLayout
-
     layout = kwargs.get("layout") or FiberLayout(num_samples=num_nodes)
     smoothed = KalmanSmoothedEstimator(
         base,
@@ -107,3 +141,7 @@ def make_estimator(name: str, num_nodes: int = 40, dt_s: float = 0.05, **kwargs)
     )
     smoothed.name = name
     return smoothed
+
+
+for _name in _FACTORIES:
+    env_registry.register(_name, ENTRY_POINT)

@@ -12,9 +12,10 @@ from synthetic_strains import LAYOUT, make_dataset
 
 from estimators.checkpoints import save_checkpoint
 from estimators.interface import CONTACT_THRESHOLD_N
-from estimators.learned import LearnedEstimator, learned_factory
+from estimators.learned import LearnedEstimator
 from estimators.networks import build_network
 from estimators.normalization import Normalization
+from estimators.registry import make_estimator
 
 M = LAYOUT.num_samples
 ARCS = np.asarray(LAYOUT.axial_positions_mm)
@@ -123,10 +124,9 @@ def test_registry_factory_loads_a_checkpoint(tmp_path: Path, norm: Normalization
     net = build_network("fc", M, hidden_sizes=[4])
     config = {"kind": "fc", "head": "paper", "hyperparameters": {"hidden_sizes": [4]}}
     path = save_checkpoint(tmp_path / "fc.pt", net.state_dict(), config, norm.to_dict(), LAYOUT, {})
-    factory = learned_factory("fc")
-    estimator = factory(num_nodes=M, checkpoint=path, layout=LAYOUT, unrelated=1)
+    estimator = make_estimator("fc", num_nodes=M, checkpoint=str(path), layout=LAYOUT, unrelated=1)
     assert estimator.kind == "fc" and estimator.estimate(np.zeros(M)).batch_size == 1
-    with pytest.raises(ValueError, match="num_nodes=30"):
-        factory(num_nodes=30, checkpoint=path)
-    with pytest.raises(FileNotFoundError):
-        factory(num_nodes=M, checkpoint=tmp_path / "none.pt")
+    with pytest.raises(ValueError, match="checkpoint has 40 nodes, need 30"):
+        make_estimator("fc", num_nodes=30, checkpoint=path)
+    with pytest.raises(ValueError, match="no checkpoint at"):
+        make_estimator("fc", num_nodes=M, checkpoint=tmp_path / "none.pt")
