@@ -41,9 +41,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+import gymnasium as gym
 import numpy as np
 
-from fbg_env.envs.observation import ObservationBuilder, ObservationScales
+from agents.rollout import base_env
+from fbg_env.envs.observation import EstimatedObservation, ObservationType
+from fbg_env.envs.task import TaskConfig
 from fbg_env.sim.scope_config import ScopeConfig
 
 __all__ = ["ControllerConfig", "ForceAwareController"]
@@ -80,7 +83,7 @@ class ControllerConfig:
         insertion_margin_mm: insertion range kept in reserve when choosing the IK branch, mm.
     """
 
-    force_limit_n: float = 0.5
+    force_limit_n: float = TaskConfig.force_limit_n
     backoff_start: float = 0.6
     backoff_full: float = 0.9
     contact_force_fraction: float = 0.0
@@ -125,35 +128,38 @@ class ForceAwareController:
     """Steers the estimated tip to the target; backs off as the estimated force nears the limit.
 
     Args:
-        observer: the env's :class:`~fbg_env.envs.observation.ObservationBuilder`
-            (``env.unwrapped.observer``); must be of kind ``"estimate"``.
+        observer: the env's :class:`~fbg_env.envs.observation.ObservationType`
+            (``env.unwrapped.observer``); must be an ``"estimate"`` one
+            (:class:`~fbg_env.envs.observation.EstimatedObservation`), whose public
+            :meth:`~fbg_env.envs.observation.EstimatedObservation.decode` reads the vector.
         config: the controller's :class:`ControllerConfig`.
 
     The controller is deterministic and stateless apart from the bending side it has chosen
     (cleared by :meth:`reset`). Call it as ``controller(obs)`` or ``controller.act(obs)``.
     """
 
-    def __init__(
-        self, observer: ObservationBuilder, config: ControllerConfig | None = None
-    ) -> None:
-        if observer.kind != "estimate":
+    def __init__(self, observer: ObservationType, config: ControllerConfig | None = None) -> None:
+        if not isinstance(observer, ObservationType):
+            raise TypeError(f"observer must be an ObservationType, got {type(observer).__name__}")
+        if config is not None and not isinstance(config, ControllerConfig):
+            raise TypeError(f"config must be a ControllerConfig, got {type(config).__name__}")
+        if not isinstance(observer, EstimatedObservation):
             raise ValueError(
                 f"ForceAwareController needs an 'estimate' observation (tip, force, ...), got "
                 f"kind {observer.kind!r}: raw strains carry no tip estimate; use an estimator "
                 "(e.g. estimator='model') or a learned policy for the end-to-end baseline"
             )
         self.config = config if config is not None else ControllerConfig()
+        self.observer: EstimatedObservation = observer
         self.scope: ScopeConfig = observer.scope
-        self.scales: ObservationScales = observer.scales
-        self.slices = observer.slices()
         self.size = observer.size
         self._side = 0.0
 
     @classmethod
-    def for_env(cls, env, config: ControllerConfig | None = None) -> ForceAwareController:
+    def for_env(cls, env: gym.Env, config: ControllerConfig | None = None) -> ForceAwareController:
         """A controller for a (possibly wrapped) FBGUreteroscope env; the force limit is taken
         from the env's task unless ``config`` is given."""
-        base = env.unwrapped
+        base = base_env(env)
         if config is None:
             config = ControllerConfig(force_limit_n=base.task.config.force_limit_n)
         return cls(base.observer, config)
@@ -173,17 +179,12 @@ class ForceAwareController:
             raise ValueError(f"observation must have shape ({self.size},), got {o.shape}")
         if not np.all(np.isfinite(o)):
             raise ValueError("observation must be finite")
-        c, s, sc = self.config, self.slices, self.scope
-        length = sc.tube_length_mm
-        tip = o[s["tip_position"]] * length
-        target = tip + o[s["target_relative"]] * self.scales.target_scale_mm
-        force_n = float(o[s["force"]][0]) * self.scales.force_scale_n
-        contact = float(o[s["contact"]][0]) > 0.5
-        insertion_frac, roll_norm, bend_norm = o[s["actuators"]]
+        c, sc = self.config, self.scope
+        seen = self.observer.decode(o)
+        tip, target = seen.tip_mm, seen.target_base_mm
+        force_n, contact = seen.force_n, seen.contact
+        insertion_mm, bend, roll = seen.insertion_mm, seen.bend_rad, seen.roll_rad
         low, high = sc.insertion_range_mm
-        insertion_mm = low + 0.5 * (insertion_frac + 1.0) * (high - low)
-        bend = float(bend_norm) * sc.max_bend_rad
-        roll = float(roll_norm) * math.pi
 
         # 1. roll: put the target's azimuth on the bending side.
         lateral = math.hypot(target[0], target[1])

@@ -19,16 +19,26 @@ actuators             3      insertion (0..1 of range), roll / pi, bend / max   
 
 The ``"raw"`` observation replaces the first six blocks with the M strains / strain_scale
 ([-1, 1], dead gratings imputed as 0) and measures the target from the tube base.
+
+Each layout is an :class:`ObservationType` (:class:`EstimatedObservation`,
+:class:`RawStrainObservation`), chosen by :func:`make_observation`; each has its ``space``, an
+``encode`` (physical quantities in, bounded vector out) and a ``decode`` (vector back to mm, N,
+rad), so no consumer needs the scales.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import warnings
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, fields
+from numbers import Integral, Real
+from typing import ClassVar
 
 import numpy as np
 from gymnasium import spaces
 
+from fbg_env.estimation.interface import Estimate
 from fbg_env.sim.scope_config import ScopeConfig
 
 
@@ -51,54 +61,109 @@ class ObservationScales:
     strain_scale_ue: float = 6000.0
     curvature_bins: int = 8
 
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "curvature_bins":
+                if isinstance(value, bool) or not isinstance(value, Integral) or value < 1:
+                    raise ValueError(
+                        f"ObservationScales.curvature_bins must be an int >= 1, got {value!r}"
+                    )
+            elif isinstance(value, bool) or not isinstance(value, Real) or not value > 0:
+                raise ValueError(f"ObservationScales.{f.name} must be a number > 0, got {value!r}")
 
-class ObservationBuilder:
-    """Builds flat float32 observations of kind ``"estimate"`` or ``"raw"``."""
+
+@dataclass(frozen=True)
+class DecodedObservation:
+    """An observation vector read back into physical units (the inverse of ``encode`` up to
+    clipping and float32 rounding).
+
+    Attributes:
+        target_base_mm: (3,) the target in the tube base frame, mm.
+        insertion_mm: insertion of the tube base, mm.
+        roll_rad: roll about the entry axis, rad.
+        bend_rad: tendon bend, rad.
+        tip_mm: (3,) estimated tip in the tube base frame, mm (``"estimate"`` only, else None).
+        tip_direction: (3,) estimated tip tangent (``"estimate"`` only).
+        curvature_profile_per_m: (K, 2) mean (c_x, c_y) per arc bin, 1/m (``"estimate"`` only).
+        force_n: estimated contact force, N (``"estimate"`` only).
+        force_location_mm: estimated contact location from the proximal end, mm
+            (``"estimate"`` only).
+        contact: whether a contact is estimated (``"estimate"`` only).
+        strains_ue: (M,) strains, microstrain (``"raw"`` only; dead gratings read 0).
+    """
+
+    target_base_mm: np.ndarray
+    insertion_mm: float
+    roll_rad: float
+    bend_rad: float
+    tip_mm: np.ndarray | None = None
+    tip_direction: np.ndarray | None = None
+    curvature_profile_per_m: np.ndarray | None = None
+    force_n: float | None = None
+    force_location_mm: float | None = None
+    contact: bool | None = None
+    strains_ue: np.ndarray | None = None
+
+
+class ObservationType(ABC):
+    """A flat float32 observation layout: named blocks, a bounded ``Box`` space, encode/decode.
+
+    Args:
+        num_nodes: number of sensing nodes M (strains per reading), >= 1.
+        scope: the scope the actuator block is normalised by.
+        scales: normalisation of the blocks (default :class:`ObservationScales()`).
+    """
+
+    #: ``"estimate"`` or ``"raw"``.
+    kind: ClassVar[str]
 
     def __init__(
-        self,
-        kind: str,
-        num_nodes: int,
-        scope: ScopeConfig,
-        scales: ObservationScales | None = None,
+        self, num_nodes: int, scope: ScopeConfig, scales: ObservationScales | None = None
     ) -> None:
-        if kind not in ("estimate", "raw"):
-            raise ValueError(f"observation kind must be 'estimate' or 'raw', got {kind!r}")
-        self.kind = kind
+        if isinstance(num_nodes, bool) or not isinstance(num_nodes, Integral) or num_nodes < 1:
+            raise ValueError(f"num_nodes must be an int >= 1, got {num_nodes!r}")
+        if not isinstance(scope, ScopeConfig):
+            raise TypeError(f"scope must be a ScopeConfig, got {type(scope).__name__}")
+        if scales is not None and not isinstance(scales, ObservationScales):
+            raise TypeError(f"scales must be ObservationScales, got {type(scales).__name__}")
         self.num_nodes = int(num_nodes)
         self.scope = scope
         self.scales = scales if scales is not None else ObservationScales()
-        k = self.scales.curvature_bins
-        if kind == "estimate":
-            self.blocks = {
-                "tip_position": 3,
-                "tip_direction": 3,
-                "curvature_profile": 2 * k,
-                "force": 1,
-                "force_location": 1,
-                "contact": 1,
-                "target_relative": 3,
-                "actuators": 3,
-            }
-        else:
-            self.blocks = {"strains": self.num_nodes, "target_relative": 3, "actuators": 3}
+        self.blocks: dict[str, int] = self._blocks()
         self.size = sum(self.blocks.values())
         low = np.full(self.size, -1.0, dtype=np.float32)
-        if kind == "estimate":
-            start = 3 + 3 + 2 * k
-            low[start : start + 3] = 0.0  # force, location and contact are non-negative
+        for name in self._non_negative:
+            low[self.slices()[name]] = 0.0
+        #: The observation space (a ``gymnasium.spaces.Box``; every bound is a true bound).
         self.space = spaces.Box(
             low=low, high=np.ones(self.size, dtype=np.float32), dtype=np.float32
         )
         self._low64 = self.space.low.astype(np.float64)
         self._high64 = self.space.high.astype(np.float64)
-        self._bins = np.array_split(np.arange(self.num_nodes), k)
-        # (K, M) averaging matrix: row b is the mean over bin b's nodes (an empty bin, with
-        # fewer nodes than bins, reads 0).
-        self._bin_mean = np.zeros((k, self.num_nodes))
-        for row, nodes in enumerate(self._bins):
-            if len(nodes):
-                self._bin_mean[row, nodes] = 1.0 / len(nodes)
+
+    _non_negative: ClassVar[tuple[str, ...]] = ()
+
+    @abstractmethod
+    def _blocks(self) -> dict[str, int]:
+        """Block names and sizes, in vector order."""
+
+    @abstractmethod
+    def encode(
+        self,
+        strains_ue: np.ndarray,
+        estimate: Estimate | None,
+        target_base_mm: np.ndarray,
+        actuators: np.ndarray,
+        index: int = 0,
+    ) -> np.ndarray:
+        """The observation of one reading: the (M,) strains (microstrain), row ``index`` of the
+        estimate (ignored by ``"raw"``), the target in the tube base frame (mm) and the output of
+        :meth:`actuator_block`."""
+
+    @abstractmethod
+    def decode(self, observation: np.ndarray) -> DecodedObservation:
+        """``observation`` (shape ``(size,)``) back in mm, N, rad and microstrain."""
 
     def slices(self) -> dict[str, slice]:
         """Where each named block sits in the vector."""
@@ -109,6 +174,7 @@ class ObservationBuilder:
         return out
 
     def actuator_block(self, insertion_mm: float, roll_rad: float, bend_rad: float) -> np.ndarray:
+        """Insertion (mm), roll (rad) and bend (rad) normalised to [-1, 1]."""
         low, high = self.scope.insertion_range_mm
         return np.array(
             [
@@ -118,14 +184,81 @@ class ObservationBuilder:
             ]
         )
 
+    def _as_vector(self, observation: np.ndarray) -> np.ndarray:
+        o = np.asarray(observation, dtype=np.float64)
+        if o.shape != (self.size,):
+            raise ValueError(f"observation must have shape ({self.size},), got {o.shape}")
+        return o
+
+    def _decode_common(self, o: np.ndarray, target_base_mm: np.ndarray) -> dict:
+        """The actuator block of ``o`` in mm and rad, with the target (mm)."""
+        insertion_frac, roll_norm, bend_norm = o[self.slices()["actuators"]]
+        low, high = self.scope.insertion_range_mm
+        return {
+            "target_base_mm": target_base_mm,
+            "insertion_mm": float(low + 0.5 * (insertion_frac + 1.0) * (high - low)),
+            "roll_rad": float(roll_norm) * math.pi,
+            "bend_rad": float(bend_norm) * self.scope.max_bend_rad,
+        }
+
+    def _bounded(self, vector: np.ndarray) -> np.ndarray:
+        """``vector`` (float64) as float32, NaN as 0, clipped into the space."""
+        np.nan_to_num(vector, copy=False, nan=0.0, posinf=1.0, neginf=-1.0)
+        np.clip(vector, self._low64, self._high64, out=vector)
+        return vector.astype(np.float32)
+
+
+class EstimatedObservation(ObservationType):
+    """The ``"estimate"`` layout: what an estimator makes of the strains (see the module table)."""
+
+    kind = "estimate"
+    _non_negative = ("force", "force_location", "contact")
+
+    def __init__(
+        self, num_nodes: int, scope: ScopeConfig, scales: ObservationScales | None = None
+    ) -> None:
+        super().__init__(num_nodes, scope, scales)
+        k = self.scales.curvature_bins
+        self._bins = np.array_split(np.arange(self.num_nodes), k)
+        # (K, M) averaging matrix: row b is the mean over bin b's nodes (an empty bin, with
+        # fewer nodes than bins, reads 0).
+        self._bin_mean = np.zeros((k, self.num_nodes))
+        for row, nodes in enumerate(self._bins):
+            if len(nodes):
+                self._bin_mean[row, nodes] = 1.0 / len(nodes)
+
+    def _blocks(self) -> dict[str, int]:
+        return {
+            "tip_position": 3,
+            "tip_direction": 3,
+            "curvature_profile": 2 * self.scales.curvature_bins,
+            "force": 1,
+            "force_location": 1,
+            "contact": 1,
+            "target_relative": 3,
+            "actuators": 3,
+        }
+
+    def encode(
+        self,
+        strains_ue: np.ndarray,
+        estimate: Estimate | None,
+        target_base_mm: np.ndarray,
+        actuators: np.ndarray,
+        index: int = 0,
+    ) -> np.ndarray:
+        if estimate is None:
+            raise TypeError("an 'estimate' observation needs an Estimate, got None")
+        return self.from_estimate(estimate, index, target_base_mm, actuators)
+
     def from_estimate(
         self,
-        estimate,
+        estimate: Estimate,
         index: int,
         target_base_mm: np.ndarray,
         actuators: np.ndarray,
     ) -> np.ndarray:
-        """Observation from row ``index`` of an :class:`~estimators.interface.Estimate`.
+        """Observation from row ``index`` of an :class:`~fbg_env.estimation.Estimate`.
 
         ``target_base_mm`` is the target in the tube base frame (mm); ``actuators`` the output
         of :meth:`actuator_block`.
@@ -154,6 +287,42 @@ class ObservationBuilder:
         out[12 + k2 :] = actuators
         return self._bounded(out)
 
+    def decode(self, observation: np.ndarray) -> DecodedObservation:
+        o = self._as_vector(observation)
+        s, sl = self.scales, self.slices()
+        length = self.scope.tube_length_mm
+        tip = o[sl["tip_position"]] * length
+        target = tip + o[sl["target_relative"]] * s.target_scale_mm
+        return DecodedObservation(
+            **self._decode_common(o, target),
+            tip_mm=tip,
+            tip_direction=o[sl["tip_direction"]].copy(),
+            curvature_profile_per_m=o[sl["curvature_profile"]].reshape(-1, 2)
+            * s.curvature_scale_per_m,
+            force_n=float(o[sl["force"]][0]) * s.force_scale_n,
+            force_location_mm=float(o[sl["force_location"]][0]) * length,
+            contact=float(o[sl["contact"]][0]) > 0.5,
+        )
+
+
+class RawStrainObservation(ObservationType):
+    """The ``"raw"`` layout: the M strains, the target from the tube base and the actuators."""
+
+    kind = "raw"
+
+    def _blocks(self) -> dict[str, int]:
+        return {"strains": self.num_nodes, "target_relative": 3, "actuators": 3}
+
+    def encode(
+        self,
+        strains_ue: np.ndarray,
+        estimate: Estimate | None,
+        target_base_mm: np.ndarray,
+        actuators: np.ndarray,
+        index: int = 0,
+    ) -> np.ndarray:
+        return self.from_strains(strains_ue, target_base_mm, actuators)
+
     def from_strains(
         self, strains_ue: np.ndarray, target_base_mm: np.ndarray, actuators: np.ndarray
     ) -> np.ndarray:
@@ -164,18 +333,45 @@ class ObservationBuilder:
             target_base_mm / self.scales.target_scale_mm,
             actuators,
         ]
-        return self._finish(parts)
-
-    def _finish(self, parts) -> np.ndarray:
         return self._bounded(
             np.concatenate([np.ravel(np.asarray(p, dtype=np.float64)) for p in parts])
         )
 
-    def _bounded(self, vector: np.ndarray) -> np.ndarray:
-        """``vector`` (float64) as float32, NaN as 0, clipped into the space."""
-        np.nan_to_num(vector, copy=False, nan=0.0, posinf=1.0, neginf=-1.0)
-        np.clip(vector, self._low64, self._high64, out=vector)
-        return vector.astype(np.float32)
+    def decode(self, observation: np.ndarray) -> DecodedObservation:
+        o = self._as_vector(observation)
+        s, sl = self.scales, self.slices()
+        return DecodedObservation(
+            **self._decode_common(o, o[sl["target_relative"]] * s.target_scale_mm),
+            strains_ue=o[sl["strains"]] * s.strain_scale_ue,
+        )
+
+
+#: Observation kinds -> their types.
+OBSERVATION_TYPES: dict[str, type[ObservationType]] = {
+    EstimatedObservation.kind: EstimatedObservation,
+    RawStrainObservation.kind: RawStrainObservation,
+}
+
+
+def make_observation(
+    kind: str, num_nodes: int, scope: ScopeConfig, scales: ObservationScales | None = None
+) -> ObservationType:
+    """The observation type of ``kind`` (``"estimate"`` or ``"raw"``, see the module table)."""
+    if kind not in OBSERVATION_TYPES:
+        raise ValueError(f"observation kind must be 'estimate' or 'raw', got {kind!r}")
+    return OBSERVATION_TYPES[kind](num_nodes, scope, scales)
+
+
+def ObservationBuilder(
+    kind: str, num_nodes: int, scope: ScopeConfig, scales: ObservationScales | None = None
+) -> ObservationType:
+    """Deprecated: use :func:`make_observation` (same arguments)."""
+    warnings.warn(
+        "ObservationBuilder is deprecated; use fbg_env.envs.observation.make_observation",
+        DeprecationWarning,
+        stacklevel=2,
+    )
+    return make_observation(kind, num_nodes, scope, scales)
 
 
 #: The tube axis in its base frame: the tip direction when the estimate gives none.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from numbers import Integral
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -9,8 +10,11 @@ import numpy as np
 
 from fbg_env.anatomy.kidney import KidneyConfig, sample_kidney
 from fbg_env.anatomy.reachability import DEFAULT_TOLERANCE_MM, ReachGrid, reachable_targets
-from fbg_env.envs.observation import ObservationBuilder, ObservationScales
+from fbg_env.envs.observation import ObservationScales, ObservationType, make_observation
 from fbg_env.envs.task import ReachTargetTask, TaskConfig
+from fbg_env.estimation import registry as estimator_registry
+from fbg_env.estimation.interface import Estimate, Estimator
+from fbg_env.sensing.fiber_layout import FiberLayout
 from fbg_env.sensing.sensor import FBGSensor
 from fbg_env.sensing.sensor_noise import SensorNoiseConfig
 from fbg_env.sim.ground_truth import GroundTruth
@@ -47,9 +51,10 @@ class FBGUreteroscopeEnv(gym.Env):
     out-of-range actions are clipped and counted in ``info["action_clipped"]``.
 
     ## Observation Space
-    A flat float32 ``Box`` built by :class:`~fbg_env.observation.ObservationBuilder` (see its
-    table): estimated tip position and direction, an 8-bin curvature profile, estimated contact
-    force, location and flag, the target relative to the estimated tip and the actuator state
+    A flat float32 ``Box`` of the :class:`~fbg_env.envs.observation.ObservationType` that
+    :func:`~fbg_env.envs.observation.make_observation` picks (see its module table): estimated
+    tip position and direction, an 8-bin curvature profile, estimated contact force, location and
+    flag, the target relative to the estimated tip and the actuator state
     (31 values). ``estimator="raw"`` puts the 40 strains in place of the estimate (46 values).
 
     ## Rewards
@@ -84,16 +89,16 @@ class FBGUreteroscopeEnv(gym.Env):
 
     def __init__(
         self,
-        estimator: str | Any = "oracle",
+        estimator: str | Estimator = "oracle",
         render_mode: str | None = None,
         anatomy_seed: int = 0,
         num_anatomies: int = 1,
         target_group: str = "any",
         sensor_noise: SensorNoiseConfig | None = None,
         randomize_device: bool = True,
-        force_limit_n: float = 0.5,
+        force_limit_n: float | None = None,
         control_period_s: float = 0.05,
-        success_radius_mm: float = 3.0,
+        success_radius_mm: float | None = None,
         scope_config: ScopeConfig | None = None,
         kidney_config: KidneyConfig | None = None,
         task_config: TaskConfig | None = None,
@@ -104,7 +109,9 @@ class FBGUreteroscopeEnv(gym.Env):
 
         Args:
             estimator: a registry name (``"oracle"``, ``"raw"`` for strains, and the learned or
-                model-based estimators of :mod:`estimators`) or an Estimator instance.
+                model-based estimators of :mod:`estimators`, resolved through
+                :mod:`fbg_env.estimation.registry`) or an
+                :class:`~fbg_env.estimation.interface.Estimator` instance.
             render_mode: ``"rgb_array"`` (headless) or ``"human"`` (pybullet GUI).
             anatomy_seed: seed of the first procedural anatomy.
             num_anatomies: anatomies built into the world (seeds ``anatomy_seed + i``); each reset
@@ -114,13 +121,16 @@ class FBGUreteroscopeEnv(gym.Env):
                 ``reachable_tolerance_mm`` (:func:`fbg_env.reachability.reachable_targets`).
             sensor_noise: noise/temperature/dropout settings (default: the realistic defaults).
             randomize_device: draw a new device calibration at every reset.
-            force_limit_n: contact force above which a step costs 1, N.
+            force_limit_n: contact force above which a step costs 1, N (default:
+                ``task_config``'s, i.e. :class:`~fbg_env.envs.task.TaskConfig`'s 0.5 N).
             control_period_s: simulated time per step, s.
-            success_radius_mm: distance of tip to target that counts as reached, mm.
-            scope_config: the scope chain's configuration.
+            success_radius_mm: distance of tip to target that counts as reached, mm (default:
+                ``task_config``'s).
+            scope_config: the scope chain's configuration (the fiber layout is derived from its
+                tube, :meth:`~fbg_env.sensing.fiber_layout.FiberLayout.for_scope`).
             kidney_config: ranges of the procedural anatomy.
-            task_config: reward weights (its force limit and radius are overridden by the two
-                arguments above).
+            task_config: reward weights and limits (its force limit and radius are overridden
+                by the two arguments above when they are given).
             voxel_mm: wall mesh resolution, mm.
             reachable_tolerance_mm: wall intrusion allowed on the way to a ``"reachable"``
                 target, mm.
@@ -131,6 +141,20 @@ class FBGUreteroscopeEnv(gym.Env):
                 f"got {render_mode!r}"
             )
         check_target_group(target_group)
+        for name, value, kind in (
+            ("scope_config", scope_config, ScopeConfig),
+            ("kidney_config", kidney_config, KidneyConfig),
+            ("task_config", task_config, TaskConfig),
+            ("sensor_noise", sensor_noise, SensorNoiseConfig),
+        ):
+            if value is not None and not isinstance(value, kind):
+                raise TypeError(f"{name} must be a {kind.__name__}, got {type(value).__name__}")
+        if not isinstance(estimator, (str, Estimator)):
+            raise TypeError(
+                f"estimator must be a registry name or an Estimator, got {type(estimator).__name__}"
+            )
+        if isinstance(num_anatomies, bool) or not isinstance(num_anatomies, Integral):
+            raise TypeError(f"num_anatomies must be an int, got {type(num_anatomies).__name__}")
         if num_anatomies < 1:
             raise ValueError(f"num_anatomies must be >= 1, got {num_anatomies}")
         if not control_period_s > 0:
@@ -142,19 +166,23 @@ class FBGUreteroscopeEnv(gym.Env):
             raise ValueError(f"reachable_tolerance_mm must be >= 0, got {reachable_tolerance_mm!r}")
         self.reachable_tolerance_mm = float(reachable_tolerance_mm)
         self._candidates: dict[int, np.ndarray] = {}
-        self._teachers: dict[str, tuple[Any, ObservationBuilder]] = {}
+        self._teachers: dict[str, tuple[Estimator, ObservationType]] = {}
         self.scope_config = scope_config if scope_config is not None else ScopeConfig()
         base_task = task_config if task_config is not None else TaskConfig()
-        self.task = ReachTargetTask(
-            TaskConfig(
-                **{
-                    **vars(base_task),
-                    "force_limit_n": force_limit_n,
-                    "success_radius_mm": success_radius_mm,
-                }
+        overrides = {
+            name: value
+            for name, value in (
+                ("force_limit_n", force_limit_n),
+                ("success_radius_mm", success_radius_mm),
             )
+            if value is not None
+        }
+        self.task = ReachTargetTask(TaskConfig(**{**vars(base_task), **overrides}))
+        self.sensor = FBGSensor(
+            layout=FiberLayout.for_scope(self.scope_config),
+            noise=sensor_noise,
+            randomize_calibration=randomize_device,
         )
-        self.sensor = FBGSensor(noise=sensor_noise, randomize_calibration=randomize_device)
         anatomies = [
             sample_kidney(np.random.default_rng(anatomy_seed + i), kidney_config)
             for i in range(num_anatomies)
@@ -170,19 +198,17 @@ class FBGUreteroscopeEnv(gym.Env):
         )
         self.estimator_name, self.estimator = self._resolve_estimator(estimator)
         kind = "raw" if self.estimator is None else "estimate"
-        self.observer = ObservationBuilder(
+        #: The observation type (its ``space``, ``encode`` and ``decode``).
+        self.observer: ObservationType = make_observation(
             kind, self.sensor.num_samples, self.scope_config, ObservationScales()
         )
         self.observation_space = self.observer.space
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
-        c = self.scope_config
-        self._max_rates = np.array(
-            [c.max_insertion_speed_mm_s, c.max_roll_rate_rad_s, c.max_bend_rate_rad_s]
-        )
+        self._max_rates = self.scope_config.max_rates
         self._renderer = None
         self._last_obs: np.ndarray | None = None
         self._truth: GroundTruth | None = None
-        self._estimate = None
+        self._estimate: Estimate | None = None
         self._strains: np.ndarray | None = None
         self._clipped_total = 0
         self._needs_reset = True
@@ -248,14 +274,13 @@ class FBGUreteroscopeEnv(gym.Env):
         self.sim.close()
 
     # ------------------------------------------------------------------ helpers
-    def _resolve_estimator(self, estimator: str | Any):
-        if not isinstance(estimator, str):
-            return getattr(estimator, "name", type(estimator).__name__), estimator
-        if estimator == "raw":
-            return "raw", None
-        from estimators.registry import make_estimator  # lazy: estimators builds on fbg_env
-
-        return estimator, make_estimator(estimator, num_nodes=self.sensor.num_samples)
+    def _resolve_estimator(self, estimator: str | Estimator) -> tuple[str, Estimator | None]:
+        """``(name, estimator)``; ``(RAW, None)`` for the raw-strain observation."""
+        if isinstance(estimator, Estimator):
+            return estimator.name, estimator
+        if estimator == estimator_registry.RAW:
+            return estimator_registry.RAW, None
+        return estimator, estimator_registry.make(estimator, num_nodes=self.sensor.num_samples)
 
     def target_candidates(self, anatomy_index: int) -> np.ndarray:
         """Indices of the targets of anatomy ``anatomy_index`` that ``target_group`` allows
@@ -319,11 +344,9 @@ class FBGUreteroscopeEnv(gym.Env):
         a = self.sim.actuators
         actuators = self.observer.actuator_block(a.insertion_mm, a.roll_rad, a.bend_rad)
         target_base = self._target_in_base_frame()
-        if self.estimator is None:
-            obs = self.observer.from_strains(self._strains, target_base, actuators)
-        else:
+        if self.estimator is not None:
             self._estimate = self.estimator.estimate(self._strains[None, :], truth=[truth])
-            obs = self.observer.from_estimate(self._estimate, 0, target_base, actuators)
+        obs = self.observer.encode(self._strains, self._estimate, target_base, actuators)
         self._last_obs = obs
         return obs
 
@@ -380,7 +403,7 @@ class FBGUreteroscopeEnv(gym.Env):
         return self._truth
 
     @property
-    def last_estimate(self):
+    def last_estimate(self) -> Estimate | None:
         """The estimator's latest output (None for ``"raw"``)."""
         return self._estimate
 
@@ -393,12 +416,12 @@ class FBGUreteroscopeEnv(gym.Env):
         """
         if self._truth is None or self._strains is None:
             raise RuntimeError("call reset() before privileged_observation()")
-        if estimator == "raw":
+        if estimator == estimator_registry.RAW:
             raise ValueError("privileged_observation needs an estimator name, not 'raw'")
         teacher = self._teachers.get(estimator)
         if teacher is None:
             _, model = self._resolve_estimator(estimator)
-            builder = ObservationBuilder(
+            builder = make_observation(
                 "estimate", self.sensor.num_samples, self.scope_config, ObservationScales()
             )
             teacher = self._teachers[estimator] = (model, builder)

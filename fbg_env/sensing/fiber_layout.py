@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from fbg_env.sim.scope_config import ScopeConfig
+
 _FLOAT_FIELDS = (
     "sample_spacing_mm",
     "pitch_mm",
@@ -69,8 +71,9 @@ class FiberLayout:
         num_samples: number of strain samples (gratings / OFDR gauges) M, >= 3.
         sample_spacing_mm: distance between neighbouring samples measured along the fiber, mm.
         pitch_mm: helix pitch h_s (axial advance per turn), mm.
-        tube_radius_mm: radius r_t of the helix (outer radius of the tube), mm.
-        tube_length_mm: length of the sensing tube, mm.
+        tube_radius_mm: radius r_t of the helix (outer radius of the tube), mm; default the
+            :class:`~fbg_env.sim.scope_config.ScopeConfig`'s.
+        tube_length_mm: length of the sensing tube, mm; default the ScopeConfig's.
         start_angle_rad: angle theta_0 of the fiber at the proximal tube end (z = 0), rad, in the
             material frame from x toward y.
         gauge_length_mm: length of fiber over which each sample averages strain (OFDR gauge), mm.
@@ -83,8 +86,8 @@ class FiberLayout:
     num_samples: int = 40
     sample_spacing_mm: float = 3.3
     pitch_mm: float = 30.0
-    tube_radius_mm: float = 2.0
-    tube_length_mm: float = 120.0
+    tube_radius_mm: float = ScopeConfig.tube_radius_mm
+    tube_length_mm: float = ScopeConfig.tube_length_mm
     start_angle_rad: float = 0.0
     gauge_length_mm: float = 1.5
     first_sample_mm: float | None = None
@@ -129,6 +132,31 @@ class FiberLayout:
             raise ValueError(
                 f"FiberLayout.gauge_length_mm={self.gauge_length_mm} is longer than the tube"
             )
+
+    @classmethod
+    def for_scope(cls, scope: ScopeConfig, **fields_: Any) -> FiberLayout:
+        """The layout of the fiber wound on ``scope``'s tube (its length and radius, mm).
+
+        ``fields_`` set any other field. Without ``num_samples``, the default count (40) is kept
+        when it fits on the tube and otherwise the most samples that fit at
+        ``sample_spacing_mm`` (a shorter tube carries fewer gratings). Raises TypeError if
+        ``scope`` is not a ScopeConfig, ValueError if not even 3 samples fit.
+        """
+        if not isinstance(scope, ScopeConfig):
+            raise TypeError(f"scope must be a ScopeConfig, got {type(scope).__name__}")
+        for name in ("tube_length_mm", "tube_radius_mm"):
+            if name in fields_:
+                raise ValueError(f"FiberLayout.for_scope: {name} comes from the scope")
+        geometry = {
+            **fields_,
+            "tube_length_mm": scope.tube_length_mm,
+            "tube_radius_mm": scope.tube_radius_mm,
+        }
+        if "num_samples" not in geometry and geometry.get("first_sample_mm") is None:
+            probe = cls(**{**geometry, "num_samples": 3})
+            fitting = math.floor(scope.tube_length_mm / probe.axial_spacing_mm) + 1
+            geometry["num_samples"] = max(3, min(cls.num_samples, fitting))
+        return cls(**geometry)
 
     # ------------------------------------------------------------------ helix geometry
     @property

@@ -42,6 +42,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+import numpy as np
+
 #: Mechanical limits from the paper: minimum bend radius of the ureteroscope, mm.
 PAPER_MIN_BEND_RADIUS_MM = 7.5
 
@@ -190,6 +192,14 @@ class ScopeConfig:
         return [self.shaft_segment_length_mm] * self.num_shaft_segments + [
             self.segment_length_mm
         ] * self.num_bending_segments
+
+    @property
+    def max_rates(self) -> np.ndarray:
+        """The actuators' rate limits in :class:`~fbg_env.sim.simulator.ActuatorState` order:
+        (insertion mm/s, roll rad/s, bend rad/s), a new (3,) float64 array."""
+        return np.array(
+            [self.max_insertion_speed_mm_s, self.max_roll_rate_rad_s, self.max_bend_rate_rad_s]
+        )
 
     @property
     def bend_radius_at_max_mm(self) -> float:

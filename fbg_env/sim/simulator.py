@@ -179,10 +179,7 @@ class ScopeSimulator:
     def rate_limit(self, target: ActuatorState, duration_s: float) -> ActuatorState:
         """The state reachable from the current one toward ``target`` within ``duration_s``."""
         c = self.config
-        limits = (
-            np.array([c.max_insertion_speed_mm_s, c.max_roll_rate_rad_s, c.max_bend_rate_rad_s])
-            * duration_s
-        )
+        limits = c.max_rates * duration_s
         current = self.actuators.as_array()
         delta = np.clip(self.clamp(target).as_array() - current, -limits, limits)
         return ActuatorState.from_array(current + delta)

@@ -74,7 +74,7 @@ def actuate(sim: ScopeSimulator, action: np.ndarray, control_period_s: float = 0
     """One control step of ``sim`` under a normalised action (rates as fractions of the scope's
     limits, like the env's)."""
     c = sim.config
-    rates = np.array([c.max_insertion_speed_mm_s, c.max_roll_rate_rad_s, c.max_bend_rate_rad_s])
+    rates = c.max_rates
     target = sim.actuators.as_array() + np.asarray(action) * rates * control_period_s
     sim.step(ActuatorState.from_array(target), control_period_s)
 

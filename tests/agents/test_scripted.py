@@ -8,18 +8,18 @@ import numpy as np
 import pytest
 
 from agents.scripted import ControllerConfig, ForceAwareController
-from fbg_env.envs.observation import ObservationBuilder
+from fbg_env.envs.observation import ObservationType, make_observation
 from fbg_env.sim.scope_config import ScopeConfig
 
 SCOPE = ScopeConfig()
 
 
-def _observer(kind: str = "estimate") -> ObservationBuilder:
-    return ObservationBuilder(kind, 40, SCOPE)
+def _observer(kind: str = "estimate") -> ObservationType:
+    return make_observation(kind, 40, SCOPE)
 
 
 def _obs(
-    builder: ObservationBuilder,
+    builder: ObservationType,
     tip_mm=(0.0, 0.0, 120.0),
     direction=(0.0, 0.0, 1.0),
     force_n: float = 0.0,

@@ -1,4 +1,5 @@
-"""ObservationBuilder on hand-built estimates: every block's value and sign, clipping, layout.
+"""The observation types (make_observation) on hand-built estimates: every block's value and
+sign, clipping, layout, and decode as the inverse of encode.
 
 The expected vectors are written out by hand from the table in ``fbg_env.envs.observation``; the
 estimate is a plain namespace, so nothing of the estimators package is involved.
@@ -12,7 +13,13 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from fbg_env.envs.observation import ObservationBuilder, ObservationScales
+from fbg_env.envs.observation import (
+    EstimatedObservation,
+    ObservationBuilder,
+    ObservationScales,
+    RawStrainObservation,
+    make_observation,
+)
 from fbg_env.sim.scope_config import ScopeConfig
 
 SCOPE = ScopeConfig()  # tube 120 mm, insertion 0..60 mm, bend limit 1.5 pi
@@ -49,7 +56,7 @@ ACTUATORS = np.array([0.1, -0.5, 0.3])
 
 
 def test_every_estimate_block_has_its_value_and_sign() -> None:
-    builder = ObservationBuilder("estimate", M, SCOPE)
+    builder = make_observation("estimate", M, SCOPE)
     obs = builder.from_estimate(estimate(), 1, TARGET_BASE, ACTUATORS)
     profile = [0.2, 0.0, 0.0, 0.4, -0.4, 0.0, 0.0, -0.5] + [0.1, 0.1] * 4
     expected = np.array(
@@ -73,7 +80,7 @@ def test_custom_scales_divide_each_block() -> None:
     scales = ObservationScales(
         curvature_scale_per_m=300.0, force_scale_n=1.0, target_scale_mm=60.0, curvature_bins=4
     )
-    builder = ObservationBuilder("estimate", M, SCOPE, scales)
+    builder = make_observation("estimate", M, SCOPE, scales)
     obs = builder.from_estimate(estimate(), 1, TARGET_BASE, ACTUATORS)
     # four nodes per bin: bin 0 = mean of (30,0),(30,0),(0,60),(0,60); bin 1 = (-30,0),(-90,0),
     # (0,-150),(0,0); bins 2, 3 = (15, 15); all / 300.
@@ -84,7 +91,7 @@ def test_custom_scales_divide_each_block() -> None:
 
 
 def test_values_are_clipped_to_the_space_and_nan_force_reads_zero() -> None:
-    builder = ObservationBuilder("estimate", M, SCOPE)
+    builder = make_observation("estimate", M, SCOPE)
     est = estimate(
         tip_mm=np.array([[0.0, 0.0, 0.0], [500.0, -500.0, 60.0]]),
         force_n=np.array([0.0, 7.0]),
@@ -106,7 +113,7 @@ def test_values_are_clipped_to_the_space_and_nan_force_reads_zero() -> None:
 
 
 def test_a_tip_on_the_last_node_points_along_z() -> None:
-    builder = ObservationBuilder("estimate", M, SCOPE)
+    builder = make_observation("estimate", M, SCOPE)
     est = estimate()
     est.node_positions_mm[1, -1] = est.tip_mm[1]
     obs = builder.from_estimate(est, 1, TARGET_BASE, ACTUATORS)
@@ -114,20 +121,20 @@ def test_a_tip_on_the_last_node_points_along_z() -> None:
 
 
 def test_raw_observation_scales_strains_and_measures_the_target_from_the_base() -> None:
-    builder = ObservationBuilder("raw", 4, SCOPE)
+    builder = make_observation("raw", 4, SCOPE)
     strains = np.array([3000.0, -6000.0, np.nan, 9000.0])
     obs = builder.from_strains(strains, np.array([75.0, -15.0, 300.0]), ACTUATORS)
     expected = [0.5, -1.0, 0.0, 1.0, 0.5, -0.1, 1.0, 0.1, -0.5, 0.3]
     np.testing.assert_allclose(obs, expected, atol=1e-7)
     assert list(builder.blocks) == ["strains", "target_relative", "actuators"]
     assert builder.size == 10
-    custom = ObservationBuilder("raw", 4, SCOPE, ObservationScales(strain_scale_ue=1000.0))
+    custom = make_observation("raw", 4, SCOPE, ObservationScales(strain_scale_ue=1000.0))
     obs = custom.from_strains(np.array([500.0, 0, 0, 0]), np.zeros(3), np.zeros(3))
     assert obs[0] == pytest.approx(0.5)
 
 
 def test_actuator_block_maps_the_ranges_to_plus_minus_one() -> None:
-    builder = ObservationBuilder("estimate", M, SCOPE)
+    builder = make_observation("estimate", M, SCOPE)
     low, high = SCOPE.insertion_range_mm
     np.testing.assert_allclose(builder.actuator_block(low, 0.0, 0.0), [-1.0, 0.0, 0.0])
     np.testing.assert_allclose(builder.actuator_block(high, math.pi, 1.5 * math.pi), [1, 1, 1])
@@ -135,14 +142,14 @@ def test_actuator_block_maps_the_ranges_to_plus_minus_one() -> None:
         builder.actuator_block(0.75 * high + 0.25 * low, -math.pi / 2, -0.75 * math.pi),
         [0.5, -0.5, -0.5],
     )
-    other = ObservationBuilder(
+    other = make_observation(
         "estimate", M, ScopeConfig(insertion_range_mm=(10.0, 30.0), max_bend_rad=math.pi)
     )
     np.testing.assert_allclose(other.actuator_block(25.0, 0.0, math.pi / 4), [0.5, 0.0, 0.25])
 
 
 def test_space_bounds_and_block_layout() -> None:
-    builder = ObservationBuilder("estimate", 40, SCOPE)
+    builder = make_observation("estimate", 40, SCOPE)
     assert builder.size == 31
     names = [
         "tip_position",
@@ -162,22 +169,22 @@ def test_space_bounds_and_block_layout() -> None:
     np.testing.assert_array_equal(builder.space.low, low)
     np.testing.assert_array_equal(builder.space.high, np.ones(31, dtype=np.float32))
     assert builder.space.dtype == np.float32
-    raw = ObservationBuilder("raw", 40, SCOPE)
+    raw = make_observation("raw", 40, SCOPE)
     assert raw.size == 46
     np.testing.assert_array_equal(raw.space.low, np.full(46, -1.0, dtype=np.float32))
     with pytest.raises(ValueError, match=r"^observation kind must be 'estimate' or 'raw', got "):
-        ObservationBuilder("strains", 40, SCOPE)
+        make_observation("strains", 40, SCOPE)
 
 
 def test_default_scales_are_the_documented_ones() -> None:
     s = ObservationScales()
     assert (s.curvature_scale_per_m, s.force_scale_n, s.target_scale_mm) == (150.0, 2.0, 150.0)
     assert (s.strain_scale_ue, s.curvature_bins) == (6000.0, 8)
-    assert ObservationBuilder("estimate", M, SCOPE).scales == s
+    assert make_observation("estimate", M, SCOPE).scales == s
 
 
 def test_non_finite_values_map_to_zero_or_the_bound_of_their_sign() -> None:
-    builder = ObservationBuilder("estimate", M, SCOPE)
+    builder = make_observation("estimate", M, SCOPE)
     est = estimate(tip_mm=np.array([[0.0, 0.0, 0.0], [np.nan, np.inf, -np.inf]]))
     est.node_positions_mm[1, -1] = [0.0, 0.0, 0.0]
     obs = builder.from_estimate(est, 1, np.zeros(3), ACTUATORS)
@@ -185,7 +192,7 @@ def test_non_finite_values_map_to_zero_or_the_bound_of_their_sign() -> None:
     np.testing.assert_array_equal(obs[parts["tip_position"]], [0.0, 1.0, -1.0])
     np.testing.assert_array_equal(obs[parts["target_relative"]], [0.0, -1.0, 1.0])
     assert np.all(np.isfinite(obs)) and builder.kind == "estimate"
-    raw = ObservationBuilder("raw", 3, SCOPE)
+    raw = make_observation("raw", 3, SCOPE)
     obs = raw.from_strains(np.array([np.nan, np.inf, -np.inf]), np.zeros(3), np.zeros(3))
     np.testing.assert_array_equal(obs[:3], [0.0, 1.0, -1.0])
     assert raw.kind == "raw"
@@ -200,8 +207,55 @@ def test_non_finite_values_map_to_zero_or_the_bound_of_their_sign() -> None:
     ],
 )
 def test_tip_direction_threshold(offset, direction) -> None:
-    builder = ObservationBuilder("estimate", M, SCOPE)
+    builder = make_observation("estimate", M, SCOPE)
     est = estimate(tip_mm=np.array([[0.0, 0.0, 0.0], offset]))
     est.node_positions_mm[1, -1] = 0.0  # tip - last node is exactly ``offset``
     obs = builder.from_estimate(est, 1, TARGET_BASE, ACTUATORS)
     np.testing.assert_allclose(obs[builder.slices()["tip_direction"]], direction, atol=1e-7)
+
+
+def test_decode_inverts_encode_in_physical_units() -> None:
+    builder = make_observation("estimate", M, SCOPE)
+    assert isinstance(builder, EstimatedObservation)
+    est = estimate()
+    obs = builder.encode(np.zeros(M), est, TARGET_BASE, ACTUATORS, index=1)
+    np.testing.assert_array_equal(obs, builder.from_estimate(est, 1, TARGET_BASE, ACTUATORS))
+    seen = builder.decode(obs)
+    np.testing.assert_allclose(seen.tip_mm, est.tip_mm[1], atol=1e-4)
+    np.testing.assert_allclose(seen.target_base_mm, TARGET_BASE, atol=1e-4)
+    assert seen.force_n == pytest.approx(float(est.force_n[1]), abs=1e-6)
+    assert seen.contact == bool(est.contact[1])
+    low, high = SCOPE.insertion_range_mm
+    expected_insertion = low + 0.5 * (ACTUATORS[0] + 1.0) * (high - low)
+    assert seen.insertion_mm == pytest.approx(expected_insertion, abs=1e-4)
+    assert seen.roll_rad == pytest.approx(ACTUATORS[1] * np.pi, abs=1e-6)
+    assert seen.bend_rad == pytest.approx(ACTUATORS[2] * SCOPE.max_bend_rad, abs=1e-6)
+    assert seen.strains_ue is None
+    with pytest.raises(ValueError, match=r"shape \(31,\)"):
+        builder.decode(np.zeros(30))
+    with pytest.raises(TypeError, match="needs an Estimate"):
+        builder.encode(np.zeros(M), None, TARGET_BASE, ACTUATORS)
+
+
+def test_raw_decode_gives_strains_and_target() -> None:
+    raw = make_observation("raw", 4, SCOPE)
+    assert isinstance(raw, RawStrainObservation)
+    strains = np.array([100.0, -200.0, 0.0, 3000.0])
+    obs = raw.encode(strains, None, np.array([75.0, -15.0, 30.0]), np.zeros(3))
+    seen = raw.decode(obs)
+    np.testing.assert_allclose(seen.strains_ue, strains, atol=1e-3)
+    np.testing.assert_allclose(seen.target_base_mm, [75.0, -15.0, 30.0], atol=1e-4)
+    assert seen.tip_mm is None and seen.force_n is None
+
+
+def test_factory_arguments_are_checked() -> None:
+    with pytest.raises(TypeError, match="ScopeConfig"):
+        make_observation("estimate", M, object())
+    with pytest.raises(ValueError, match="num_nodes"):
+        make_observation("estimate", 0, SCOPE)
+    with pytest.raises(TypeError, match="ObservationScales"):
+        make_observation("estimate", M, SCOPE, scales={"force_scale_n": 1.0})
+    with pytest.raises(ValueError, match="force_scale_n"):
+        ObservationScales(force_scale_n=0.0)
+    with pytest.deprecated_call():
+        assert ObservationBuilder("raw", 4, SCOPE).kind == "raw"
