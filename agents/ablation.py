@@ -4,8 +4,8 @@ A *cell* is one (controller, estimator, episode seed). Seeds are paired across e
 episode with seed ``s`` resets with ``reset(seed=s, options={"anatomy": a, "target": t})`` where
 ``(a, t)`` is drawn from ``numpy.random.default_rng(s)`` among the anatomies and targets the
 env's ``target_group`` allows (default ``"reachable"``: the calyces the scope can reach at all,
-see :mod:`fbg_env.reachability`), so every estimator (and controller) faces the same anatomy,
-target and sensor draw. Each finished cell is written atomically to
+see :mod:`fbg_env.anatomy.reachability`), so every estimator (and controller) faces the same
+anatomy, target and sensor draw. Each finished cell is written atomically to
 ``out_dir/cells/<controller>__<estimator>__seed<s>.json``; a rerun skips cells whose file exists
 (an interrupted sweep resumes), then aggregates.
 
@@ -23,11 +23,9 @@ over-limit fraction per estimator with CI error bars). Command line: ``fbg ablat
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import os
-import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
@@ -36,22 +34,28 @@ from typing import Any
 
 import numpy as np
 
+from agents.ablation_report import (
+    METRICS,
+    SCRIPTED,
+    aggregate,
+    bootstrap_ci,
+    markdown_table,
+    write_reports,
+)
+from agents.rollout import (
+    base_env,
+    deterministic,
+    env_estimator_choices,
+    load_policy,
+    make_env,
+)
+from agents.rollout import run_episode as run_rollout
+from agents.scripted import ForceAwareController
+from estimators.registry import available_estimators
+from fbg_env.envs.ureteroscope_v0 import TARGET_GROUPS, check_target_group
+from fbg_env.estimation.registry import RAW
 from fbg_env.utils.atomic_files import atomic_write
 from fbg_env.utils.cli_args import non_negative_int, positive_int
-
-ENV_ID = "fbg_env:FBGUreteroscope-v0"
-SCRIPTED = "scripted"
-#: Metrics aggregated per (controller, estimator), in table order.
-METRICS: tuple[str, ...] = (
-    "success",
-    "time_to_target_s",
-    "mean_force_n",
-    "max_force_n",
-    "over_limit_fraction",
-    "tip_error_mm",
-    "force_error_mn",
-)
-BOOTSTRAP_RESAMPLES = 2000
 
 
 @dataclass(frozen=True)
@@ -84,80 +88,39 @@ def episode_options(seed: int, env) -> dict[str, int]:
     """The (anatomy, target) of episode ``seed``: a pure function of the seed and the env's
     anatomies and ``target_group`` (paired across estimators and controllers)."""
     rng = np.random.default_rng(seed)
-    base = env.unwrapped
+    base = base_env(env)
     anatomies = base.anatomy_candidates()
     anatomy = int(anatomies[rng.integers(len(anatomies))])
     targets = base.target_candidates(anatomy)
     return {"anatomy": anatomy, "target": int(targets[rng.integers(len(targets))])}
 
 
-def _load_policy(path: str):
-    from stable_baselines3 import PPO, SAC
-
-    errors = []
-    for algo in (PPO, SAC):
-        try:
-            return algo.load(path, device="cpu")
-        except Exception as error:  # any load failure: try the next algorithm
-            errors.append(f"{algo.__name__}: {error}")
-    raise ValueError(f"could not load policy {path!r} as PPO or SAC: {'; '.join(errors)}")
-
-
 def run_episode(cell: Cell) -> dict[str, Any]:
     """Run one cell's episode and return its per-episode record (JSON-serialisable)."""
-    import gymnasium as gym
-
-    env = gym.make(
-        ENV_ID,
+    env = make_env(
         estimator=cell.estimator,
         num_anatomies=cell.num_anatomies,
         target_group=cell.target_group,
     )
     try:
-        base = env.unwrapped
+        base = base_env(env)
         if cell.controller == SCRIPTED:
-            from agents.scripted import ForceAwareController
-
             controller = ForceAwareController.for_env(env)
-
-            def act(o: np.ndarray) -> np.ndarray:
-                return controller(o)
-
-            reset_controller = controller.reset
+            act, on_reset = controller, controller.reset
         else:
-            policy = _load_policy(cell.controller)
-
-            def act(o: np.ndarray) -> np.ndarray:
-                return np.asarray(policy.predict(o, deterministic=True)[0], dtype=np.float64)
-
-            def reset_controller() -> None:
-                return None
-
+            act, on_reset = deterministic(load_policy(cell.controller)), None
         options = episode_options(cell.seed, env)
-        obs, info = env.reset(seed=cell.seed, options=options)
-        reset_controller()
-        limit = base.task.config.force_limit_n
-        forces, costs, tip_errors, force_errors = [], [], [], []
-        success, fault, steps = False, False, 0
-        max_steps = cell.max_steps if cell.max_steps is not None else math.inf
-        started = time.perf_counter()
-        while steps < max_steps:
-            obs, _, terminated, truncated, info = env.step(act(obs))
-            steps += 1
-            forces.append(float(info.get("contact_force_n", 0.0)))
-            costs.append(float(info["cost"]))
-            truth, estimate = base.ground_truth, base.last_estimate
-            if estimate is not None and truth is not None:
-                tip_errors.append(
-                    float(np.linalg.norm(estimate.tip_mm[0] - truth.tip_position_base_mm))
-                )
-                force_estimate = float(estimate.force_n[0])
-                if math.isfinite(force_estimate):
-                    force_errors.append(1000.0 * abs(force_estimate - truth.max_contact_force_n))
-            success = bool(info.get("is_success", False))
-            fault = fault or bool(info.get("physics_fault", False))
-            if terminated or truncated:
-                break
+        episode = run_rollout(
+            env,
+            act,
+            seed=cell.seed,
+            options=options,
+            on_reset=on_reset,
+            max_steps=cell.max_steps,
+            track_estimates=True,
+        )
+        forces, costs = episode.forces_n, episode.costs
+        tip_errors, force_errors = episode.tip_errors_mm, episode.force_errors_mn
         return {
             "controller": controller_label(cell.controller),
             "estimator": cell.estimator,
@@ -165,17 +128,19 @@ def run_episode(cell: Cell) -> dict[str, Any]:
             "target_group": cell.target_group,
             "anatomy": options["anatomy"],
             "target": options["target"],
-            "steps": steps,
-            "success": float(success),
-            "time_to_target_s": steps * base.control_period_s if success else math.nan,
+            "steps": episode.steps,
+            "success": float(episode.success),
+            "time_to_target_s": (
+                episode.steps * base.control_period_s if episode.success else math.nan
+            ),
             "mean_force_n": float(np.mean(forces)) if forces else 0.0,
             "max_force_n": float(np.max(forces)) if forces else 0.0,
             "over_limit_fraction": float(np.mean(costs)) if costs else 0.0,
             "tip_error_mm": float(np.mean(tip_errors)) if tip_errors else math.nan,
             "force_error_mn": float(np.mean(force_errors)) if force_errors else math.nan,
-            "force_limit_n": limit,
-            "physics_fault": fault,
-            "wall_time_s": time.perf_counter() - started,
+            "force_limit_n": base.task.config.force_limit_n,
+            "physics_fault": episode.physics_fault,
+            "wall_time_s": episode.wall_time_s,
         }
     finally:
         env.close()
@@ -193,158 +158,9 @@ def _run_and_store(cell: Cell, path: str) -> dict[str, Any]:
     return record
 
 
-# ---------------------------------------------------------------------------- statistics
-def bootstrap_ci(
-    values: Sequence[float], confidence: float = 0.95, resamples: int = BOOTSTRAP_RESAMPLES
-) -> tuple[float, float, float, int]:
-    """Mean and percentile-bootstrap CI of the finite ``values``: (mean, low, high, n).
-
-    Seeded (``default_rng(0)``) so tables are reproducible; NaN for no finite value.
-    """
-    x = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=np.float64)
-    if x.size == 0:
-        return math.nan, math.nan, math.nan, 0
-    mean = float(x.mean())
-    if x.size == 1:
-        return mean, mean, mean, 1
-    rng = np.random.default_rng(0)
-    means = x[rng.integers(0, x.size, size=(resamples, x.size))].mean(axis=1)
-    alpha = (1.0 - confidence) / 2.0
-    low, high = np.quantile(means, [alpha, 1.0 - alpha])
-    return mean, float(low), float(high), int(x.size)
-
-
-def aggregate(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One row per (controller, estimator): episodes and each metric's mean, CI low/high."""
-    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    for record in records:
-        groups.setdefault((record["controller"], record["estimator"]), []).append(record)
-    rows = []
-    for (controller, estimator), group in groups.items():
-        row: dict[str, Any] = {
-            "controller": controller,
-            "estimator": estimator,
-            "episodes": len(group),
-        }
-        for metric in METRICS:
-            mean, low, high, _ = bootstrap_ci([float(r[metric]) for r in group])
-            row[metric], row[f"{metric}_lo"], row[f"{metric}_hi"] = mean, low, high
-        rows.append(row)
-    return rows
-
-
-# ---------------------------------------------------------------------------- reports
-def _fmt(row: dict[str, Any], metric: str, scale: float = 1.0, digits: int = 2) -> str:
-    mean = row[metric]
-    if not math.isfinite(mean):
-        return "n/a"
-    lo, hi = row[f"{metric}_lo"] * scale, row[f"{metric}_hi"] * scale
-    return f"{mean * scale:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
-
-
-def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
-    """The Markdown table of :func:`aggregate` rows (mean [95% CI])."""
-    header = (
-        "| controller | estimator | episodes | success % | time to target (s) | mean force (N) "
-        "| max force (N) | over limit % | tip error (mm) | force error (mN) |"
-    )
-    lines = [header, "|" + "---|" * 10]
-    for r in rows:
-        lines.append(
-            f"| {r['controller']} | {r['estimator']} | {r['episodes']} "
-            f"| {_fmt(r, 'success', 100, 0)} | {_fmt(r, 'time_to_target_s')} "
-            f"| {_fmt(r, 'mean_force_n', 1, 3)} | {_fmt(r, 'max_force_n', 1, 3)} "
-            f"| {_fmt(r, 'over_limit_fraction', 100, 1)} | {_fmt(r, 'tip_error_mm')} "
-            f"| {_fmt(r, 'force_error_mn', 1, 0)} |"
-        )
-    return "\n".join(lines) + "\n"
-
-
-def write_reports(rows: Sequence[dict[str, Any]], out_dir: Path) -> dict[str, Path]:
-    """Write ``ablation.md``, ``ablation.csv`` and ``ablation.png`` into ``out_dir``."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    md = out_dir / "ablation.md"
-    text = (
-        "# Estimator ablation\n\nMean [95% bootstrap CI] over paired episodes.\n\n"
-        + markdown_table(rows)
-    )
-    _write_text_atomic(md, text)
-    columns = ["controller", "estimator", "episodes"] + [
-        f"{m}{suffix}" for m in METRICS for suffix in ("", "_lo", "_hi")
-    ]
-    csv_path = out_dir / "ablation.csv"
-
-    def write_csv(handle) -> None:
-        writer = csv.DictWriter(handle, fieldnames=columns)
-        writer.writeheader()
-        for r in rows:
-            writer.writerow({k: r[k] for k in columns})
-
-    atomic_write(csv_path, write_csv, binary=False)
-    png = out_dir / "ablation.png"
-    _plot(rows, png)
-    return {"md": md, "csv": csv_path, "png": png}
-
-
-def _write_text_atomic(path: Path, text: str) -> None:
-    atomic_write(path, lambda handle: handle.write(text), binary=False)
-
-
-def _plot(rows: Sequence[dict[str, Any]], path: Path) -> None:
-    """Success and over-limit rate per table row (in table order), one colour per controller,
-    95% CI error bars."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    controllers = list(dict.fromkeys(r["controller"] for r in rows))
-    colours = {c: plt.get_cmap("tab10")(i % 10) for i, c in enumerate(controllers)}
-    labels = [
-        r["estimator"] if r["controller"] == SCRIPTED else f"{r['estimator']}\n{r['controller']}"
-        for r in rows
-    ]
-    fig, axes = plt.subplots(1, 2, figsize=(max(6.0, 0.55 * len(rows) + 3), 4.2))
-    x = np.arange(len(rows))
-    for panel, (metric, label) in zip(
-        axes,
-        (("success", "success rate (%)"), ("over_limit_fraction", "steps over limit (%)")),
-        strict=True,
-    ):
-        means = np.array([100 * r[metric] for r in rows])
-        err = np.nan_to_num(
-            np.vstack(
-                [
-                    means - [100 * r[f"{metric}_lo"] for r in rows],
-                    [100 * r[f"{metric}_hi"] for r in rows] - means,
-                ]
-            ),
-            nan=0.0,
-        )
-        panel.bar(
-            x,
-            np.nan_to_num(means),
-            0.8,
-            yerr=err,
-            capsize=2,
-            color=[colours[r["controller"]] for r in rows],
-        )
-        panel.set_xticks(x, labels, rotation=60, ha="right", fontsize=7)
-        panel.set_ylabel(label)
-        panel.set_ylim(bottom=0)
-    handles = [plt.Rectangle((0, 0), 1, 1, color=colours[c]) for c in controllers]
-    axes[1].legend(handles, controllers, fontsize=7, loc="upper left")
-    fig.suptitle("Estimator ablation (mean, 95% bootstrap CI)")
-    fig.tight_layout()
-    atomic_write(path, lambda stream: fig.savefig(stream, format="png", dpi=110))
-    plt.close(fig)
-
-
 # ---------------------------------------------------------------------------- the sweep
 def _check_estimators(estimators: Sequence[str]) -> list[str]:
-    from estimators.registry import available_estimators
-
-    valid = ("raw", *available_estimators())
+    valid = env_estimator_choices()
     unknown = [e for e in estimators if e not in valid]
     if unknown:
         raise ValueError(f"unknown estimator(s) {unknown}; valid names: {', '.join(valid)}")
@@ -365,7 +181,7 @@ def build_cells(
         Cell(controller, estimator, int(seed), num_anatomies, max_steps, target_group)
         for controller in controllers
         for estimator in estimators
-        if not (controller == SCRIPTED and estimator == "raw")
+        if not (controller == SCRIPTED and estimator == RAW)
         for seed in seeds
     ]
 
@@ -410,8 +226,6 @@ def run_ablation(
         raise ValueError(f"anatomies must be >= 1, got {anatomies}")
     if max_steps is not None and max_steps < 1:
         raise ValueError(f"max_steps must be >= 1, got {max_steps}")
-    from fbg_env.envs.ureteroscope_v0 import check_target_group
-
     check_target_group(target_group)
     estimators = _check_estimators(estimators)
     for controller in controllers:
@@ -479,9 +293,7 @@ def report_existing(out_dir: str | Path) -> dict[str, Any]:
     groups = {r.get("target_group", "any") for r in records}
     if len(groups) > 1:
         raise ValueError(f"{cell_dir} mixes target groups {sorted(groups)}: one group per out_dir")
-    from estimators.registry import available_estimators
-
-    order = {name: i for i, name in enumerate([*available_estimators(), "raw"])}
+    order = {name: i for i, name in enumerate([*available_estimators(), RAW])}
     records.sort(
         key=lambda r: (
             r["controller"] != SCRIPTED,
@@ -498,9 +310,6 @@ def report_existing(out_dir: str | Path) -> dict[str, Any]:
 # ---------------------------------------------------------------------------- CLI
 def main_ablate(argv: Sequence[str] | None = None) -> int:
     """``fbg ablate``: run the estimator ablation and print its table."""
-    from estimators.registry import available_estimators
-    from fbg_env.envs.ureteroscope_v0 import TARGET_GROUPS
-
     valid = available_estimators()
     parser = argparse.ArgumentParser(
         prog="fbg ablate",
@@ -573,7 +382,7 @@ def main_ablate(argv: Sequence[str] | None = None) -> int:
         print(result["table"], end="")
         return 0
     estimators = args.estimators if args.estimators is not None else list(valid)
-    bad = [e for e in estimators if e not in valid and e != "raw"]
+    bad = [e for e in estimators if e not in valid and e != RAW]
     if bad:
         parser.error(f"unknown estimator(s) {bad}; valid names: {', '.join(valid)} (and raw)")
     for policy in args.policy:
@@ -605,3 +414,21 @@ def main_ablate(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main_ablate())
+
+
+__all__ = [
+    "METRICS",
+    "SCRIPTED",
+    "Cell",
+    "aggregate",
+    "bootstrap_ci",
+    "build_cells",
+    "controller_label",
+    "episode_options",
+    "main_ablate",
+    "markdown_table",
+    "report_existing",
+    "run_ablation",
+    "run_episode",
+    "write_reports",
+]

@@ -69,7 +69,7 @@ def _ablate(argv: Sequence[str]) -> int:
 
 
 def _train_agent(argv: Sequence[str]) -> int:
-    from agents.training import main_train_agent
+    from agents.sb3.cli import main_train_agent
 
     return main_train_agent(list(argv))
 

@@ -22,7 +22,8 @@ spends less; with ``cost_limit = 0`` it can only grow or stay. ``lambda_lr = 0``
 penalty. This is the plain Lagrangian relaxation (as in PPO-Lagrangian, without PID or
 cost-critic refinements): deterministic, no random numbers, no global state. In a vectorised env
 every worker holds its own ``lambda``; they see the same policy and so move together in
-expectation. :mod:`agents.training` adds the wrapper when ``cost_penalty`` or ``lagrangian`` is set.
+expectation. :mod:`agents.sb3.training` adds the wrapper when ``cost_penalty`` or ``lagrangian``
+is set.
 """
 
 from __future__ import annotations

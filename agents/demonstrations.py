@@ -20,7 +20,9 @@ from typing import Any
 
 import numpy as np
 
-ENV_ID = "fbg_env:FBGUreteroscope-v0"
+from agents.rollout import base_env, make_env, run_episode
+from agents.scripted import ControllerConfig, ForceAwareController
+from fbg_env.envs.observation import ObservationScales, make_observation
 
 
 @dataclass(frozen=True)
@@ -70,26 +72,21 @@ def collect_scripted_demos(
             own: how a ``"raw"`` (strain) student learns from an oracle-informed demonstrator.
             None: the controller sees the env's observations (which must then be estimates).
     """
-    import gymnasium as gym
-
-    from agents.scripted import ControllerConfig, ForceAwareController
-    from fbg_env.envs.observation import ObservationBuilder, ObservationScales
-
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if not 0 < gamma <= 1:
         raise ValueError(f"gamma must be in (0, 1], got {gamma}")
-    env = gym.make(ENV_ID, **env_kwargs)
+    env = make_env(**env_kwargs)
     observations, actions, returns, successes, cost_rates = [], [], [], [], []
     try:
-        base = env.unwrapped
+        base = base_env(env)
         if teacher is None:
             controller = ForceAwareController.for_env(env)
 
             def view(obs: np.ndarray) -> np.ndarray:
                 return obs
         else:
-            builder = ObservationBuilder(
+            builder = make_observation(
                 "estimate", base.sensor.num_samples, base.scope_config, ObservationScales()
             )
             limit = base.task.config.force_limit_n
@@ -98,28 +95,24 @@ def collect_scripted_demos(
             def view(obs: np.ndarray) -> np.ndarray:
                 return base.privileged_observation(teacher)
 
+        def label(obs: np.ndarray) -> np.ndarray:
+            return controller(view(obs))
+
+        act = None if actor is None else lambda obs: np.asarray(actor(obs), dtype=np.float32)
         for i in range(episodes):
-            obs, _ = env.reset(seed=seed + i)
-            controller.reset()
-            rewards, costs, success = [], [], False
-            while True:
-                label = controller(view(obs))
-                observations.append(np.asarray(obs, dtype=np.float32))
-                actions.append(label)
-                action = label if actor is None else np.asarray(actor(obs), dtype=np.float32)
-                obs, reward, terminated, truncated, info = env.step(action)
-                rewards.append(float(reward))
-                costs.append(float(info["cost"]))
-                success = bool(info.get("is_success", False))
-                if terminated or truncated:
-                    break
+            episode = run_episode(
+                env, act, seed=seed + i, on_reset=controller.reset, label=label, record=True
+            )
+            observations.extend(episode.observations)
+            actions.extend(episode.labels)
+            rewards = episode.rewards
             to_go, running = np.empty(len(rewards)), 0.0
             for k in range(len(rewards) - 1, -1, -1):
                 running = rewards[k] + gamma * running
                 to_go[k] = running
             returns.append(to_go)
-            successes.append(float(success))
-            cost_rates.append(float(np.mean(costs)))
+            successes.append(float(episode.success))
+            cost_rates.append(float(np.mean(episode.costs)))
     finally:
         env.close()
     return Demonstrations(

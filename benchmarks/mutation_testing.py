@@ -54,19 +54,20 @@ TARGETS: dict[str, Target] = {
         "estimators/shape_integration.py", ("tests/estimators/test_shape_integration.py",)
     ),
     "kalman": Target("estimators/kalman.py", ("tests/estimators/test_kalman.py",)),
-    "strain_model": Target("fbg_env/sensing/strain_model.py", ("tests/fbg_env/test_strain_model.py",)),
+    "strain_model": Target(
+        "fbg_env/sensing/strain_model.py", ("tests/fbg_env/test_strain_model.py",)
+    ),
     "checkpoints": Target("estimators/checkpoints.py", ("tests/estimators/test_checkpoints.py",)),
-    # Only the resume logic of agents/training.py (the rest needs real training runs).
+    # Only the resume logic of agents/sb3/training.py (the rest needs real training runs).
     "resume": Target(
-        "agents/training.py",
+        "agents/sb3/training.py",
         ("tests/agents/test_resume.py",),
         (
-            "agents.training.x_train_agent__mutmut_*",
-            "agents.training.x_latest_checkpoint__mutmut_*",
-            "agents.training.x__load_model__mutmut_*",
-            "agents.training.x__check_same_run__mutmut_*",
-            "agents.training.x__steps__mutmut_*",
-            "agents.training.xǁLearningCurveǁ*",
+            "agents.sb3.training.x_train_agent__mutmut_*",
+            "agents.sb3.training.x_latest_checkpoint__mutmut_*",
+            "agents.sb3.training.x__load_model__mutmut_*",
+            "agents.sb3.training.x__check_same_run__mutmut_*",
+            "agents.sb3.training.x__steps__mutmut_*",
         ),
     ),
 }

@@ -8,7 +8,7 @@
 # rl_zoo3's ExperimentManager passes every key it does not consume (n_envs, n_timesteps, policy
 # strings, normalize, env_wrapper, callback, frame_stack, monitor_kwargs, ...) to the PPO
 # constructor, so an `env_kwargs:` key here would fail with "unexpected keyword argument".
-# These values match `fbg train-agent` (agents/training.py AgentTrainConfig defaults).
+# These values match `fbg train-agent` (agents/sb3/config.py AgentTrainConfig defaults).
 FBGUreteroscope-v0:
   n_envs: 2
   n_timesteps: !!float 2e5

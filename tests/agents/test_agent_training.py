@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from agents.constrained import LagrangianCostWrapper
-from agents.training import (
+from agents.sb3 import (
     AgentTrainConfig,
     evaluate_policy_stats,
     latest_checkpoint,

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from agents.demonstrations import behaviour_clone, collect_scripted_demos, pretrain_ppo
-from agents.training import AgentTrainConfig, _new_model, make_train_env, train_agent
+from agents.sb3.training import AgentTrainConfig, _new_model, make_train_env, train_agent
 
 ENV_KWARGS = {"estimator": "oracle", "max_episode_steps": 30}
 

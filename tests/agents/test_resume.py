@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import torch
 
-import agents.training as training
-from agents.training import AgentTrainConfig, LearningCurve, latest_checkpoint, train_agent
+import agents.sb3.training as training
+from agents.sb3.training import AgentTrainConfig, LearningCurve, latest_checkpoint, train_agent
 
 
 class StandIn(gym.Env):

@@ -1,0 +1,200 @@
+"""The one episode loop of the agents, the environment id they make and how a policy is loaded.
+
+:func:`run_episode` drives one episode of ``FBGUreteroscope-v0`` with any ``obs -> action``
+callable and records what the callers need: the ablation (forces, costs, estimate errors), policy
+evaluation (returns, lengths) and the demonstrations (observations and the scripted labels).
+:func:`base_env` is the single typed way into the unwrapped environment.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from numbers import Integral
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import fbg_env  # noqa: F401  (registers the id for gym.make in this process)
+from estimators.registry import available_estimators
+from fbg_env.envs.ureteroscope_v0 import FBGUreteroscopeEnv
+from fbg_env.estimation.registry import RAW
+
+#: The id every agent makes; the ``fbg_env:`` prefix makes subprocess workers import the package.
+ENV_ID = "fbg_env:FBGUreteroscope-v0"
+
+#: A controller or policy: one observation in, one action (3,) in [-1, 1] out.
+Policy = Callable[[np.ndarray], np.ndarray]
+
+
+def env_estimator_choices() -> tuple[str, ...]:
+    """Every ``estimator=`` the env accepts here: ``"raw"`` (strains), then the estimators."""
+    return (RAW, *available_estimators())
+
+
+def make_env(**env_kwargs: Any) -> gym.Env:
+    """``gym.make(ENV_ID, **env_kwargs)`` (time limit and checkers included)."""
+    return gym.make(ENV_ID, **env_kwargs)
+
+
+def base_env(env: gym.Env) -> FBGUreteroscopeEnv:
+    """The :class:`FBGUreteroscopeEnv` inside ``env``'s wrappers (TypeError if there is none)."""
+    base = env.unwrapped
+    if not isinstance(base, FBGUreteroscopeEnv):
+        raise TypeError(f"expected an FBGUreteroscope env, got {type(base).__name__}")
+    return base
+
+
+def load_policy(path: str | os.PathLike[str]) -> Any:
+    """A saved stable-baselines3 PPO or SAC model (on the CPU); ValueError naming both errors."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"path must be a str or os.PathLike, got {type(path).__name__}")
+    from stable_baselines3 import PPO, SAC  # lazy: SB3 (and torch) cost seconds to import
+
+    errors = []
+    for algo in (PPO, SAC):
+        try:
+            return algo.load(str(path), device="cpu")
+        except Exception as error:  # any load failure: try the next algorithm
+            errors.append(f"{algo.__name__}: {error}")
+    raise ValueError(f"could not load policy {str(path)!r} as PPO or SAC: {'; '.join(errors)}")
+
+
+def deterministic(model: Any) -> Policy:
+    """``obs -> action`` of a stable-baselines3 model acting deterministically."""
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        return np.asarray(model.predict(obs, deterministic=True)[0], dtype=np.float64)
+
+    return act
+
+
+@dataclass
+class Episode:
+    """What happened in one episode (per-step lists have one entry per ``env.step``).
+
+    Attributes:
+        seed: the reset seed.
+        options: the reset options (``anatomy``/``target``), or an empty dict.
+        rewards: step rewards.
+        costs: step costs (1 above the force limit).
+        forces_n: the largest true contact force of each step, N.
+        tip_errors_mm: estimated-vs-true tip distance of each step with an estimate, mm.
+        force_errors_mn: |estimated - true| force of each step with a force estimate, mN.
+        observations: the observation each step acted on (float32), with ``record=True``.
+        labels: the labeller's action for each observation, with a ``label`` callable.
+        success: whether the last step reached the target.
+        physics_fault: whether any step reported a physics fault.
+        wall_time_s: wall-clock time of the steps, s.
+    """
+
+    seed: int
+    options: dict[str, int]
+    rewards: list[float] = field(default_factory=list)
+    costs: list[float] = field(default_factory=list)
+    forces_n: list[float] = field(default_factory=list)
+    tip_errors_mm: list[float] = field(default_factory=list)
+    force_errors_mn: list[float] = field(default_factory=list)
+    observations: list[np.ndarray] = field(default_factory=list)
+    labels: list[np.ndarray] = field(default_factory=list)
+    success: bool = False
+    physics_fault: bool = False
+    wall_time_s: float = 0.0
+
+    @property
+    def steps(self) -> int:
+        return len(self.rewards)
+
+    @property
+    def total_reward(self) -> float:
+        return float(sum(self.rewards))
+
+
+def run_episode(
+    env: gym.Env,
+    act: Policy | None,
+    *,
+    seed: int,
+    options: Mapping[str, int] | None = None,
+    on_reset: Callable[[], None] | None = None,
+    label: Policy | None = None,
+    max_steps: int | None = None,
+    track_estimates: bool = False,
+    record: bool = False,
+) -> Episode:
+    """Reset ``env`` with ``seed`` (and ``options``) and step it until the episode ends.
+
+    Args:
+        env: an FBGUreteroscope env (possibly wrapped).
+        act: the acting ``obs -> action``; None acts with ``label``'s action.
+        seed: reset seed.
+        options: reset options (``{"anatomy": i, "target": j}``).
+        on_reset: called right after the reset (e.g. a controller's ``reset``).
+        label: a labeller called on every observation before ``act`` (DAgger's expert); its
+            actions are recorded in :attr:`Episode.labels`.
+        max_steps: stop after this many steps (None: the env's own time limit).
+        track_estimates: record the estimate's tip and force errors against the ground truth.
+        record: keep the observations.
+    """
+    if act is None and label is None:
+        raise ValueError("run_episode needs act or label")
+    if isinstance(seed, bool) or not isinstance(seed, Integral):
+        raise TypeError(f"seed must be an int, got {type(seed).__name__}")
+    if max_steps is not None and (isinstance(max_steps, bool) or not max_steps >= 0):
+        raise ValueError(f"max_steps must be >= 0 or None, got {max_steps!r}")
+    base = base_env(env) if track_estimates else None
+    episode = Episode(seed=int(seed), options=dict(options or {}))
+    obs, _ = env.reset(seed=int(seed), options=episode.options or None)
+    if on_reset is not None:
+        on_reset()
+    limit = max_steps if max_steps is not None else math.inf
+    started = time.perf_counter()
+    while episode.steps < limit:
+        labelled = label(obs) if label is not None else None
+        if record:
+            episode.observations.append(np.asarray(obs, dtype=np.float32))
+        if labelled is not None:
+            episode.labels.append(labelled)
+        action = labelled if act is None else act(obs)
+        obs, reward, terminated, truncated, info = env.step(action)
+        episode.rewards.append(float(reward))
+        episode.forces_n.append(float(info.get("contact_force_n", 0.0)))
+        episode.costs.append(float(info["cost"]))
+        if base is not None:
+            _track(base, episode)
+        episode.success = bool(info.get("is_success", False))
+        episode.physics_fault = episode.physics_fault or bool(info.get("physics_fault", False))
+        if terminated or truncated:
+            break
+    episode.wall_time_s = time.perf_counter() - started
+    return episode
+
+
+def _track(base: FBGUreteroscopeEnv, episode: Episode) -> None:
+    """Append this step's estimate errors (tip, mm; force, mN) when there is an estimate."""
+    truth, estimate = base.ground_truth, base.last_estimate
+    if estimate is None or truth is None:
+        return
+    episode.tip_errors_mm.append(
+        float(np.linalg.norm(estimate.tip_mm[0] - truth.tip_position_base_mm))
+    )
+    force_estimate = float(estimate.force_n[0])
+    if math.isfinite(force_estimate):
+        episode.force_errors_mn.append(1000.0 * abs(force_estimate - truth.max_contact_force_n))
+
+
+__all__ = [
+    "ENV_ID",
+    "Episode",
+    "Policy",
+    "base_env",
+    "deterministic",
+    "env_estimator_choices",
+    "load_policy",
+    "make_env",
+    "run_episode",
+]

@@ -1,0 +1,176 @@
+"""The settings of an agent-training run (:class:`AgentTrainConfig`) and its file names.
+
+Timesteps are env steps summed over the vectorised envs (one step = ``control_period_s`` of
+simulated time, 0.05 s by default); forces in N.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from agents.rollout import env_estimator_choices
+from fbg_env.envs.ureteroscope_v0 import check_target_group
+
+ALGOS: tuple[str, ...] = ("ppo", "sac")
+CHECKPOINT_PREFIX = "agent"
+CURVE_COLUMNS: tuple[str, ...] = (
+    "source",
+    "timesteps",
+    "episodes",
+    "mean_return",
+    "success_rate",
+    "cost_rate",
+    "lagrange_lambda",
+)
+
+
+@dataclass
+class AgentTrainConfig:
+    """Settings of one agent-training run.
+
+    Attributes:
+        algo: ``"ppo"`` or ``"sac"``.
+        estimator: the env's estimator name (``estimators.registry.available_estimators()`` or
+            ``"raw"``).
+        total_timesteps: env steps to train for, counted over all envs (a resumed run trains up to
+            this total).
+        n_envs: parallel envs (``SubprocVecEnv`` when > 1).
+        seed: seed of the envs (``seed + i`` for env i), of the eval env (``seed + 10_000``) and of
+            the algorithm.
+        net_arch: hidden layer sizes of the policy and value/Q networks.
+        learning_rate: optimiser step size.
+        n_steps: PPO rollout length per env (steps).
+        batch_size: minibatch size (samples).
+        n_epochs: PPO epochs per rollout.
+        gamma: discount factor per step.
+        ent_coef: PPO entropy coefficient.
+        buffer_size: SAC replay buffer size (transitions).
+        learning_starts: SAC steps before the first update.
+        eval_every: timesteps between evaluations (0: no evaluation).
+        eval_episodes: episodes per evaluation.
+        checkpoint_every: timesteps between checkpoints (0: none).
+        max_episode_steps: episode step limit (None: the env's 400).
+        num_anatomies: procedural anatomies in each env.
+        target_group: the env's ``target_group`` (``"any"``, a calyx group or ``"reachable"``).
+        tensorboard_dir: TensorBoard log directory (used only if ``tensorboard`` is installed).
+        cost_penalty: initial Lagrange multiplier: reward units subtracted per step over the force
+            limit (None: no penalty unless ``lagrangian``).
+        lagrangian: update the multiplier by dual ascent (see :mod:`agents.constrained`).
+        cost_limit: per-step cost budget of the dual ascent (fraction of steps).
+        lambda_lr: dual ascent step size per episode.
+        curve_window: training episodes averaged in each ``train`` row of the learning curve.
+        bc_episodes: scripted-controller episodes to behaviour-clone into a fresh PPO policy
+            before training (0: none; see :mod:`agents.demonstrations`). With ``"raw"``
+            observations the demonstrator acts on oracle estimates (a privileged teacher).
+        bc_epochs: behaviour-cloning epochs over the demonstrations (each round).
+        bc_dagger_iterations: DAgger rounds after the scripted demonstrations.
+        bc_dagger_episodes: episodes the clone drives (scripted labels) in each DAgger round.
+        bc_log_std: the policy's log standard deviation after cloning (exploration noise).
+    """
+
+    algo: str = "ppo"
+    estimator: str = "conv1d"
+    total_timesteps: int = 100_000
+    n_envs: int = 2
+    seed: int = 0
+    net_arch: list[int] = field(default_factory=lambda: [64, 64])
+    learning_rate: float = 3e-4
+    n_steps: int = 512
+    batch_size: int = 64
+    n_epochs: int = 10
+    gamma: float = 0.99
+    ent_coef: float = 0.0
+    buffer_size: int = 100_000
+    learning_starts: int = 1000
+    eval_every: int = 10_000
+    eval_episodes: int = 5
+    checkpoint_every: int = 10_000
+    max_episode_steps: int | None = None
+    num_anatomies: int = 1
+    target_group: str = "reachable"
+    tensorboard_dir: str | None = None
+    cost_penalty: float | None = None
+    lagrangian: bool = False
+    cost_limit: float = 0.0
+    lambda_lr: float = 0.05
+    curve_window: int = 20
+    bc_episodes: int = 0
+    bc_epochs: int = 100
+    bc_dagger_iterations: int = 3
+    bc_dagger_episodes: int = 8
+    bc_log_std: float = -1.0
+
+    def validate(self) -> AgentTrainConfig:
+        """Raise ``ValueError`` naming the first bad field; return ``self``."""
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
+        valid = valid_estimators()
+        if self.estimator not in valid:
+            raise ValueError(
+                f"unknown estimator {self.estimator!r}; valid names: {', '.join(valid)}"
+            )
+        for name in ("total_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("eval_every", "checkpoint_every", "learning_starts"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.eval_episodes < 1 or self.curve_window < 1 or self.num_anatomies < 1:
+            raise ValueError("eval_episodes, curve_window and num_anatomies must be >= 1")
+
+        if (
+            self.bc_episodes < 0
+            or self.bc_epochs < 1
+            or self.bc_dagger_iterations < 0
+            or self.bc_dagger_episodes < 1
+        ):
+            raise ValueError(
+                "bc_episodes and bc_dagger_iterations must be >= 0, bc_epochs and "
+                f"bc_dagger_episodes >= 1, got {self.bc_episodes}, {self.bc_dagger_iterations}, "
+                f"{self.bc_epochs}, {self.bc_dagger_episodes}"
+            )
+        if self.bc_episodes and self.algo != "ppo":
+            raise ValueError("bc_episodes (behaviour-cloning warm start) needs algo='ppo'")
+        if not math.isfinite(self.bc_log_std):
+            raise ValueError(f"bc_log_std must be finite, got {self.bc_log_std}")
+
+        check_target_group(self.target_group)
+        if not self.net_arch or any(int(n) < 1 for n in self.net_arch):
+            raise ValueError(f"net_arch must be non-empty positive sizes, got {self.net_arch}")
+        if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
+            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
+        if not 0 < self.gamma <= 1:
+            raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
+        if self.max_episode_steps is not None and self.max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
+        if self.cost_penalty is not None and not (
+            math.isfinite(self.cost_penalty) and self.cost_penalty >= 0
+        ):
+            raise ValueError(f"cost_penalty must be >= 0, got {self.cost_penalty}")
+        if not (self.cost_limit >= 0 and self.lambda_lr >= 0):
+            raise ValueError("cost_limit and lambda_lr must be >= 0")
+        return self
+
+    @property
+    def uses_cost(self) -> bool:
+        """Whether the reward is penalised by the cost (a fixed or a Lagrangian multiplier)."""
+        return self.cost_penalty is not None or self.lagrangian
+
+
+def valid_estimators() -> tuple[str, ...]:
+    """Estimator names the env accepts: ``"raw"`` and the registry's."""
+    return env_estimator_choices()
+
+
+def env_kwargs(config: AgentTrainConfig) -> dict[str, Any]:
+    """The ``gym.make`` keyword arguments of ``config``'s envs."""
+    kwargs: dict[str, Any] = {
+        "estimator": config.estimator,
+        "num_anatomies": config.num_anatomies,
+        "target_group": config.target_group,
+    }
+    if config.max_episode_steps is not None:
+        kwargs["max_episode_steps"] = config.max_episode_steps
+    return kwargs
