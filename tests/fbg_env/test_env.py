@@ -11,7 +11,10 @@ from gymnasium.utils.env_checker import check_env
 
 import fbg_env
 from estimators.registry import available_estimators
+from fbg_env.envs.task import TaskConfig
 from fbg_env.envs.ureteroscope_v0 import FBGUreteroscopeEnv
+from fbg_env.sensing.fiber_layout import FiberLayout
+from fbg_env.sim.scope_config import ScopeConfig
 
 ESTIMATOR_CHOICES = [*available_estimators(), "raw"]
 
@@ -227,3 +230,34 @@ def test_subprocess_vector_env_from_string_id() -> None:
     assert np.all(np.isfinite(obs)) and rewards.shape == (2,)
     assert all("cost" in info for info in infos)
     vec.close()
+
+
+def test_a_shorter_scope_carries_its_fiber_on_its_own_tube() -> None:
+    """The fiber layout follows the ScopeConfig: a 96 mm tube holds fewer gratings, all on it."""
+    scope = ScopeConfig(tube_length_mm=96.0)
+    env = gym.make("FBGUreteroscope-v0", scope_config=scope, estimator="oracle")
+    try:
+        obs, _ = env.reset(seed=0)
+        base = env.unwrapped
+        layout = base.sensor.layout
+        assert layout.tube_length_mm == 96.0 and layout.tube_radius_mm == scope.tube_radius_mm
+        assert 3 <= base.sensor.num_samples < 40
+        assert 0.0 <= layout.axial_positions_mm.min() <= layout.axial_positions_mm.max() <= 96.0
+        for _ in range(5):
+            obs, _, _, _, info = env.step(np.array([1.0, 0.0, 0.5], dtype=np.float32))
+        assert env.observation_space.contains(obs) and not info["physics_fault"]
+    finally:
+        env.close()
+
+
+def test_defaults_come_from_their_owners_and_arguments_are_type_checked() -> None:
+    env = FBGUreteroscopeEnv(task_config=TaskConfig(force_limit_n=0.8, success_radius_mm=2.0))
+    try:
+        assert env.task.config.force_limit_n == 0.8 and env.task.config.success_radius_mm == 2.0
+        assert env.sensor.layout == FiberLayout()  # the default scope's tube
+    finally:
+        env.close()
+    with pytest.raises(TypeError, match="scope_config must be a ScopeConfig"):
+        FBGUreteroscopeEnv(scope_config={"tube_length_mm": 100.0})
+    with pytest.raises(TypeError, match="estimator must be a registry name or an Estimator"):
+        FBGUreteroscopeEnv(estimator=3)

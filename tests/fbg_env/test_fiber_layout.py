@@ -124,3 +124,17 @@ def test_dict_round_trip_is_json_safe() -> None:
     assert isinstance(data["num_samples"], int) and isinstance(data["pitch_mm"], float)
     with pytest.raises(ValueError, match="unknown"):
         FiberLayout.from_dict({**data, "helix_handedness": "left"})
+
+
+def test_the_layout_is_derived_from_the_scope() -> None:
+    from fbg_env.sim.scope_config import ScopeConfig
+
+    assert FiberLayout.for_scope(ScopeConfig()) == FiberLayout()
+    short = FiberLayout.for_scope(ScopeConfig(tube_length_mm=96.0))
+    assert short.tube_length_mm == 96.0 and short.num_samples == 32
+    assert short.axial_positions_mm[-1] <= 96.0
+    assert FiberLayout.for_scope(ScopeConfig(tube_length_mm=96.0), num_samples=20).num_samples == 20
+    with pytest.raises(TypeError, match="ScopeConfig"):
+        FiberLayout.for_scope(120.0)
+    with pytest.raises(ValueError, match="comes from the scope"):
+        FiberLayout.for_scope(ScopeConfig(), tube_length_mm=100.0)
