@@ -17,6 +17,7 @@ from fbg_env.anatomy.sdf_grid import SdfGrid
 from fbg_env.sim.contact_fields import SheathField, SphereField, WallField
 from fbg_env.sim.contact_state import ContactState
 from fbg_env.sim.physics_client import PhysicsClient
+from fbg_env.sim.scope_config import ScopeConfig
 from fbg_env.sim.tissue import PROBE_LAW, SHEATH_LAW, WALL_LAW, ContactLaw
 from fbg_env.utils.rotations import frame_with_z
 
@@ -268,7 +269,7 @@ class KidneyScene(Scene):
         self,
         anatomies,
         voxel_mm: float = 0.75,
-        tube_length_mm: float = 120.0,
+        tube_length_mm: float = ScopeConfig.tube_length_mm,
         tip_start_mm: float = 5.0,
         sheath_end_mm: float = 3.0,
         spacing_mm: float = 300.0,

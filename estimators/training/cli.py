@@ -1,0 +1,84 @@
+"""``fbg train-estimator``: its argument parser and entry point."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from estimators.datasets import StrainDataset
+from estimators.networks import HEADS, KINDS
+from estimators.training.config import TrainConfig
+from estimators.training.loop import train_estimator
+from fbg_env.utils.cli_args import non_negative_int, positive_int
+
+
+# ---------------------------------------------------------------------- CLI
+def build_parser() -> argparse.ArgumentParser:
+    """The ``fbg train-estimator`` argument parser."""
+    defaults = TrainConfig()
+    parser = argparse.ArgumentParser(
+        prog="fbg train-estimator",
+        description="Train a learned shape/force estimator (paper Sec. III) on a strain data set.",
+    )
+    parser.add_argument("--kind", required=True, choices=KINDS, help="encoder")
+    parser.add_argument("--data", required=True, type=Path, help="StrainDataset file (.npz)")
+    parser.add_argument("--out", required=True, type=Path, help="output checkpoint (.pt)")
+    parser.add_argument("--head", choices=HEADS, default="paper", help="shape head variant")
+    parser.add_argument(
+        "--epochs", type=positive_int, default=defaults.max_epochs, help="maximum epochs"
+    )
+    parser.add_argument(
+        "--patience", type=positive_int, default=defaults.patience, help="early-stop patience"
+    )
+    parser.add_argument("--seed", type=non_negative_int, default=defaults.seed, help="seed")
+    parser.add_argument("--batch-size", type=positive_int, default=defaults.batch_size)
+    parser.add_argument("--lr", type=float, default=defaults.lr, help="Adam learning rate")
+    parser.add_argument(
+        "--threads", type=positive_int, default=defaults.num_threads, help="torch CPU threads"
+    )
+    parser.add_argument("--no-resume", action="store_true", help="ignore a <out>.latest.pt")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return parser
+
+
+def main_train(argv: Sequence[str] | None = None) -> int:
+    """``fbg train-estimator --kind K --data PATH --out PATH [--epochs N] [--seed S] ...``.
+
+    Prints the validation metrics as JSON and returns 0; argument, data or configuration errors
+    exit with status 2 and a one-line message.
+    """
+    parser = build_parser()
+    args = parser.parse_args(None if argv is None else list(argv))
+    if not args.data.is_file():
+        parser.error(f"--data: no such file {args.data}")
+    try:
+        config = TrainConfig(
+            kind=args.kind,
+            head=args.head,
+            max_epochs=args.epochs,
+            patience=args.patience,
+            seed=args.seed,
+            batch_size=args.batch_size,
+            lr=args.lr,
+            num_threads=args.threads,
+        )
+        dataset = StrainDataset.load(args.data)
+        result = train_estimator(
+            dataset, config, args.out, resume=not args.no_resume, progress=not args.no_progress
+        )
+    except ValueError as error:
+        parser.error(str(error))
+    report = {
+        "out": str(result.checkpoint_path),
+        "epochs_run": result.epochs_run,
+        "best_epoch": result.best_epoch,
+        "stopped_early": result.stopped_early,
+        "train_time_s": round(result.train_time_s, 2),
+        "metrics": result.metrics,
+    }
+    json.dump(report, sys.stdout, indent=2, default=float)
+    print()
+    return 0

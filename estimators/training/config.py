@@ -1,0 +1,137 @@
+"""The settings (:class:`TrainConfig`) and outcome (:class:`TrainResult`) of training a learned
+estimator. Units: µε (strains), 1/m, rad, N, mm.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from estimators.networks import HEADS, KINDS, resolve_hyperparameters
+
+#: Config fields that may change when resuming (they do not alter the epochs already run).
+RESUMABLE_CHANGES = ("max_epochs", "patience", "num_threads")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training settings (defaults: the paper's recipe).
+
+    Attributes:
+        kind: encoder, "fc" | "lstm" | "conv1d".
+        head: shape head, "paper" (curvature + direction, sigmoid) | "components" (curvature
+            vector, tanh).
+        lr: Adam learning rate.
+        weight_decay: Adam weight decay.
+        batch_size: samples per step.
+        max_epochs: upper bound on epochs.
+        patience: early stopping after this many epochs without a better validation loss.
+        val_fraction: fraction of the sequences held out for validation.
+        seed: seeds the split, the initial weights and the shuffling.
+        shape_weight: weight of L_shape.
+        force_distribution_weight: weight of the force-distribution MSE.
+        force_magnitude_weight: weight of the force-magnitude MSE.
+        sigma_nodes: sigma_f of the force distribution in node spacings (paper: 3).
+        dead_grating_probability: training augmentation, probability that an input grating is
+            replaced by its imputed value 0 (0 = off, the paper's recipe).
+        hyperparameters: encoder size overrides (see ``networks.DEFAULT_HYPERPARAMETERS``).
+        num_threads: torch CPU threads during training.
+    """
+
+    kind: str = "conv1d"
+    head: str = "paper"
+    lr: float = 2e-3
+    weight_decay: float = 1e-5
+    batch_size: int = 256
+    max_epochs: int = 300
+    patience: int = 30
+    val_fraction: float = 0.2
+    seed: int = 0
+    shape_weight: float = 1.0
+    force_distribution_weight: float = 1.0
+    force_magnitude_weight: float = 1.0
+    sigma_nodes: float = 3.0
+    dead_grating_probability: float = 0.0
+    hyperparameters: dict[str, Any] = field(default_factory=dict)
+    num_threads: int = 2
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"TrainConfig.kind must be one of {KINDS}, got {self.kind!r}")
+        if self.head not in HEADS:
+            raise ValueError(f"TrainConfig.head must be one of {HEADS}, got {self.head!r}")
+        object.__setattr__(
+            self, "hyperparameters", resolve_hyperparameters(self.kind, self.hyperparameters)
+        )
+        for name in ("batch_size", "max_epochs", "patience", "num_threads"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"TrainConfig.{name} must be an int >= 1, got {value!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"TrainConfig.seed must be an int >= 0, got {self.seed!r}")
+        for name in ("lr", "sigma_nodes"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"TrainConfig.{name} must be > 0, got {getattr(self, name)}")
+        for name in (
+            "weight_decay",
+            "shape_weight",
+            "force_distribution_weight",
+            "force_magnitude_weight",
+        ):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"TrainConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if not 0.0 < self.val_fraction < 1.0:
+            raise ValueError(
+                f"TrainConfig.val_fraction must lie in (0, 1), got {self.val_fraction}"
+            )
+        if not 0.0 <= self.dead_grating_probability < 1.0:
+            raise ValueError(
+                "TrainConfig.dead_grating_probability must lie in [0, 1), got "
+                f"{self.dead_grating_probability}"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        """Rebuild from :meth:`to_dict`; unknown keys raise ValueError."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"TrainConfig.from_dict: unknown keys {unknown}")
+        return cls(**data)
+
+
+@dataclass
+class TrainResult:
+    """Outcome of :func:`train_estimator`.
+
+    Attributes:
+        checkpoint_path: the final checkpoint (best validation weights).
+        best_epoch: 1-based epoch of the best validation loss.
+        epochs_run: epochs completed in total (including those before a resume).
+        start_epoch: epochs already completed when this call started (0 unless resumed).
+        stopped_early: True if patience ran out before ``max_epochs``.
+        initial_val_loss: validation loss of the untrained network.
+        best_val_loss: best validation loss.
+        history: per epoch ``{"epoch", "train_loss", "val_loss", "val_<term>"...}``.
+        metrics: the paper's metrics on the validation split (:func:`evaluation.evaluate`).
+        train_time_s: wall time of this call's epochs, s.
+        num_train: training rows; num_val: validation rows.
+    """
+
+    checkpoint_path: Path
+    best_epoch: int
+    epochs_run: int
+    start_epoch: int
+    stopped_early: bool
+    initial_val_loss: float
+    best_val_loss: float
+    history: list[dict[str, float]]
+    metrics: dict[str, Any]
+    train_time_s: float
+    num_train: int
+    num_val: int

@@ -1,0 +1,122 @@
+"""Training data of the learned estimators: the data set's layout and fingerprint, scaled
+inputs and targets, and the weighted losses (shape, force distribution, force magnitude).
+
+Units: µε (strains), 1/m, rad, N, mm; targets are scaled to [0, 1] or [-1, 1].
+"""
+
+from __future__ import annotations
+
+import hashlib
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from estimators.interface import gaussian_force_distribution
+from estimators.networks import ShapeForceNet
+from estimators.normalization import Normalization, wrap_angle
+from estimators.training.config import TrainConfig
+from fbg_env.sensing.fiber_layout import FiberLayout
+
+
+# ---------------------------------------------------------------------- data
+def dataset_layout(dataset: Any) -> FiberLayout:
+    """The FiberLayout of a StrainDataset (``metadata["layout"]``; default layout if absent).
+
+    Raises ValueError if the layout's node arcs differ from ``dataset.node_arc_mm``.
+    """
+    stored = dataset.metadata.get("layout") if isinstance(dataset.metadata, dict) else None
+    layout = FiberLayout.from_dict(stored) if isinstance(stored, dict) else FiberLayout()
+    arcs = np.asarray(dataset.node_arc_mm, dtype=np.float64)
+    if arcs.shape != layout.axial_positions_mm.shape or not np.allclose(
+        arcs, layout.axial_positions_mm, atol=1e-6
+    ):
+        raise ValueError(
+            "the data set's node_arc_mm do not match its fiber layout "
+            f"({'metadata' if stored else 'default FiberLayout()'}); cannot train for it"
+        )
+    return layout
+
+
+def dataset_fingerprint(dataset: Any) -> str:
+    """SHA-1 of the strains and force labels (detects resuming on other data)."""
+    digest = hashlib.sha1()
+    for name in ("strains_ue", "curvature_per_m", "force_n", "sequence_id"):
+        digest.update(np.ascontiguousarray(getattr(dataset, name)).tobytes())
+    return digest.hexdigest()
+
+
+def make_targets(
+    dataset: Any, normalization: Normalization, head: str, sigma_nodes: float = 3.0
+) -> dict[str, torch.Tensor]:
+    """Scaled inputs and targets (float32 tensors) of a StrainDataset-like object.
+
+    Keys: ``"inputs"`` (N, M) z-scores, ``"curvature"``/``"direction"`` (N, M) in [0, 1] or
+    ``"components"`` (N, M, 2) in [-1, 1], ``"force_distribution"`` (N, M) in [0, 1] (N / F_max),
+    ``"force_magnitude"`` (N,) in [0, 1].
+    """
+    z, _ = normalization.strains.transform(dataset.strains_ue)
+    arcs = np.asarray(dataset.node_arc_mm, dtype=np.float64)
+    force = np.asarray(dataset.force_n, dtype=np.float64)
+    location = np.where(np.asarray(dataset.contact), dataset.force_location_mm, 0.0)
+    magnitude = np.where(np.asarray(dataset.contact), force, 0.0)
+    distribution = gaussian_force_distribution(magnitude, location, arcs, sigma_nodes)
+    out = {
+        "inputs": z,
+        "force_distribution": distribution / normalization.force_scale_n,
+        "force_magnitude": normalization.force.transform(magnitude),
+    }
+    if head == "paper":
+        out["curvature"] = normalization.curvature.transform(dataset.curvature_per_m)
+        out["direction"] = normalization.direction.transform(wrap_angle(dataset.bend_direction_rad))
+    else:
+        out["components"] = normalization.components.transform(dataset.curvature_vector_per_m)
+    return {k: torch.from_numpy(np.ascontiguousarray(v, dtype=np.float32)) for k, v in out.items()}
+
+
+def loss_terms(
+    outputs: dict[str, torch.Tensor], targets: dict[str, torch.Tensor], config: TrainConfig
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """Weighted total loss and its unweighted terms ("shape", "force_distribution",
+    "force_magnitude")."""
+    mse = nn.functional.mse_loss
+    if config.head == "paper":
+        shape = mse(outputs["curvature"], targets["curvature"]) + mse(
+            outputs["direction"], targets["direction"]
+        )
+    else:
+        shape = 2.0 * mse(outputs["components"], targets["components"])
+    terms = {
+        "shape": shape,
+        "force_distribution": mse(outputs["force_distribution"], targets["force_distribution"]),
+        "force_magnitude": mse(outputs["force_magnitude"], targets["force_magnitude"]),
+    }
+    total = (
+        config.shape_weight * terms["shape"]
+        + config.force_distribution_weight * terms["force_distribution"]
+        + config.force_magnitude_weight * terms["force_magnitude"]
+    )
+    return total, terms
+
+
+def batches(tensors: dict[str, torch.Tensor], index: torch.Tensor, size: int):
+    for start in range(0, index.numel(), size):
+        rows = index[start : start + size]
+        yield {k: v[rows] for k, v in tensors.items()}
+
+
+def validation_loss(
+    network: ShapeForceNet, tensors: dict[str, torch.Tensor], config: TrainConfig
+) -> dict[str, float]:
+    """Mean validation loss and terms (sample-weighted over chunks of 4096), eval mode."""
+    network.eval()
+    n = tensors["inputs"].shape[0]
+    sums: dict[str, float] = {}
+    with torch.no_grad():
+        for batch in batches(tensors, torch.arange(n), 4096):
+            total, terms = loss_terms(network(batch["inputs"]), batch, config)
+            rows = batch["inputs"].shape[0]
+            for key, value in {"loss": total, **terms}.items():
+                sums[key] = sums.get(key, 0.0) + float(value) * rows
+    return {key: value / n for key, value in sums.items()}
