@@ -45,7 +45,7 @@ def _render(argv: Sequence[str]) -> int:
 
 
 def _dataset(argv: Sequence[str]) -> int:
-    from estimators.datasets import main_dataset
+    from estimators.data import main_dataset
 
     return main_dataset(list(argv))
 

@@ -123,7 +123,7 @@ def plot_examples(
 
 def main_evaluate(argv: Sequence[str] | None = None) -> int:
     """``fbg evaluate-estimators --static S.npz [--dynamic D.npz] [--robust R.npz] ...``"""
-    from estimators.datasets import StrainDataset
+    from estimators.data import StrainDataset
 
     parser = argparse.ArgumentParser(
         prog="fbg evaluate-estimators",

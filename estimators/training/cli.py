@@ -8,7 +8,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from estimators.datasets import StrainDataset
+from estimators.data import StrainDataset
 from estimators.networks import HEADS, KINDS
 from estimators.training.config import TrainConfig
 from estimators.training.loop import train_estimator

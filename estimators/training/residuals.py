@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from estimators.datasets import StrainDataset
+from estimators.data import StrainDataset
 from estimators.kalman import residual_variances
 from estimators.pretrained_files import SPLIT_SEED, VALIDATION_FRACTION, residuals_path
 from estimators.registry import make_estimator

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from estimators.datasets import FORMAT_VERSION, StrainDataset
+from estimators.data import FORMAT_VERSION, StrainDataset
 from estimators.shape_integration import integrate_shape
 from fbg_env.sensing.fiber_layout import FiberLayout
 from fbg_env.sensing.sensor import FBGSensor

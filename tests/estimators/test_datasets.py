@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from estimators.datasets import (
+from estimators.data import (
     FORMAT_VERSION,
     StrainDataset,
     build_parser,

@@ -1,0 +1,362 @@
+"""The strain data set: :class:`StrainDataset` (one row per strain measurement with its ground
+truth), its ``.npz`` format (:data:`FORMAT_VERSION`) and :func:`summarize`.
+
+Units: mm, N, rad, 1/m, rad/m, microstrain (µε), s.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+import zlib
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fbg_env.envs.task import TaskConfig
+from fbg_env.utils.atomic_files import atomic_write
+
+#: Version of the on-disk format; :meth:`StrainDataset.load` refuses any other.
+FORMAT_VERSION = 1
+
+#: The kinds of data set the generators produce ("mixed" for concatenations of several kinds).
+KINDS = ("static", "dynamic", "kidney")
+
+#: Default contact threshold of the labels, N: a smaller force counts as no contact.
+DEFAULT_CONTACT_THRESHOLD_N = 1e-3
+
+#: The paper's dynamic tests: initial bends (deg) in contact with the fixture.
+PAPER_INITIAL_BENDS_DEG = (30.0, 85.0, 120.0, 185.0)
+
+# name -> (shape after N, with "M" for the node count; dtype; must be finite)
+ROW_FIELDS: dict[str, tuple[tuple[Any, ...], Any, bool]] = {
+    "strains_ue": (("M",), np.float32, False),
+    "curvature_per_m": (("M",), np.float64, True),
+    "bend_direction_rad": (("M",), np.float64, True),
+    "twist_rate_rad_per_m": (("M",), np.float64, True),
+    "curvature_vector_per_m": (("M", 2), np.float64, True),
+    "node_positions_mm": (("M", 3), np.float64, True),
+    "tip_mm": ((3,), np.float64, True),
+    "force_n": ((), np.float64, True),
+    "force_location_mm": ((), np.float64, True),
+    "contact": ((), np.bool_, True),
+    "sequence_id": ((), np.int64, True),
+    "time_index": ((), np.int64, True),
+    "actuators": ((3,), np.float64, True),
+    "commanded_force_n": ((), np.float64, True),
+    "commanded_arc_mm": ((), np.float64, True),
+    "temperature_c": ((), np.float64, True),
+}
+_METADATA_KEY = "metadata_json"
+_NODE_ARC_KEY = "node_arc_mm"
+
+
+def readonly(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with tuples as lists and numpy scalars as Python numbers (JSON round trip)."""
+    return json.loads(json.dumps(value, default=lambda o: o.item() if hasattr(o, "item") else o))
+
+
+# ---------------------------------------------------------------------- the data set
+@dataclass(frozen=True, eq=False)  # arrays: compare field by field, not with ==
+class StrainDataset:
+    """N strain measurements of an M-grating fiber with their ground truth.
+
+    Attributes:
+        strains_ue: (N, M) float32 measured strains (noise, temperature, device errors), µε;
+            NaN on dead gratings.
+        curvature_per_m: (N, M) true curvature at the nodes (cell means), 1/m.
+        bend_direction_rad: (N, M) true bending-plane angle in the material frame, rad.
+        twist_rate_rad_per_m: (N, M) true material twist rate, rad/m.
+        curvature_vector_per_m: (N, M, 2) true curvature vector (c_x, c_y), material frame, 1/m.
+        node_positions_mm: (N, M, 3) true node positions in the tube base frame, mm.
+        tip_mm: (N, 3) true tip position in the tube base frame, mm.
+        force_n: (N,) largest contact force actually carried by the tube, N.
+        force_location_mm: (N,) arc position of that contact, mm from the proximal end; 0 without
+            contact (the paper's convention).
+        contact: (N,) bool, ``force_n`` above the contact threshold (``metadata``).
+        sequence_id: (N,) int, the sample (static) or trajectory (dynamic, kidney) of the row.
+        time_index: (N,) int, control step within the sequence (0 for static samples).
+        actuators: (N, 3) actuator state reached: insertion (mm), roll (rad), tendon bend (rad).
+        commanded_force_n: (N,) probe force commanded for the sequence, N (0: none). Not a label.
+        commanded_arc_mm: (N,) arc where the probe was aimed, mm (0: none). Not a label.
+        temperature_c: (N,) true sensor temperature deviation behind the common-mode error, °C.
+        node_arc_mm: (M,) arc positions of the sensing nodes, mm.
+        metadata: JSON-safe provenance: format_version, kind, seed, layout, noise, generator
+            settings, package version, statistics and timing.
+    """
+
+    strains_ue: np.ndarray
+    curvature_per_m: np.ndarray
+    bend_direction_rad: np.ndarray
+    twist_rate_rad_per_m: np.ndarray
+    curvature_vector_per_m: np.ndarray
+    node_positions_mm: np.ndarray
+    tip_mm: np.ndarray
+    force_n: np.ndarray
+    force_location_mm: np.ndarray
+    contact: np.ndarray
+    sequence_id: np.ndarray
+    time_index: np.ndarray
+    actuators: np.ndarray
+    commanded_force_n: np.ndarray
+    commanded_arc_mm: np.ndarray
+    temperature_c: np.ndarray
+    node_arc_mm: np.ndarray
+    metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        arcs = np.array(self.node_arc_mm, dtype=np.float64)
+        if arcs.ndim != 1 or arcs.shape[0] < 1 or not np.all(np.isfinite(arcs)):
+            raise ValueError(
+                f"StrainDataset.node_arc_mm: expected a finite (M,) array, got shape {arcs.shape}"
+            )
+        object.__setattr__(self, "node_arc_mm", readonly(arcs))
+        m = arcs.shape[0]
+        n = np.shape(self.strains_ue)[0] if np.ndim(self.strains_ue) else -1
+        for name, (tail, dtype, finite) in ROW_FIELDS.items():
+            raw = np.asarray(getattr(self, name))
+            expected = (n, *(m if t == "M" else t for t in tail))
+            if raw.shape != expected:
+                raise ValueError(
+                    f"StrainDataset.{name}: expected shape {expected} (N={n}, M={m}), "
+                    f"got {raw.shape}"
+                )
+            if dtype is np.bool_ and raw.dtype != np.bool_:
+                raise ValueError(f"StrainDataset.{name}: expected bool, got {raw.dtype}")
+            if dtype is np.int64 and not np.issubdtype(raw.dtype, np.integer):
+                raise ValueError(f"StrainDataset.{name}: expected integers, got {raw.dtype}")
+            array = np.array(raw, dtype=dtype)
+            if finite and not np.all(np.isfinite(array)):
+                bad = int(np.sum(~np.isfinite(array)))
+                raise ValueError(f"StrainDataset.{name}: {bad} non-finite values in ground truth")
+            object.__setattr__(self, name, readonly(array))
+        if np.any(np.isinf(self.strains_ue)):
+            raise ValueError("StrainDataset.strains_ue: infinite strains (only NaN may mark dead)")
+        if not isinstance(self.metadata, dict):
+            raise ValueError(
+                f"StrainDataset.metadata must be a dict, got {type(self.metadata).__name__}"
+            )
+
+    # ------------------------------------------------------------------ basics
+    def __len__(self) -> int:
+        return int(self.strains_ue.shape[0])
+
+    @property
+    def num_nodes(self) -> int:
+        """Number of gratings / sensing nodes M."""
+        return int(self.node_arc_mm.shape[0])
+
+    @property
+    def kind(self) -> str:
+        return str(self.metadata.get("kind", "unknown"))
+
+    @property
+    def num_sequences(self) -> int:
+        return int(np.unique(self.sequence_id).size)
+
+    def _rows(self) -> dict[str, np.ndarray]:
+        return {name: getattr(self, name) for name in ROW_FIELDS}
+
+    def subset(self, mask: np.ndarray | Sequence[int]) -> StrainDataset:
+        """The rows selected by a boolean (N,) ``mask`` or by an index array (in that order)."""
+        index = np.asarray(mask)
+        if index.dtype == np.bool_:
+            if index.shape != (len(self),):
+                raise ValueError(f"subset: boolean mask must have shape ({len(self)},)")
+        elif index.size and not np.issubdtype(index.dtype, np.integer):
+            raise ValueError(
+                f"subset: expected a boolean mask or integer indices, got {index.dtype}"
+            )
+        else:
+            index = index.astype(np.int64).reshape(-1)
+        rows = {name: value[index] for name, value in self._rows().items()}
+        return StrainDataset(**rows, node_arc_mm=self.node_arc_mm, metadata=dict(self.metadata))
+
+    def split(
+        self, fraction: float, rng: np.random.Generator
+    ) -> tuple[StrainDataset, StrainDataset]:
+        """(train, test) with ``fraction`` of the *sequences* in train (the paper's 80/20).
+
+        Whole sequences go to one side, so no dynamic trajectory leaks across the split. With at
+        least two sequences both sides get one.
+        """
+        if not 0.0 < fraction < 1.0:
+            raise ValueError(f"split: fraction must lie in (0, 1), got {fraction}")
+        if not isinstance(rng, np.random.Generator):
+            raise ValueError(f"split: rng must be a np.random.Generator, got {type(rng).__name__}")
+        ids = np.unique(self.sequence_id)
+        order = rng.permutation(ids)
+        count = round(fraction * ids.size)
+        if ids.size >= 2:
+            count = min(max(count, 1), ids.size - 1)
+        train_ids = order[:count]
+        in_train = np.isin(self.sequence_id, train_ids)
+        return self.subset(in_train), self.subset(~in_train)
+
+    @classmethod
+    def concatenate(cls, datasets: Sequence[StrainDataset]) -> StrainDataset:
+        """One data set of all rows; sequence ids are renumbered so they stay unique.
+
+        All parts must share the node arcs (the same fiber layout).
+        """
+        parts = list(datasets)
+        if not parts:
+            raise ValueError("concatenate: need at least one StrainDataset")
+        arcs = parts[0].node_arc_mm
+        for i, part in enumerate(parts):
+            if not isinstance(part, StrainDataset):
+                raise ValueError(f"concatenate: item {i} is a {type(part).__name__}")
+            if part.node_arc_mm.shape != arcs.shape or not np.allclose(part.node_arc_mm, arcs):
+                raise ValueError(f"concatenate: item {i} has different node arcs (fiber layout)")
+        rows: dict[str, list[np.ndarray]] = {name: [] for name in ROW_FIELDS}
+        offset = 0
+        for part in parts:
+            values = part._rows()
+            _, new_ids = np.unique(values["sequence_id"], return_inverse=True)
+            values["sequence_id"] = new_ids.reshape(-1).astype(np.int64) + offset
+            offset += part.num_sequences
+            for name in rows:
+                rows[name].append(values[name])
+        kinds = {part.kind for part in parts}
+        first = parts[0].metadata
+        metadata = {
+            "format_version": FORMAT_VERSION,
+            "kind": kinds.pop() if len(kinds) == 1 else "mixed",
+            "layout": first.get("layout"),
+            "noise": first.get("noise")
+            if all(p.metadata.get("noise") == first.get("noise") for p in parts)
+            else None,
+            "contact_threshold_n": first.get("contact_threshold_n"),
+            "package_version": first.get("package_version"),
+            "parts": [p.metadata for p in parts],
+        }
+        return cls(
+            **{name: np.concatenate(v) for name, v in rows.items()},
+            node_arc_mm=arcs,
+            metadata=metadata,
+        )
+
+    # ------------------------------------------------------------------ files
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write to ``path`` atomically (a temp file in the same folder, then ``os.replace``).
+
+        The file is a compressed ``.npz``: one entry per array plus the metadata as a JSON string.
+        Returns the path written.
+        """
+        target = Path(path)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            metadata_json = json.dumps(self.metadata, allow_nan=False)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"StrainDataset.save: metadata is not JSON-safe ({error})") from error
+        return atomic_write(
+            target,
+            lambda stream: np.savez_compressed(
+                stream,
+                **self._rows(),
+                **{_NODE_ARC_KEY: self.node_arc_mm, _METADATA_KEY: np.array(metadata_json)},
+            ),
+        )
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> StrainDataset:
+        """Read a file written by :meth:`save`.
+
+        Raises FileNotFoundError for a missing file and ValueError, naming the problem, for a
+        corrupt or truncated file, a missing entry, another format version, inconsistent shapes or
+        non-finite ground truth.
+        """
+        source = Path(path)
+        if not source.is_file():
+            raise FileNotFoundError(f"StrainDataset.load: no such file {source}")
+        where = f"StrainDataset.load({source})"
+        try:
+            with np.load(source, allow_pickle=False) as archive:
+                present = set(archive.files)
+                if _METADATA_KEY not in present:
+                    raise ValueError(
+                        f"{where}: missing entry '{_METADATA_KEY}' (not a StrainDataset file?)"
+                    )
+                metadata = json.loads(str(archive[_METADATA_KEY][()]))
+                if not isinstance(metadata, dict):
+                    raise ValueError(f"{where}: metadata is not a JSON object")
+                version = metadata.get("format_version")
+                if version != FORMAT_VERSION:
+                    raise ValueError(
+                        f"{where}: format_version {version!r}, this package reads "
+                        f"{FORMAT_VERSION}; regenerate the data set"
+                    )
+                missing = sorted({*ROW_FIELDS, _NODE_ARC_KEY} - present)
+                if missing:
+                    raise ValueError(f"{where}: missing entries {missing}")
+                arrays = {name: archive[name] for name in (*ROW_FIELDS, _NODE_ARC_KEY)}
+        except ValueError as error:
+            if str(error).startswith(where):
+                raise
+            raise ValueError(f"{where}: corrupt or unreadable file ({error})") from error
+        except (OSError, EOFError, zipfile.BadZipFile, zlib.error, KeyError) as error:
+            raise ValueError(
+                f"{where}: corrupt or truncated file ({type(error).__name__}: {error})"
+            ) from error
+        try:
+            dataset = cls(**arrays, metadata=metadata)
+        except ValueError as error:
+            raise ValueError(f"{where}: {error}") from error
+        layout = metadata.get("layout")
+        if isinstance(layout, dict):
+            from fbg_env.sensing.fiber_layout import FiberLayout
+
+            try:
+                expected = np.asarray(FiberLayout.from_dict(layout).axial_positions_mm)
+            except ValueError as error:
+                raise ValueError(f"{where}: invalid layout in metadata ({error})") from error
+            if expected.shape != dataset.node_arc_mm.shape or not np.allclose(
+                expected, dataset.node_arc_mm, atol=1e-6
+            ):
+                raise ValueError(f"{where}: node_arc_mm does not match the stored fiber layout")
+        return dataset
+
+
+def summarize(dataset: StrainDataset) -> dict[str, Any]:
+    """Statistics of a data set (JSON-safe): contact fraction, force percentiles (N), how many
+    commanded probe contacts were lost or moved by more than one node spacing."""
+    force = dataset.force_n
+    contact = dataset.contact
+    commanded = dataset.commanded_force_n > 0
+    spacing = float(np.mean(np.diff(dataset.node_arc_mm))) if dataset.num_nodes > 1 else 0.0
+    moved = (
+        commanded
+        & contact
+        & (np.abs(dataset.force_location_mm - dataset.commanded_arc_mm) > spacing)
+    )
+    in_contact = force[contact]
+    percentiles = (0, 5, 25, 50, 75, 95, 100)
+    return json_safe(
+        {
+            "rows": len(dataset),
+            "sequences": dataset.num_sequences,
+            "contact_fraction": float(np.mean(contact)) if len(dataset) else 0.0,
+            "force_percentiles_n": dict(
+                zip(
+                    [f"p{p}" for p in percentiles],
+                    np.percentile(in_contact, percentiles).tolist() if in_contact.size else [],
+                    strict=False,
+                )
+            ),
+            "force_above_0p5n": int(np.sum(force > TaskConfig.force_limit_n)),
+            "commanded_contacts": int(np.sum(commanded)),
+            "commanded_but_lost": int(np.sum(commanded & ~contact)),
+            "commanded_but_moved": int(np.sum(moved)),
+            "uncommanded_contacts": int(np.sum(~commanded & contact)),
+            "dead_gratings": int(np.sum(np.isnan(dataset.strains_ue))),
+        }
+    )

@@ -1,0 +1,408 @@
+"""Strain data sets for training and evaluating the estimators: simulated the way the paper did.
+
+Three kinds, all stored as one :class:`StrainDataset` (one row per strain measurement):
+
+* ``static`` (:func:`generate_static`, paper Sec. IV-B): the data-collection platform. Per sample a
+  new device calibration and temperature offset, an in-plane tendon bend drawn uniformly in
+  +/-270 deg, and (with ``contact_probability``) a force-controlled probe pressing within the
+  distal 90 mm of the tube with 0-500 mN from the inside or the outside of the bend. The chain
+  settles to equilibrium, then the ground truth and one noisy strain measurement are recorded.
+* ``dynamic`` (:func:`generate_dynamic`, paper Sec. IV-C): from an initial bend of 30, 85, 120 or
+  185 deg in contact with the probe, the probe holds its position while the bend sweeps at the rate
+  limit to 270 deg and back; every control step is a row. Contacts come and go as in the paper.
+* ``kidney`` (:func:`generate_kidney`): trajectories inside procedural kidneys (insert, then sweep
+  the bend out and back with some roll; wall contacts occur).
+
+Labels are always the *actual* ground truth at the recorded instant (the force the chain really
+carries, where it really is), never the commanded probe values; those are kept beside the labels
+(``commanded_force_n``, ``commanded_arc_mm``) only to measure how often a contact slipped.
+
+Randomness: one ``np.random.SeedSequence(seed)`` spawns a child per sample (static) or trajectory
+(dynamic, kidney); each is processed by a simulator restored to its initial state, so the result
+does not depend on the number of worker processes.
+
+Units: mm, N, rad, 1/m, rad/m, microstrain (µε), s.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from estimators.data.container import (
+    DEFAULT_CONTACT_THRESHOLD_N,
+    FORMAT_VERSION,
+    PAPER_INITIAL_BENDS_DEG,
+    ROW_FIELDS,
+    StrainDataset,
+    json_safe,
+    summarize,
+)
+from estimators.data.protocols import GeneratorSettings, SimulationProtocol, build_anatomies
+from fbg_env import __version__
+from fbg_env.envs.task import TaskConfig
+from fbg_env.sensing.fiber_layout import FiberLayout
+from fbg_env.sensing.sensor_noise import SensorNoiseConfig
+from fbg_env.sim.scenes import KidneyScene
+from fbg_env.sim.scope_config import ScopeConfig
+
+# ---------------------------------------------------------------------- workers
+_WORKER: dict[str, SimulationProtocol] = {}
+
+
+def _init_worker(settings: GeneratorSettings) -> None:
+    _WORKER["generator"] = SimulationProtocol(settings)
+
+
+def _run_tasks(
+    tasks: list[tuple[int, np.random.SeedSequence]],
+) -> list[tuple[int, list[dict], dict]]:
+    generator = _WORKER["generator"]
+    return [(index, *generator.run(index, seed)) for index, seed in tasks]
+
+
+def _default_workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _generate(
+    settings: GeneratorSettings,
+    count: int,
+    seed: int,
+    workers: int | None,
+    progress: bool,
+    chunk_size: int,
+    mp_context: str,
+    unit: str,
+) -> tuple[list[dict], list[dict], dict]:
+    """Run ``count`` tasks (seeded from ``seed``) on ``workers`` processes, in task order."""
+    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        raise ValueError(f"the number of {unit}s must be an int >= 1, got {count!r}")
+    workers = _default_workers() if workers is None else int(workers)
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1 (or None for all cores), got {workers}")
+    workers = min(workers, count)
+    seeds = np.random.SeedSequence(seed).spawn(count)
+    tasks = list(enumerate(seeds))
+    chunks = [tasks[i : i + chunk_size] for i in range(0, count, chunk_size)]
+    results: dict[int, tuple[list[dict], dict]] = {}
+
+    start = time.perf_counter()
+    with tqdm(total=count, unit=unit, disable=not progress, desc=f"{settings.kind} data") as bar:
+        if workers == 1:
+            generator = SimulationProtocol(settings)
+            try:
+                for index, child in tasks:
+                    results[index] = generator.run(index, child)
+                    bar.update(1)
+            finally:
+                generator.close()
+        else:
+            with ProcessPoolExecutor(
+                max_workers=workers,
+                mp_context=mp.get_context(mp_context),
+                initializer=_init_worker,
+                initargs=(settings,),
+            ) as pool:
+                futures = [pool.submit(_run_tasks, chunk) for chunk in chunks]
+                for future in as_completed(futures):
+                    for index, rows, info in future.result():
+                        results[index] = (rows, info)
+                    bar.update(len(future.result()))
+    wall = time.perf_counter() - start
+    rows = [row for index in range(count) for row in results[index][0]]
+    infos = [results[index][1] for index in range(count)]
+    timing = {
+        "wall_s": wall,
+        "workers": workers,
+        {"sample": "samples", "trajectory": "trajectories"}.get(unit, unit) + "_per_s": (
+            count / wall if wall > 0 else float("inf")
+        ),
+        "rows_per_s": len(rows) / wall if wall > 0 else float("inf"),
+    }
+    return rows, infos, timing
+
+
+def _assemble(
+    rows: list[dict],
+    infos: list[dict],
+    timing: dict,
+    settings: GeneratorSettings,
+    seed: int,
+    extra: dict,
+) -> StrainDataset:
+
+    if not rows:
+        raise RuntimeError("no rows were generated (every sequence faulted at its start)")
+    layout = FiberLayout()
+    settle = np.array([info["settle_s"] for info in infos])
+    generator = {k: v for k, v in asdict(settings).items() if k not in ("noise", "kind")}
+    metadata = {
+        "format_version": FORMAT_VERSION,
+        "kind": settings.kind,
+        "seed": seed,
+        "layout": layout.to_dict(),
+        "noise": settings.noise,
+        "scope": asdict(ScopeConfig()),
+        "contact_threshold_n": settings.contact_threshold_n,
+        "generator": {**generator, **extra},
+        "package_version": __version__,
+        "diagnostics": {
+            "settle_s_mean": float(settle.mean()),
+            "settle_s_p95": float(np.percentile(settle, 95)),
+            "settle_s_max": float(settle.max()),
+            "settle_hit_max": int(np.sum(settle >= settings.max_settle_s - 1e-9)),
+            "fault_retries": int(sum(info["retries"] for info in infos)),
+            "sequences_cut_by_fault": int(sum(info["dropped_steps"] for info in infos)),
+        },
+        "timing": timing,
+    }
+    arrays = {name: np.stack([row[name] for row in rows]) for name in ROW_FIELDS}
+    dataset = StrainDataset(
+        **arrays, node_arc_mm=np.asarray(layout.axial_positions_mm), metadata={}
+    )
+    metadata["stats"] = summarize(dataset)
+    return StrainDataset(
+        **dataset._rows(), node_arc_mm=dataset.node_arc_mm, metadata=json_safe(metadata)
+    )
+
+
+def _noise_dict(noise: Any) -> dict:
+
+    config = SensorNoiseConfig() if noise is None else noise
+    if not isinstance(config, SensorNoiseConfig):
+        raise ValueError(f"noise must be a SensorNoiseConfig or None, got {noise!r}")
+    return config.to_dict()
+
+
+def _check_common(
+    max_force_n: float, contact_span_mm: float, settle_s: float, max_settle_s: float
+) -> None:
+    if not 0.0 < max_force_n <= 5.0:
+        raise ValueError(f"max_force_n must lie in (0, 5] N, got {max_force_n}")
+    if not 0.0 < contact_span_mm <= 120.0:
+        raise ValueError(f"contact_span_mm must lie in (0, 120] mm, got {contact_span_mm}")
+    if not 0.0 < settle_s <= max_settle_s:
+        raise ValueError(
+            f"need 0 < settle_s <= max_settle_s, got settle_s={settle_s}, "
+            f"max_settle_s={max_settle_s}"
+        )
+
+
+# ---------------------------------------------------------------------- public generators
+def generate_static(
+    num_samples: int = 6224,
+    seed: int = 0,
+    workers: int | None = None,
+    progress: bool = True,
+    noise: Any = None,
+    contact_probability: float = 0.85,
+    max_force_n: float = 0.5,
+    contact_span_mm: float = 90.0,
+    settle_s: float = 0.5,
+    max_settle_s: float = 2.5,
+    settle_window_s: float = 0.1,
+    settle_force_tol_n: float = 1e-3,
+    settle_tip_tol_mm: float = 0.02,
+    contact_threshold_n: float = DEFAULT_CONTACT_THRESHOLD_N,
+    chunk_size: int = 16,
+    mp_context: str = "spawn",
+    transfer_std_rel: float | None = None,
+    angle_std_rad: float | None = None,
+) -> StrainDataset:
+    """The paper's static set (Sec. IV-B): one settled, noisy measurement per random setup.
+
+    Per sample: a new device calibration and temperature offset; an in-plane bend uniform in
+    [-270, 270] deg (roll 0); with ``contact_probability`` a probe at an arc uniform in the distal
+    ``contact_span_mm`` (mm) pressing with a force uniform in (0, ``max_force_n``] N from the inside
+    or the outside of the bend (azimuth 0 or pi). The chain settles at least ``settle_s`` (s), then
+    in windows of ``settle_window_s`` until the largest contact force changes by less than
+    ``settle_force_tol_n`` (N) and the tip by less than ``settle_tip_tol_mm`` (mm) per window, at
+    most ``max_settle_s``. Contacts that slip off are recorded as they are (no contact).
+
+    Args:
+        num_samples: number of samples (the paper: 6224).
+        seed: seed of the ``np.random.SeedSequence`` spawning one child per sample.
+        workers: worker processes (None: all cores); the result is the same for any count.
+        progress: show a tqdm bar.
+        noise: a :class:`~fbg_env.sensing.sensor_noise.SensorNoiseConfig` (default: its defaults).
+        contact_threshold_n: label ``contact`` is ``force_n`` above this, N.
+        chunk_size: samples per worker task.
+        mp_context: multiprocessing start method of the pool ("spawn", "fork", "forkserver").
+        transfer_std_rel: per-device strain-transfer error spread (relative; None: the sensor's
+            default 8 %), for robustness sets outside the training range.
+        angle_std_rad: per-device grating angle error spread, rad (None: the default 3 deg).
+            With "spawn" (the default: safe with torch and a connected pybullet in the parent)
+            a calling script needs the ``if __name__ == "__main__":`` guard.
+
+    Returns:
+        A :class:`StrainDataset` of kind "static" with ``num_samples`` rows.
+    """
+    if not 0.0 <= contact_probability <= 1.0:
+        raise ValueError(f"contact_probability must lie in [0, 1], got {contact_probability}")
+    _check_common(max_force_n, contact_span_mm, settle_s, max_settle_s)
+    settings = GeneratorSettings(
+        kind="static",
+        noise=_noise_dict(noise),
+        contact_threshold_n=float(contact_threshold_n),
+        max_force_n=float(max_force_n),
+        contact_span_mm=float(contact_span_mm),
+        settle_s=float(settle_s),
+        max_settle_s=float(max_settle_s),
+        settle_window_s=float(settle_window_s),
+        settle_force_tol_n=float(settle_force_tol_n),
+        settle_tip_tol_mm=float(settle_tip_tol_mm),
+        control_period_s=0.0,
+        contact_probability=float(contact_probability),
+        transfer_std_rel=transfer_std_rel,
+        angle_std_rad=angle_std_rad,
+    )
+    rows, infos, timing = _generate(
+        settings, num_samples, seed, workers, progress, chunk_size, mp_context, "sample"
+    )
+    return _assemble(rows, infos, timing, settings, seed, {"num_samples": num_samples})
+
+
+def generate_dynamic(
+    num_trajectories: int = 20,
+    seed: int = 1,
+    workers: int | None = None,
+    progress: bool = True,
+    noise: Any = None,
+    initial_bends_deg: Sequence[float] = PAPER_INITIAL_BENDS_DEG,
+    bend_jitter_deg: float = 5.0,
+    min_force_n: float = 0.05,
+    max_force_n: float = 0.5,
+    contact_span_mm: float = 90.0,
+    control_period_s: float = 0.05,
+    settle_s: float = 0.5,
+    max_settle_s: float = 2.5,
+    contact_threshold_n: float = DEFAULT_CONTACT_THRESHOLD_N,
+    mp_context: str = "spawn",
+) -> StrainDataset:
+    """The paper's dynamic tests (Sec. IV-C): bend sweeps against a fixture that holds still.
+
+    Trajectory k starts at ``initial_bends_deg[k % len]`` (deg) plus a jitter uniform in
+    +/-``bend_jitter_deg``, with a random sign; one device per trajectory. The probe engages at an
+    arc uniform in the distal ``contact_span_mm`` with a force uniform in (``min_force_n``,
+    ``max_force_n``] N from a random side, the chain settles, then the probe holds its position
+    (:meth:`~fbg_env.sim.scenes.ProbeScene.hold`) while the bend sweeps at the rate limit to 270 deg
+    and back, one row per ``control_period_s`` (s) step (the temperature drifts between rows).
+    Forces beyond ``max_force_n`` or lost contacts are what the held fixture gives.
+
+    Returns:
+        A :class:`StrainDataset` of kind "dynamic"; ``sequence_id`` is the trajectory.
+    """
+    bends = tuple(float(b) for b in initial_bends_deg)
+    if not bends or not all(0.0 <= b <= 270.0 for b in bends):
+        raise ValueError(f"initial_bends_deg must be non-empty, within [0, 270] deg, got {bends}")
+    if not 0.0 <= min_force_n < max_force_n:
+        raise ValueError(f"need 0 <= min_force_n < max_force_n, got {min_force_n}, {max_force_n}")
+    if not control_period_s > 0:
+        raise ValueError(f"control_period_s must be > 0, got {control_period_s}")
+    _check_common(max_force_n, contact_span_mm, settle_s, max_settle_s)
+    settings = GeneratorSettings(
+        kind="dynamic",
+        noise=_noise_dict(noise),
+        contact_threshold_n=float(contact_threshold_n),
+        max_force_n=float(max_force_n),
+        contact_span_mm=float(contact_span_mm),
+        settle_s=float(settle_s),
+        max_settle_s=float(max_settle_s),
+        settle_window_s=0.1,
+        settle_force_tol_n=1e-3,
+        settle_tip_tol_mm=0.02,
+        control_period_s=float(control_period_s),
+        initial_bends_deg=bends,
+        bend_jitter_deg=float(bend_jitter_deg),
+        min_force_n=float(min_force_n),
+    )
+    rows, infos, timing = _generate(
+        settings, num_trajectories, seed, workers, progress, 1, mp_context, "trajectory"
+    )
+    return _assemble(rows, infos, timing, settings, seed, {"num_trajectories": num_trajectories})
+
+
+def generate_kidney(
+    num_trajectories: int = 8,
+    seed: int = 2,
+    workers: int | None = None,
+    progress: bool = True,
+    noise: Any = None,
+    num_anatomies: int = 4,
+    insertion_range_mm: tuple[float, float] = (20.0, 40.0),
+    max_roll_deg: float = 60.0,
+    bend_speed_fraction: float = 0.5,
+    turn_back_force_n: float = TaskConfig.force_limit_n,
+    control_period_s: float = 0.05,
+    voxel_mm: float = 0.75,
+    mesh_dir: str | os.PathLike[str] | None = None,
+    contact_threshold_n: float = DEFAULT_CONTACT_THRESHOLD_N,
+    mp_context: str = "spawn",
+) -> StrainDataset:
+    """Trajectories in procedural kidneys: insert, sweep the bend out and back with some roll.
+
+    ``num_anatomies`` kidneys are drawn from ``seed`` (anatomy i from ``default_rng([seed, 1,
+    i])``); trajectory k runs in anatomy ``k % num_anatomies``. From the ureter it inserts to a
+    depth uniform in ``insertion_range_mm`` (mm) at the rate limit, then bends toward +/-270 deg at
+    ``bend_speed_fraction`` of the bend rate while rolling to a roll uniform in
+    +/-``max_roll_deg`` (deg), turning back early once a wall contact exceeds
+    ``turn_back_force_n`` (N, as a careful operator would), and bends back to straight. One row per
+    ``control_period_s`` (s) step; a physics fault ends the trajectory (the faulted step is
+    dropped).
+    """
+    if not 1 <= num_anatomies:
+        raise ValueError(f"num_anatomies must be >= 1, got {num_anatomies}")
+    low, high = (float(v) for v in insertion_range_mm)
+    if not 0.0 <= low <= high <= 60.0:
+        raise ValueError(
+            f"insertion_range_mm must satisfy 0 <= min <= max <= 60, got {(low, high)}"
+        )
+    if not 0.0 < bend_speed_fraction <= 1.0:
+        raise ValueError(f"bend_speed_fraction must lie in (0, 1], got {bend_speed_fraction}")
+    if not control_period_s > 0 or not turn_back_force_n > 0:
+        raise ValueError("control_period_s and turn_back_force_n must be > 0")
+    anatomy_seeds = tuple((int(seed), 1, i) for i in range(num_anatomies))
+    settings = GeneratorSettings(
+        kind="kidney",
+        noise=_noise_dict(noise),
+        contact_threshold_n=float(contact_threshold_n),
+        max_force_n=float(turn_back_force_n),
+        contact_span_mm=90.0,
+        settle_s=0.1,
+        max_settle_s=0.1,
+        settle_window_s=0.1,
+        settle_force_tol_n=1e-3,
+        settle_tip_tol_mm=0.02,
+        control_period_s=float(control_period_s),
+        anatomy_seeds=anatomy_seeds,
+        voxel_mm=float(voxel_mm),
+        mesh_dir=None if mesh_dir is None else str(mesh_dir),
+        insertion_range_mm=(low, high),
+        max_roll_rad=math.radians(max_roll_deg),
+        bend_speed_fraction=float(bend_speed_fraction),
+        turn_back_force_n=float(turn_back_force_n),
+    )
+    # Mesh the walls once here, so parallel workers only read the cache (no racing writers).
+
+    scene = KidneyScene(
+        build_anatomies(anatomy_seeds), voxel_mm=voxel_mm, mesh_dir=settings.mesh_dir
+    )
+    for anatomy in scene.anatomies:
+        scene.mesh_paths(anatomy)
+    rows, infos, timing = _generate(
+        settings, num_trajectories, seed, workers, progress, 1, mp_context, "trajectory"
+    )
+    return _assemble(rows, infos, timing, settings, seed, {"num_trajectories": num_trajectories})
