@@ -14,6 +14,7 @@ from fbg_env.envs.observation import ObservationScales, ObservationType, make_ob
 from fbg_env.envs.task import ReachTargetTask, TaskConfig
 from fbg_env.estimation import registry as estimator_registry
 from fbg_env.estimation.interface import Estimate, Estimator
+from fbg_env.rendering.renderer import SceneRenderer
 from fbg_env.sensing.fiber_layout import FiberLayout
 from fbg_env.sensing.sensor import FBGSensor
 from fbg_env.sensing.sensor_noise import SensorNoiseConfig
@@ -262,8 +263,6 @@ class FBGUreteroscopeEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode=...")
             return None
-        from fbg_env.rendering import SceneRenderer
-
         if self._renderer is None:
             self._renderer = SceneRenderer(self.sim, force_limit_n=self.task.config.force_limit_n)
         truth = self._truth if self._truth is not None else self.sim.ground_truth()
