@@ -28,6 +28,8 @@ from typing import Any
 
 import torch
 
+from estimators.networks import resolve_hyperparameters
+from fbg_env import __version__
 from fbg_env.sensing.fiber_layout import FiberLayout
 from fbg_env.utils.atomic_files import atomic_write
 
@@ -49,8 +51,6 @@ _NETWORK_KEYS = ("kind", "head", "num_nodes", "hyperparameters")
 
 
 def _package_version() -> str:
-    from fbg_env import __version__
-
     return str(__version__)
 
 
@@ -85,8 +85,6 @@ def save_checkpoint(
         epoch: number of completed epochs.
         extra: further plain entries (e.g. training state); may not override the standard keys.
     """
-    from estimators.networks import resolve_hyperparameters
-
     config = dict(config)
     for key in ("kind", "head"):
         if key not in config:

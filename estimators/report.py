@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from estimators.data import StrainDataset
 from estimators.evaluation import METRICS, evaluate, format_table
 from estimators.pretrained_files import SPLIT_SEED, VALIDATION_FRACTION
 from estimators.registry import KALMAN_SUFFIX, available_estimators, make_estimator
@@ -123,8 +124,6 @@ def plot_examples(
 
 def main_evaluate(argv: Sequence[str] | None = None) -> int:
     """``fbg evaluate-estimators --static S.npz [--dynamic D.npz] [--robust R.npz] ...``"""
-    from estimators.data import StrainDataset
-
     parser = argparse.ArgumentParser(
         prog="fbg evaluate-estimators",
         description="Accuracy tables (paper format) of every estimator on held-out data.",

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from fbg_env.envs.task import TaskConfig
+from fbg_env.sensing.fiber_layout import FiberLayout
 from fbg_env.utils.atomic_files import atomic_write
 
 #: Version of the on-disk format; :meth:`StrainDataset.load` refuses any other.
@@ -313,8 +314,6 @@ class StrainDataset:
             raise ValueError(f"{where}: {error}") from error
         layout = metadata.get("layout")
         if isinstance(layout, dict):
-            from fbg_env.sensing.fiber_layout import FiberLayout
-
             try:
                 expected = np.asarray(FiberLayout.from_dict(layout).axial_positions_mm)
             except ValueError as error:

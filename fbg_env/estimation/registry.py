@@ -5,7 +5,7 @@ The environment's ``estimator=`` argument names an estimator; this module turns 
 maps to an *entry point*, a ``"module:attribute"`` string (imported with :mod:`importlib` only
 when the name is made) or a callable, called as ``factory(name, num_nodes=..., **kwargs)``.
 Names not registered here go to :data:`DEFAULT_ENTRY_POINT`, the ``estimators`` package's
-:func:`estimators.registry.make_estimator`, which also registers its own names here on import.
+:func:`estimators.registry.make_estimator`; loading that package registers its own names here.
 
 :data:`RAW` is not an estimator: it asks the environment for the raw-strain observation.
 """

@@ -14,8 +14,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import gymnasium as gym
 import numpy as np
 
+import fbg_env  # noqa: F401  (registers the ids gym.make uses below)
 from fbg_env.anatomy.kidney import sample_kidney
 from fbg_env.sim.scenes import KidneyScene
 from fbg_env.sim.scope_config import ScopeConfig
@@ -149,10 +151,6 @@ def force_traces(
 
 def env_throughput(estimator: str, steps: int = 400, seed: int = 0) -> Throughput:
     """Env steps/s with ``estimator`` in the loop, scripted operator actions."""
-    import gymnasium as gym
-
-    import fbg_env  # noqa: F401  (registers the id)
-
     env = gym.make("FBGUreteroscope-v0", estimator=estimator)
     env.reset(seed=seed)
     actions = scripted_actions(np.random.default_rng(seed), steps)
@@ -170,10 +168,6 @@ def env_throughput(estimator: str, steps: int = 400, seed: int = 0) -> Throughpu
 
 def env_profile(estimator: str = "oracle", steps: int = 200, top: int = 12) -> str:
     """cProfile of env steps: where the time goes (sorted by own time)."""
-    import gymnasium as gym
-
-    import fbg_env  # noqa: F401
-
     env = gym.make("FBGUreteroscope-v0", estimator=estimator)
     env.reset(seed=0)
     actions = scripted_actions(np.random.default_rng(0), steps)
@@ -193,10 +187,6 @@ def env_profile(estimator: str = "oracle", steps: int = 200, top: int = 12) -> s
 def sensor_share(steps: int = 200, repeats: int = 2000) -> tuple[float, float]:
     """(sensor measurement time, env step time) in s, oracle env with scripted actions: the
     share of a control step the FBG sensor model costs."""
-    import gymnasium as gym
-
-    import fbg_env  # noqa: F401
-
     env = gym.make("FBGUreteroscope-v0", estimator="oracle")
     env.reset(seed=0)
     step = env_throughput("oracle", steps=steps)
