@@ -55,7 +55,7 @@ TARGETS: dict[str, Target] = {
     ),
     "kalman": Target("estimators/kalman.py", ("tests/estimators/test_kalman.py",)),
     "strain_model": Target(
-        "fbg_env/sensing/strain_model.py", ("tests/fbg_env/test_strain_model.py",)
+        "fbg_env/sensing/strain_model.py", ("tests/fbg_env/sensing/test_strain_model.py",)
     ),
     "checkpoints": Target("estimators/checkpoints.py", ("tests/estimators/test_checkpoints.py",)),
     # Only the resume logic of agents/sb3/training.py (the rest needs real training runs).
