@@ -27,16 +27,12 @@ Units: mm, N, rad, 1/m, rad/m, microstrain (µε), s.
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
 import os
-import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict
 from typing import Any
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from estimators.data.container import (
     DEFAULT_CONTACT_THRESHOLD_N,
@@ -47,92 +43,14 @@ from estimators.data.container import (
     json_safe,
     summarize,
 )
-from estimators.data.protocols import GeneratorSettings, SimulationProtocol, build_anatomies
+from estimators.data.pool import generate_rows
+from estimators.data.protocols import GeneratorSettings, build_anatomies
 from fbg_env import __version__
 from fbg_env.envs.task import TaskConfig
 from fbg_env.sensing.fiber_layout import FiberLayout
 from fbg_env.sensing.sensor_noise import SensorNoiseConfig
 from fbg_env.sim.scenes import KidneyScene
 from fbg_env.sim.scope_config import ScopeConfig
-
-# ---------------------------------------------------------------------- workers
-_WORKER: dict[str, SimulationProtocol] = {}
-
-
-def _init_worker(settings: GeneratorSettings) -> None:
-    _WORKER["generator"] = SimulationProtocol(settings)
-
-
-def _run_tasks(
-    tasks: list[tuple[int, np.random.SeedSequence]],
-) -> list[tuple[int, list[dict], dict]]:
-    generator = _WORKER["generator"]
-    return [(index, *generator.run(index, seed)) for index, seed in tasks]
-
-
-def _default_workers() -> int:
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
-
-
-def _generate(
-    settings: GeneratorSettings,
-    count: int,
-    seed: int,
-    workers: int | None,
-    progress: bool,
-    chunk_size: int,
-    mp_context: str,
-    unit: str,
-) -> tuple[list[dict], list[dict], dict]:
-    """Run ``count`` tasks (seeded from ``seed``) on ``workers`` processes, in task order."""
-    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
-        raise ValueError(f"the number of {unit}s must be an int >= 1, got {count!r}")
-    workers = _default_workers() if workers is None else int(workers)
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1 (or None for all cores), got {workers}")
-    workers = min(workers, count)
-    seeds = np.random.SeedSequence(seed).spawn(count)
-    tasks = list(enumerate(seeds))
-    chunks = [tasks[i : i + chunk_size] for i in range(0, count, chunk_size)]
-    results: dict[int, tuple[list[dict], dict]] = {}
-
-    start = time.perf_counter()
-    with tqdm(total=count, unit=unit, disable=not progress, desc=f"{settings.kind} data") as bar:
-        if workers == 1:
-            generator = SimulationProtocol(settings)
-            try:
-                for index, child in tasks:
-                    results[index] = generator.run(index, child)
-                    bar.update(1)
-            finally:
-                generator.close()
-        else:
-            with ProcessPoolExecutor(
-                max_workers=workers,
-                mp_context=mp.get_context(mp_context),
-                initializer=_init_worker,
-                initargs=(settings,),
-            ) as pool:
-                futures = [pool.submit(_run_tasks, chunk) for chunk in chunks]
-                for future in as_completed(futures):
-                    for index, rows, info in future.result():
-                        results[index] = (rows, info)
-                    bar.update(len(future.result()))
-    wall = time.perf_counter() - start
-    rows = [row for index in range(count) for row in results[index][0]]
-    infos = [results[index][1] for index in range(count)]
-    timing = {
-        "wall_s": wall,
-        "workers": workers,
-        {"sample": "samples", "trajectory": "trajectories"}.get(unit, unit) + "_per_s": (
-            count / wall if wall > 0 else float("inf")
-        ),
-        "rows_per_s": len(rows) / wall if wall > 0 else float("inf"),
-    }
-    return rows, infos, timing
 
 
 def _assemble(
@@ -201,6 +119,55 @@ def _check_common(
         )
 
 
+def _settings(
+    kind: str,
+    noise: Any,
+    contact_threshold_n: float,
+    max_force_n: float,
+    contact_span_mm: float,
+    settle_s: float,
+    max_settle_s: float,
+    settle_window_s: float = 0.1,
+    settle_force_tol_n: float = 1e-3,
+    settle_tip_tol_mm: float = 0.02,
+    control_period_s: float = 0.0,
+    **protocol: Any,
+) -> GeneratorSettings:
+    """The settings every protocol shares (as floats) plus the ``protocol``'s own fields."""
+    return GeneratorSettings(
+        kind=kind,
+        noise=_noise_dict(noise),
+        contact_threshold_n=float(contact_threshold_n),
+        max_force_n=float(max_force_n),
+        contact_span_mm=float(contact_span_mm),
+        settle_s=float(settle_s),
+        max_settle_s=float(max_settle_s),
+        settle_window_s=float(settle_window_s),
+        settle_force_tol_n=float(settle_force_tol_n),
+        settle_tip_tol_mm=float(settle_tip_tol_mm),
+        control_period_s=float(control_period_s),
+        **protocol,
+    )
+
+
+def _run(
+    settings: GeneratorSettings,
+    count: int,
+    seed: int,
+    workers: int | None,
+    progress: bool,
+    chunk_size: int,
+    mp_context: str,
+    unit: str,
+) -> StrainDataset:
+    """Generate ``count`` samples or trajectories (``unit``) and assemble the data set."""
+    rows, infos, timing = generate_rows(
+        settings, count, seed, workers, progress, chunk_size, mp_context, unit
+    )
+    extra = {"num_samples" if unit == "sample" else "num_trajectories": count}
+    return _assemble(rows, infos, timing, settings, seed, extra)
+
+
 # ---------------------------------------------------------------------- public generators
 def generate_static(
     num_samples: int = 6224,
@@ -253,26 +220,22 @@ def generate_static(
     if not 0.0 <= contact_probability <= 1.0:
         raise ValueError(f"contact_probability must lie in [0, 1], got {contact_probability}")
     _check_common(max_force_n, contact_span_mm, settle_s, max_settle_s)
-    settings = GeneratorSettings(
-        kind="static",
-        noise=_noise_dict(noise),
-        contact_threshold_n=float(contact_threshold_n),
-        max_force_n=float(max_force_n),
-        contact_span_mm=float(contact_span_mm),
-        settle_s=float(settle_s),
-        max_settle_s=float(max_settle_s),
-        settle_window_s=float(settle_window_s),
-        settle_force_tol_n=float(settle_force_tol_n),
-        settle_tip_tol_mm=float(settle_tip_tol_mm),
-        control_period_s=0.0,
+    settings = _settings(
+        "static",
+        noise,
+        contact_threshold_n,
+        max_force_n,
+        contact_span_mm,
+        settle_s,
+        max_settle_s,
+        settle_window_s=settle_window_s,
+        settle_force_tol_n=settle_force_tol_n,
+        settle_tip_tol_mm=settle_tip_tol_mm,
         contact_probability=float(contact_probability),
         transfer_std_rel=transfer_std_rel,
         angle_std_rad=angle_std_rad,
     )
-    rows, infos, timing = _generate(
-        settings, num_samples, seed, workers, progress, chunk_size, mp_context, "sample"
-    )
-    return _assemble(rows, infos, timing, settings, seed, {"num_samples": num_samples})
+    return _run(settings, num_samples, seed, workers, progress, chunk_size, mp_context, "sample")
 
 
 def generate_dynamic(
@@ -313,26 +276,20 @@ def generate_dynamic(
     if not control_period_s > 0:
         raise ValueError(f"control_period_s must be > 0, got {control_period_s}")
     _check_common(max_force_n, contact_span_mm, settle_s, max_settle_s)
-    settings = GeneratorSettings(
-        kind="dynamic",
-        noise=_noise_dict(noise),
-        contact_threshold_n=float(contact_threshold_n),
-        max_force_n=float(max_force_n),
-        contact_span_mm=float(contact_span_mm),
-        settle_s=float(settle_s),
-        max_settle_s=float(max_settle_s),
-        settle_window_s=0.1,
-        settle_force_tol_n=1e-3,
-        settle_tip_tol_mm=0.02,
-        control_period_s=float(control_period_s),
+    settings = _settings(
+        "dynamic",
+        noise,
+        contact_threshold_n,
+        max_force_n,
+        contact_span_mm,
+        settle_s,
+        max_settle_s,
+        control_period_s=control_period_s,
         initial_bends_deg=bends,
         bend_jitter_deg=float(bend_jitter_deg),
         min_force_n=float(min_force_n),
     )
-    rows, infos, timing = _generate(
-        settings, num_trajectories, seed, workers, progress, 1, mp_context, "trajectory"
-    )
-    return _assemble(rows, infos, timing, settings, seed, {"num_trajectories": num_trajectories})
+    return _run(settings, num_trajectories, seed, workers, progress, 1, mp_context, "trajectory")
 
 
 def generate_kidney(
@@ -375,18 +332,15 @@ def generate_kidney(
     if not control_period_s > 0 or not turn_back_force_n > 0:
         raise ValueError("control_period_s and turn_back_force_n must be > 0")
     anatomy_seeds = tuple((int(seed), 1, i) for i in range(num_anatomies))
-    settings = GeneratorSettings(
-        kind="kidney",
-        noise=_noise_dict(noise),
-        contact_threshold_n=float(contact_threshold_n),
-        max_force_n=float(turn_back_force_n),
+    settings = _settings(
+        "kidney",
+        noise,
+        contact_threshold_n,
+        turn_back_force_n,
         contact_span_mm=90.0,
         settle_s=0.1,
         max_settle_s=0.1,
-        settle_window_s=0.1,
-        settle_force_tol_n=1e-3,
-        settle_tip_tol_mm=0.02,
-        control_period_s=float(control_period_s),
+        control_period_s=control_period_s,
         anatomy_seeds=anatomy_seeds,
         voxel_mm=float(voxel_mm),
         mesh_dir=None if mesh_dir is None else str(mesh_dir),
@@ -396,13 +350,9 @@ def generate_kidney(
         turn_back_force_n=float(turn_back_force_n),
     )
     # Mesh the walls once here, so parallel workers only read the cache (no racing writers).
-
     scene = KidneyScene(
         build_anatomies(anatomy_seeds), voxel_mm=voxel_mm, mesh_dir=settings.mesh_dir
     )
     for anatomy in scene.anatomies:
         scene.mesh_paths(anatomy)
-    rows, infos, timing = _generate(
-        settings, num_trajectories, seed, workers, progress, 1, mp_context, "trajectory"
-    )
-    return _assemble(rows, infos, timing, settings, seed, {"num_trajectories": num_trajectories})
+    return _run(settings, num_trajectories, seed, workers, progress, 1, mp_context, "trajectory")

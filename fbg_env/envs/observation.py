@@ -62,15 +62,19 @@ class ObservationScales:
     curvature_bins: int = 8
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name == "curvature_bins":
-                if isinstance(value, bool) or not isinstance(value, Integral) or value < 1:
-                    raise ValueError(
-                        f"ObservationScales.curvature_bins must be an int >= 1, got {value!r}"
-                    )
-            elif isinstance(value, bool) or not isinstance(value, Real) or not value > 0:
-                raise ValueError(f"ObservationScales.{f.name} must be a number > 0, got {value!r}")
+        bins = self.curvature_bins
+        if isinstance(bins, bool) or not isinstance(bins, Integral) or bins < 1:
+            raise ValueError(f"ObservationScales.curvature_bins must be an int >= 1, got {bins!r}")
+        scales = [f.name for f in fields(self) if f.name != "curvature_bins"]
+        bad = [n for n in scales if not _positive_number(getattr(self, n))]
+        if bad:
+            raise ValueError(
+                f"ObservationScales.{bad[0]} must be a number > 0, got {getattr(self, bad[0])!r}"
+            )
+
+
+def _positive_number(value: object) -> bool:
+    return isinstance(value, Real) and not isinstance(value, bool) and value > 0
 
 
 @dataclass(frozen=True)
@@ -148,7 +152,6 @@ class ObservationType(ABC):
     def _blocks(self) -> dict[str, int]:
         """Block names and sizes, in vector order."""
 
-    @abstractmethod
     def encode(
         self,
         strains_ue: np.ndarray,
@@ -160,6 +163,11 @@ class ObservationType(ABC):
         """The observation of one reading: the (M,) strains (microstrain), row ``index`` of the
         estimate (ignored by ``"raw"``), the target in the tube base frame (mm) and the output of
         :meth:`actuator_block`."""
+        return self._encode(strains_ue, estimate, target_base_mm, actuators, index)
+
+    @abstractmethod
+    def _encode(self, strains_ue, estimate, target_base_mm, actuators, index) -> np.ndarray:
+        """:meth:`encode` of this layout."""
 
     @abstractmethod
     def decode(self, observation: np.ndarray) -> DecodedObservation:
@@ -239,14 +247,7 @@ class EstimatedObservation(ObservationType):
             "actuators": 3,
         }
 
-    def encode(
-        self,
-        strains_ue: np.ndarray,
-        estimate: Estimate | None,
-        target_base_mm: np.ndarray,
-        actuators: np.ndarray,
-        index: int = 0,
-    ) -> np.ndarray:
+    def _encode(self, strains_ue, estimate, target_base_mm, actuators, index) -> np.ndarray:
         if estimate is None:
             raise TypeError("an 'estimate' observation needs an Estimate, got None")
         return self.from_estimate(estimate, index, target_base_mm, actuators)
@@ -313,14 +314,7 @@ class RawStrainObservation(ObservationType):
     def _blocks(self) -> dict[str, int]:
         return {"strains": self.num_nodes, "target_relative": 3, "actuators": 3}
 
-    def encode(
-        self,
-        strains_ue: np.ndarray,
-        estimate: Estimate | None,
-        target_base_mm: np.ndarray,
-        actuators: np.ndarray,
-        index: int = 0,
-    ) -> np.ndarray:
+    def _encode(self, strains_ue, estimate, target_base_mm, actuators, index) -> np.ndarray:
         return self.from_strains(strains_ue, target_base_mm, actuators)
 
     def from_strains(
