@@ -56,6 +56,7 @@ from fbg_env.envs.ureteroscope_v0 import TARGET_GROUPS, check_target_group
 from fbg_env.estimation.registry import RAW
 from fbg_env.utils.atomic_files import atomic_write
 from fbg_env.utils.cli_args import non_negative_int, positive_int
+from fbg_env.utils.paths import PathArg, as_path
 
 
 @dataclass(frozen=True)
@@ -193,7 +194,7 @@ def run_ablation(
     episodes: int = 10,
     anatomies: int = 1,
     workers: int = 1,
-    out_dir: str | Path = "ablation",
+    out_dir: PathArg = "ablation",
     quick: bool = False,
     max_steps: int | None = None,
     target_group: str = "reachable",
@@ -234,7 +235,7 @@ def run_ablation(
     if quick and max_steps is None:
         max_steps = 100
     seeds = list(range(episodes)) if seeds is None else [int(s) for s in seeds]
-    out = Path(out_dir)
+    out = as_path(out_dir, "out_dir")
     cell_dir = out / "cells"
     cell_dir.mkdir(parents=True, exist_ok=True)
     cells = build_cells(estimators, controllers, seeds, anatomies, max_steps, target_group)
@@ -275,13 +276,13 @@ def run_ablation(
     }
 
 
-def report_existing(out_dir: str | Path) -> dict[str, Any]:
+def report_existing(out_dir: PathArg) -> dict[str, Any]:
     """Aggregate every finished cell in ``out_dir/cells`` (from any number of earlier runs,
     e.g. scripted under all estimators plus policies under their own estimator) and rewrite the
     reports; runs nothing. Rows are ordered scripted first, then policies by name, each by
     estimator in registry order (``raw`` after the estimators). Raises ``ValueError`` if there
     is no cell or the cells mix target groups."""
-    cell_dir = Path(out_dir) / "cells"
+    cell_dir = as_path(out_dir, "out_dir") / "cells"
     records = []
     for path in sorted(cell_dir.glob("*.json")):
         try:

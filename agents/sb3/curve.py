@@ -9,6 +9,7 @@ from typing import Any
 
 from agents.sb3.config import CURVE_COLUMNS
 from fbg_env.utils.atomic_files import atomic_write
+from fbg_env.utils.paths import PathArg, as_path
 
 
 class LearningCurve:
@@ -47,9 +48,9 @@ class LearningCurve:
         return None
 
 
-def plot_learning_curve(csv_path: str | Path, png_path: str | Path) -> Path | None:
+def plot_learning_curve(csv_path: PathArg, png_path: PathArg) -> Path | None:
     """Plot return, success rate and cost rate against timesteps (train and eval rows)."""
-    csv_path, png_path = Path(csv_path), Path(png_path)
+    csv_path, png_path = as_path(csv_path, "csv_path"), as_path(png_path, "png_path")
     if not csv_path.exists():
         return None
     with csv_path.open(newline="") as handle:

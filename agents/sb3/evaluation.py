@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
 from agents.rollout import deterministic, load_policy, make_env, run_episode
+from fbg_env.utils.paths import PathArg
 
 
 def evaluate_policy_stats(
-    model_path: str | Path,
+    model_path: PathArg,
     estimator: str = "conv1d",
     episodes: int = 10,
     seed: int = 0,

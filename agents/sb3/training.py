@@ -41,6 +41,7 @@ from agents.sb3.config import CHECKPOINT_PREFIX, AgentTrainConfig, env_kwargs
 from agents.sb3.curve import LearningCurve, plot_learning_curve
 from fbg_env.estimation.registry import RAW
 from fbg_env.utils.atomic_files import atomic_write
+from fbg_env.utils.paths import PathArg, as_path
 
 
 # ---------------------------------------------------------------------------- envs
@@ -91,9 +92,9 @@ def make_eval_env(config: AgentTrainConfig):
 
 
 # ---------------------------------------------------------------------------- training
-def latest_checkpoint(out_dir: str | Path) -> Path | None:
+def latest_checkpoint(out_dir: PathArg) -> Path | None:
     """The checkpoint zip with the most timesteps in ``out_dir/checkpoints`` (None if none)."""
-    folder = Path(out_dir) / "checkpoints"
+    folder = as_path(out_dir, "out_dir") / "checkpoints"
     pattern = re.compile(rf"^{CHECKPOINT_PREFIX}_(\d+)_steps\.zip$")
     found = [
         (int(m.group(1)), p)
@@ -143,7 +144,7 @@ def _tensorboard_log(config: AgentTrainConfig) -> str | None:
 
 
 def train_agent(
-    config: AgentTrainConfig, out_dir: str | Path, resume: bool = True, progress: bool = True
+    config: AgentTrainConfig, out_dir: PathArg, resume: bool = True, progress: bool = True
 ) -> Path:
     """Train (or resume training) an agent and return the path of ``out_dir/model.zip``.
 
@@ -154,7 +155,7 @@ def train_agent(
     """
     config.validate()
     torch.set_num_threads(1)
-    out = Path(out_dir)
+    out = as_path(out_dir, "out_dir")
     out.mkdir(parents=True, exist_ok=True)
     final = out / "model.zip"
     cls = _algo_class(config.algo)

@@ -54,12 +54,13 @@ from estimators.training.targets import (
     make_targets,
     validation_loss,
 )
+from fbg_env.utils.paths import PathArg, as_path
 
 
 # ---------------------------------------------------------------------- training
-def latest_path(out_path: str | Path) -> Path:
+def latest_path(out_path: PathArg) -> Path:
     """The resumable latest-state checkpoint beside ``out_path``: ``<stem>.latest.pt``."""
-    out = Path(out_path)
+    out = as_path(out_path, "out_path")
     return out.with_name(f"{out.stem}.latest.pt")
 
 
@@ -87,7 +88,7 @@ def _check_resumable(saved: dict[str, Any], config: TrainConfig, fingerprint: st
 def train_estimator(
     dataset: Any,
     config: TrainConfig,
-    out_path: str | Path,
+    out_path: PathArg,
     resume: bool = True,
     progress: bool = True,
     keep_latest: bool = False,
@@ -107,7 +108,7 @@ def train_estimator(
     Returns:
         A :class:`TrainResult`; the validation metrics are also stored in the checkpoint.
     """
-    out_path = Path(out_path)
+    out_path = as_path(out_path, "out_path")
     if not isinstance(config, TrainConfig):
         raise ValueError(f"train_estimator: config must be a TrainConfig, got {config!r}")
     layout = dataset_layout(dataset)
