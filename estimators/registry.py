@@ -18,10 +18,11 @@ from typing import Any
 import numpy as np
 
 from estimators.interface import Estimator
-from estimators.kalman import KalmanSmoothedEstimator, ResidualStats
+from estimators.kalman import KalmanSmoothedEstimator
 from estimators.model_based import ModelBasedEstimator
 from estimators.oracle import OracleEstimator
 from estimators.pretrained_files import checkpoint_path, residuals_path
+from estimators.residual_stats import ResidualStats
 from fbg_env.estimation import registry as env_registry
 from fbg_env.sensing.fiber_layout import FiberLayout
 

@@ -241,13 +241,8 @@ class SimulationProtocol:
             return rows, {"settle_s": 0.0, "retries": 0, "dropped_steps": 1}
         rows.append(row)
         dt = s.control_period_s
-        slow = np.array(
-            [
-                config.max_insertion_speed_mm_s,
-                config.max_roll_rate_rad_s * s.bend_speed_fraction,
-                config.max_bend_rate_rad_s * s.bend_speed_fraction,
-            ]
-        )
+        # the scope's rate limits, roll and bend slowed to bend_speed_fraction
+        slow = config.max_rates * np.array([1.0, s.bend_speed_fraction, s.bend_speed_fraction])
         # Insert (backing off 5 mm if the tip meets a wall), bend out (turning back at a
         # contact above turn_back_force_n), bend back to straight.
         phases = [

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from estimators.data import StrainDataset
-from estimators.kalman import residual_variances
 from estimators.pretrained_files import SPLIT_SEED, VALIDATION_FRACTION, residuals_path
 from estimators.registry import make_estimator
+from estimators.residual_stats import residual_variances
 
 
 def fit_residuals(
