@@ -213,7 +213,7 @@ def run_ablation(
         quick: cap episodes at 100 steps (unless ``max_steps`` is given).
         max_steps: cap on steps per episode (None: the env's 400-step limit).
         target_group: the env's ``target_group``: ``"reachable"`` (default; the calyces the
-            scope can reach, :mod:`fbg_env.reachability`), ``"any"`` or a calyx group.
+            scope can reach, :mod:`fbg_env.anatomy.reachability`), ``"any"`` or a calyx group.
 
     Returns:
         ``{"rows": aggregated rows, "records": per-episode records, "computed": keys run now,

@@ -15,7 +15,8 @@ from fbg_env.utils.paths import PathArg, as_path
 class LearningCurve:
     """Rows of :data:`CURVE_COLUMNS`, rewritten atomically as CSV after each append."""
 
-    def __init__(self, path: Path, resume: bool) -> None:
+    def __init__(self, path: PathArg, resume: bool) -> None:
+        path = as_path(path, "path")
         self.path = path
         self.rows: list[dict[str, Any]] = []
         if resume and path.exists():
