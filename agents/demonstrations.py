@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import torch
 
 from agents.rollout import base_env, make_env, run_episode
 from agents.scripted import ControllerConfig, ForceAwareController
@@ -142,8 +143,6 @@ def pretrain_ppo(
     Returns:
         ``{"action_mse": ..., "value_mse": ..., "samples": ...}`` of the last epoch.
     """
-    import torch
-
     if len(demos) == 0:
         raise ValueError("demos hold no transitions")
     if epochs < 1 or batch_size < 1:
