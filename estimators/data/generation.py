@@ -110,8 +110,9 @@ def _check_common(
 ) -> None:
     if not 0.0 < max_force_n <= 5.0:
         raise ValueError(f"max_force_n must lie in (0, 5] N, got {max_force_n}")
-    if not 0.0 < contact_span_mm <= 120.0:
-        raise ValueError(f"contact_span_mm must lie in (0, 120] mm, got {contact_span_mm}")
+    tube_mm = ScopeConfig.tube_length_mm
+    if not 0.0 < contact_span_mm <= tube_mm:
+        raise ValueError(f"contact_span_mm must lie in (0, {tube_mm:g}] mm, got {contact_span_mm}")
     if not 0.0 < settle_s <= max_settle_s:
         raise ValueError(
             f"need 0 < settle_s <= max_settle_s, got settle_s={settle_s}, "
@@ -176,7 +177,7 @@ def generate_static(
     progress: bool = True,
     noise: Any = None,
     contact_probability: float = 0.85,
-    max_force_n: float = 0.5,
+    max_force_n: float = TaskConfig.force_limit_n,
     contact_span_mm: float = 90.0,
     settle_s: float = 0.5,
     max_settle_s: float = 2.5,
@@ -205,6 +206,9 @@ def generate_static(
         workers: worker processes (None: all cores); the result is the same for any count.
         progress: show a tqdm bar.
         noise: a :class:`~fbg_env.sensing.sensor_noise.SensorNoiseConfig` (default: its defaults).
+        max_force_n: largest probe force, N (default: the task's force limit,
+            :attr:`TaskConfig.force_limit_n <fbg_env.envs.task.TaskConfig.force_limit_n>`, the
+            paper's validated 0.5 N sensing range).
         contact_threshold_n: label ``contact`` is ``force_n`` above this, N.
         chunk_size: samples per worker task.
         mp_context: multiprocessing start method of the pool ("spawn", "fork", "forkserver").
@@ -247,7 +251,7 @@ def generate_dynamic(
     initial_bends_deg: Sequence[float] = PAPER_INITIAL_BENDS_DEG,
     bend_jitter_deg: float = 5.0,
     min_force_n: float = 0.05,
-    max_force_n: float = 0.5,
+    max_force_n: float = TaskConfig.force_limit_n,
     contact_span_mm: float = 90.0,
     control_period_s: float = 0.05,
     settle_s: float = 0.5,
