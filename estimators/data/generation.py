@@ -151,24 +151,6 @@ def _settings(
     )
 
 
-def _run(
-    settings: GeneratorSettings,
-    count: int,
-    seed: int,
-    workers: int | None,
-    progress: bool,
-    chunk_size: int,
-    mp_context: str,
-    unit: str,
-) -> StrainDataset:
-    """Generate ``count`` samples or trajectories (``unit``) and assemble the data set."""
-    rows, infos, timing = generate_rows(
-        settings, count, seed, workers, progress, chunk_size, mp_context, unit
-    )
-    extra = {"num_samples" if unit == "sample" else "num_trajectories": count}
-    return _assemble(rows, infos, timing, settings, seed, extra)
-
-
 # ---------------------------------------------------------------------- public generators
 def generate_static(
     num_samples: int = 6224,
@@ -239,7 +221,10 @@ def generate_static(
         transfer_std_rel=transfer_std_rel,
         angle_std_rad=angle_std_rad,
     )
-    return _run(settings, num_samples, seed, workers, progress, chunk_size, mp_context, "sample")
+    rows = generate_rows(
+        settings, num_samples, seed, workers, progress, chunk_size, mp_context, "sample"
+    )
+    return _assemble(*rows, settings, seed, {"num_samples": num_samples})
 
 
 def generate_dynamic(
@@ -293,7 +278,10 @@ def generate_dynamic(
         bend_jitter_deg=float(bend_jitter_deg),
         min_force_n=float(min_force_n),
     )
-    return _run(settings, num_trajectories, seed, workers, progress, 1, mp_context, "trajectory")
+    rows = generate_rows(
+        settings, num_trajectories, seed, workers, progress, 1, mp_context, "trajectory"
+    )
+    return _assemble(*rows, settings, seed, {"num_trajectories": num_trajectories})
 
 
 def generate_kidney(
@@ -359,4 +347,7 @@ def generate_kidney(
     )
     for anatomy in scene.anatomies:
         scene.mesh_paths(anatomy)
-    return _run(settings, num_trajectories, seed, workers, progress, 1, mp_context, "trajectory")
+    rows = generate_rows(
+        settings, num_trajectories, seed, workers, progress, 1, mp_context, "trajectory"
+    )
+    return _assemble(*rows, settings, seed, {"num_trajectories": num_trajectories})
