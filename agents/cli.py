@@ -57,7 +57,7 @@ def _train_estimator(argv: Sequence[str]) -> int:
 
 
 def _evaluate_estimators(argv: Sequence[str]) -> int:
-    from estimators.report import main_evaluate
+    from estimators.evaluation.report import main_evaluate
 
     return main_evaluate(list(argv))
 

@@ -118,7 +118,8 @@ class TrainResult:
         initial_val_loss: validation loss of the untrained network.
         best_val_loss: best validation loss.
         history: per epoch ``{"epoch", "train_loss", "val_loss", "val_<term>"...}``.
-        metrics: the paper's metrics on the validation split (:func:`evaluation.evaluate`).
+        metrics: the paper's metrics on the validation split
+            (:func:`estimators.evaluation.evaluate`).
         train_time_s: wall time of this call's epochs, s.
         num_train: training rows; num_val: validation rows.
     """

@@ -41,7 +41,7 @@ import torch
 from tqdm.auto import tqdm
 
 from estimators.checkpoints import load_checkpoint, save_checkpoint
-from estimators.evaluation import evaluate
+from estimators.evaluation.metrics import evaluate
 from estimators.learned import LearnedEstimator
 from estimators.networks import build_network
 from estimators.normalization import Normalization

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from synthetic_strains import make_dataset
 
-from estimators.evaluation import evaluate, format_table
+from estimators.evaluation.metrics import evaluate, format_table
 from estimators.interface import Estimate, Estimator
 
 

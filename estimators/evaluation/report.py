@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from estimators.data import StrainDataset
-from estimators.evaluation import METRICS, evaluate, format_table
+from estimators.evaluation.metrics import METRICS, evaluate, format_table
 from estimators.pretrained_files import SPLIT_SEED, VALIDATION_FRACTION
 from estimators.registry import KALMAN_SUFFIX, available_estimators, make_estimator
 from fbg_env.utils.atomic_files import atomic_write
@@ -40,7 +40,7 @@ def display_name(name: str) -> str:
 
 
 def evaluate_all(names: Sequence[str], dataset: Any) -> dict[str, dict[str, Any]]:
-    """:func:`~estimators.evaluation.evaluate` for each estimator name on ``dataset``."""
+    """:func:`~estimators.evaluation.metrics.evaluate` for each estimator name on ``dataset``."""
     results = {}
     for name in names:
         estimator = make_estimator(name, num_nodes=dataset.strains_ue.shape[1])
