@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fbg_env.anatomy import sample_kidney
 from fbg_env.benchmark import force_traces, scripted_actions, trace
+from fbg_env.clinical_kidney import sample_kidney
 from fbg_env.scenes import KidneyScene
 from fbg_env.scope_config import ScopeConfig
 from fbg_env.simulator import ScopeSimulator

@@ -651,7 +651,7 @@ class _Generator:
 
 
 def _anatomies(seeds: Sequence[Sequence[int]]) -> list:
-    from fbg_env.anatomy import sample_kidney
+    from fbg_env.clinical_kidney import sample_kidney
 
     return [sample_kidney(np.random.default_rng(list(seed))) for seed in seeds]
 

@@ -1,77 +1,45 @@
-"""Which calyces can the 40 mm bending section reach? Path intrusion per calyx group.
+"""Which calyces can the scope reach under the force limit? The table per calyx group and the plot
+against the lower-pole IPA (see :mod:`agents.reachability_study`).
 
-Samples ``--anatomies`` default kidneys (seeds 0, 1, ...), runs the kinematic workspace check of
-:mod:`fbg_env.reachability` on every target and prints a Markdown table per calyx group: the
-path intrusion (how far, in mm, the walls must give way on the best path to the target) and the
-fraction of targets the ``target_group="reachable"`` draw keeps at ``--tolerance``.
-
-Run: ``python examples/reachability_table.py --anatomies 12``
+Run: ``python examples/reachability_table.py --anatomies 50`` (anatomy seeds 0..49; about
+4 minutes on 2 cores). Writes ``--csv`` and ``--plot`` and prints the Markdown table.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 
-import numpy as np
-
-from fbg_env.anatomy import GROUPS, sample_kidney
-from fbg_env.cli_args import positive_int
-from fbg_env.reachability import DEFAULT_TOLERANCE_MM, target_reachability
-
-
-def reachability_rows(anatomies: int, tolerance_mm: float) -> list[dict[str, float | str]]:
-    """One row per calyx group: targets, reachable fraction and intrusion statistics (mm)."""
-    values: dict[str, list[tuple[float, float]]] = {g: [] for g in GROUPS}
-    for seed in range(anatomies):
-        kidney = sample_kidney(np.random.default_rng(seed))
-        for calyx, target in zip(kidney.calyces, kidney.targets_mm, strict=True):
-            result = target_reachability(kidney, target)
-            values[calyx.group].append((result.static_intrusion_mm, result.path_intrusion_mm))
-    rows = []
-    for group in GROUPS:
-        data = np.array(values[group]).reshape(-1, 2)
-        if data.size == 0:
-            continue
-        path = data[:, 1]
-        finite = path[np.isfinite(path)]
-        rows.append(
-            {
-                "group": group,
-                "targets": float(len(path)),
-                "reachable": float(np.mean(path <= tolerance_mm)),
-                "static_median_mm": float(np.median(data[:, 0])),
-                "path_min_mm": float(finite.min()) if finite.size else float("inf"),
-                "path_median_mm": float(np.median(path)),
-                "path_max_mm": float(finite.max()) if finite.size else float("inf"),
-                "out_of_reach": float(np.mean(~np.isfinite(path))),
-            }
-        )
-    return rows
-
-
-def markdown(rows: list[dict[str, float | str]], tolerance_mm: float) -> str:
-    lines = [
-        f"| calyx group | targets | reachable (path <= {tolerance_mm:g} mm) | final-pose "
-        "intrusion, median (mm) | path intrusion min / median / max (mm) | no pose reaches |",
-        "|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        lines.append(
-            f"| {r['group']} | {r['targets']:.0f} | {100 * r['reachable']:.0f} % | "
-            f"{r['static_median_mm']:.2f} | {r['path_min_mm']:.2f} / {r['path_median_mm']:.2f} / "
-            f"{r['path_max_mm']:.2f} | {100 * r['out_of_reach']:.0f} % |"
-        )
-    return "\n".join(lines) + "\n"
+from agents.reachability_study import group_rows, markdown, measure, plot_against_ipa
+from fbg_env.atomic_files import atomic_write
+from fbg_env.cli_args import non_negative_int, positive_int
+from fbg_env.reachability import DEFAULT_TOLERANCE_MM
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--anatomies", type=positive_int, default=12, help="kidneys (seeds 0..)")
+    parser.add_argument("--anatomies", type=positive_int, default=50, help="kidneys")
+    parser.add_argument("--first-seed", type=non_negative_int, default=0, help="first seed")
+    parser.add_argument("--force-limit", type=float, default=0.5, help="N")
+    parser.add_argument("--workers", type=positive_int, default=None, help="processes")
     parser.add_argument(
         "--tolerance", type=float, default=DEFAULT_TOLERANCE_MM, help="path intrusion, mm"
     )
+    parser.add_argument("--csv", default="docs/results/reachability.csv", help="per-target CSV")
+    parser.add_argument(
+        "--plot", default="docs/images/reachability_vs_ipa.png", help="PNG against the IPA"
+    )
     args = parser.parse_args()
-    print(markdown(reachability_rows(args.anatomies, args.tolerance), args.tolerance), end="")
+    records = measure(args.anatomies, args.first_seed, args.force_limit, args.workers)
+
+    def write(stream) -> None:
+        writer = csv.DictWriter(stream, fieldnames=list(records[0]))
+        writer.writeheader()
+        writer.writerows(records)
+
+    atomic_write(args.csv, write, binary=False)
+    plot_against_ipa(records, args.plot)
+    print(markdown(group_rows(records, args.tolerance), args.force_limit, args.tolerance), end="")
 
 
 if __name__ == "__main__":

@@ -33,177 +33,17 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "ENTRY_AXIS",
     "GROUPS",
     "Calyx",
     "KidneyAnatomy",
-    "KidneyConfig",
-    "sample_kidney",
 ]
 
 #: Calyx group names, from the upper pole (forward) to the lower pole (back toward the entry).
 GROUPS: tuple[str, str, str] = ("upper", "middle", "lower")
 
-_ENTRY_AXIS = (0.0, 0.0, 1.0)
-
-
-# --------------------------------------------------------------------------------------------
-# Configuration
-# --------------------------------------------------------------------------------------------
-
-
-def _check_range(
-    name: str, value: Any, low: float = 0.0, high: float = math.inf, strict_low: bool = True
-) -> None:
-    """Raise ValueError unless ``value`` is a finite pair with low < (=) lo <= hi <= high."""
-    try:
-        lo, hi = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"KidneyConfig.{name}: expected a (low, high) pair, got {value!r}"
-        ) from None
-    if not (math.isfinite(lo) and math.isfinite(hi)):
-        raise ValueError(f"KidneyConfig.{name}: bounds must be finite, got {value!r}")
-    if lo > hi:
-        raise ValueError(f"KidneyConfig.{name}: low {lo} exceeds high {hi}")
-    too_low = lo <= low if strict_low else lo < low
-    if too_low or hi > high:
-        relation = ">" if strict_low else ">="
-        raise ValueError(
-            f"KidneyConfig.{name}: bounds must satisfy low {relation} {low} and high <= {high}, "
-            f"got {value!r}"
-        )
-
-
-def _check_scalar(name: str, value: Any, low: float = 0.0, strict_low: bool = True) -> None:
-    """Raise ValueError unless ``value`` is finite and above ``low`` (or equal if not strict)."""
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"KidneyConfig.{name}: expected a number, got {value!r}") from None
-    if not math.isfinite(number) or (number <= low if strict_low else number < low):
-        relation = ">" if strict_low else ">="
-        raise ValueError(f"KidneyConfig.{name}: must be finite and {relation} {low}, got {value!r}")
-
-
-@dataclass(frozen=True)
-class KidneyConfig:
-    """Ranges :func:`sample_kidney` draws a kidney from (uniformly, bounds inclusive).
-
-    Pairs are ``(low, high)``; set ``low == high`` to fix a value. Lengths in mm, angles in rad.
-
-    Attributes:
-        ureter_radius_mm: Lumen radius of the ureter, mm. 3.0 leaves 1 mm clearance around the
-            2 mm-radius sensing tube.
-        ureter_length_mm: Length of the straight ureter below the UPJ, mm. 130 mm holds the whole
-            120 mm tube when its tip starts at the UPJ.
-        pelvis_lateral_semi_axis_mm: Pelvis semi-axis toward the lateral side (``e_lat``), mm.
-        pelvis_ap_semi_axis_mm: Antero-posterior pelvis semi-axis (``e_ap``), mm; the pelvis is
-            flatter this way.
-        pelvis_axial_semi_axis_mm: Pelvis semi-axis along the entry axis (z), mm.
-        pelvis_lateral_offset_mm: Offset of the pelvis centre from the ureter axis toward ``e_lat``,
-            mm. The centre's height is then chosen so the pelvis wall passes through the UPJ.
-        lateral_azimuth_rad: Azimuth of ``e_lat`` around the entry axis, rad.
-        upper_calyces, middle_calyces, lower_calyces: Number of calyces in each group (>= 0, at
-            least one calyx in total).
-        upper_deflection_rad, middle_deflection_rad, lower_deflection_rad: Angle between the
-            entry axis and a calyx's *central* direction (in the lateral plane spanned by +z and
-            ``e_lat``), rad. The antero-posterior fan (below) tilts the actual direction, which
-            moves its angle from +z toward 90 degrees: a lower calyx at central angle ``t`` and fan
-            angle ``f`` needs ``acos(cos(f) cos(t))`` of deflection (> 120 degrees with the
-            defaults: t >= 2.25, |f| <= 0.55).
-        calyx_fan_rad: Half-angle over which a group's calyces fan out antero-posteriorly, drawn
-            once per group, rad; ``n`` calyces sit at ``-fan, ..., +fan`` (one calyx: 0).
-        calyx_jitter_rad: Each calyx's fan angle is also perturbed by ``U(-jitter, jitter)``, rad.
-        infundibulum_radius_mm: Infundibulum (calyx neck) radius, mm (diameter 5-8 mm).
-        infundibulum_length_mm: Infundibulum length from the pelvis wall to the cup centre, mm.
-        cup_radius_mm: Radius of the spherical calyx cup, mm (diameter 8-10 mm).
-        target_clearance_mm: Minimum distance from a target (a stone) to its cup's wall, mm. The
-            target is drawn uniformly in the ball of radius ``cup_radius - target_clearance``
-            around the cup centre, so the tube (radius 2 mm) fits around it.
-        blend_radius_mm: Width of the polynomial smooth-min blend between primitives, mm.
-        margin_mm: Extra space around the lumen in :meth:`KidneyAnatomy.bounds_mm`, mm; keep it
-            above one meshing voxel.
-    """
-
-    ureter_radius_mm: float = 3.0
-    ureter_length_mm: float = 130.0
-    pelvis_lateral_semi_axis_mm: tuple[float, float] = (11.0, 15.0)
-    pelvis_ap_semi_axis_mm: tuple[float, float] = (8.0, 10.0)
-    pelvis_axial_semi_axis_mm: tuple[float, float] = (10.0, 13.0)
-    pelvis_lateral_offset_mm: tuple[float, float] = (0.0, 3.0)
-    lateral_azimuth_rad: tuple[float, float] = (-math.pi, math.pi)
-    upper_calyces: int = 2
-    middle_calyces: int = 2
-    lower_calyces: int = 2
-    upper_deflection_rad: tuple[float, float] = (0.45, 0.85)
-    middle_deflection_rad: tuple[float, float] = (1.40, 1.75)
-    lower_deflection_rad: tuple[float, float] = (2.25, 2.55)
-    calyx_fan_rad: tuple[float, float] = (0.30, 0.50)
-    calyx_jitter_rad: float = 0.05
-    infundibulum_radius_mm: tuple[float, float] = (2.5, 4.0)
-    infundibulum_length_mm: tuple[float, float] = (10.0, 20.0)
-    cup_radius_mm: tuple[float, float] = (4.0, 5.0)
-    target_clearance_mm: float = 2.5
-    blend_radius_mm: float = 2.0
-    margin_mm: float = 3.0
-
-    def __post_init__(self) -> None:
-        _check_scalar("ureter_radius_mm", self.ureter_radius_mm)
-        _check_scalar("ureter_length_mm", self.ureter_length_mm)
-        for name in (
-            "pelvis_lateral_semi_axis_mm",
-            "pelvis_ap_semi_axis_mm",
-            "pelvis_axial_semi_axis_mm",
-            "infundibulum_radius_mm",
-            "infundibulum_length_mm",
-            "cup_radius_mm",
-        ):
-            _check_range(name, getattr(self, name))
-        _check_range("pelvis_lateral_offset_mm", self.pelvis_lateral_offset_mm, strict_low=False)
-        if self.pelvis_lateral_offset_mm[1] >= self.pelvis_lateral_semi_axis_mm[0]:
-            raise ValueError(
-                "KidneyConfig.pelvis_lateral_offset_mm: must stay below the smallest "
-                f"pelvis_lateral_semi_axis_mm {self.pelvis_lateral_semi_axis_mm[0]}, "
-                f"got {self.pelvis_lateral_offset_mm!r}"
-            )
-        _check_range(
-            "lateral_azimuth_rad", self.lateral_azimuth_rad, low=-2 * math.pi, high=2 * math.pi
-        )
-        for group in GROUPS:
-            name = f"{group}_deflection_rad"
-            _check_range(name, getattr(self, name), low=0.0, high=math.pi, strict_low=False)
-            count_name = f"{group}_calyces"
-            count = getattr(self, count_name)
-            if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 0:
-                raise ValueError(f"KidneyConfig.{count_name}: expected an int >= 0, got {count!r}")
-        if self.upper_calyces + self.middle_calyces + self.lower_calyces < 1:
-            raise ValueError(
-                "KidneyConfig.upper_calyces: the kidney needs at least one calyx "
-                "(upper_calyces + middle_calyces + lower_calyces >= 1)"
-            )
-        _check_range("calyx_fan_rad", self.calyx_fan_rad, high=math.pi / 2, strict_low=False)
-        _check_scalar("calyx_jitter_rad", self.calyx_jitter_rad, strict_low=False)
-        _check_scalar("target_clearance_mm", self.target_clearance_mm, strict_low=False)
-        if self.target_clearance_mm >= self.cup_radius_mm[0]:
-            raise ValueError(
-                "KidneyConfig.target_clearance_mm: must be below the smallest cup_radius_mm "
-                f"{self.cup_radius_mm[0]}, got {self.target_clearance_mm!r}"
-            )
-        _check_scalar("blend_radius_mm", self.blend_radius_mm, strict_low=False)
-        _check_scalar("margin_mm", self.margin_mm, strict_low=False)
-
-    def calyx_count(self, group: str) -> int:
-        """Number of calyces configured for ``group`` ('upper', 'middle' or 'lower')."""
-        if group not in GROUPS:
-            raise ValueError(f"group: expected one of {GROUPS}, got {group!r}")
-        return int(getattr(self, f"{group}_calyces"))
-
-    def deflection_range_rad(self, group: str) -> tuple[float, float]:
-        """Central-direction angle range from the entry axis for ``group``, rad."""
-        if group not in GROUPS:
-            raise ValueError(f"group: expected one of {GROUPS}, got {group!r}")
-        lo, hi = getattr(self, f"{group}_deflection_rad")
-        return float(lo), float(hi)
+#: The scope's insertion direction at the UPJ, in every anatomy's frame.
+ENTRY_AXIS = (0.0, 0.0, 1.0)
 
 
 # --------------------------------------------------------------------------------------------
@@ -232,6 +72,10 @@ class Calyx:
         infundibulum_length_mm: Length from the pelvis wall to the cup centre, mm.
         cup_center_mm: (3,) cup sphere centre, mm.
         cup_radius_mm: Cup sphere radius, mm.
+        lumen_path_mm: optional (P, 3) polyline from the pelvis to the cup (major calyx and a
+            curved infundibulum, :mod:`fbg_env.clinical_kidney`): its lumen is the chain of
+            capsules between consecutive points instead of the straight infundibulum, mm.
+        lumen_radii_mm: (P - 1,) radius of each capsule of ``lumen_path_mm``, mm.
     """
 
     group: str
@@ -241,6 +85,8 @@ class Calyx:
     infundibulum_length_mm: float
     cup_center_mm: np.ndarray
     cup_radius_mm: float
+    lumen_path_mm: np.ndarray | None = None
+    lumen_radii_mm: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.group not in GROUPS:
@@ -254,6 +100,28 @@ class Calyx:
             object.__setattr__(self, name, value)
         if np.allclose(self.infundibulum_start_mm, self.infundibulum_end_mm):
             raise ValueError("Calyx.infundibulum_end_mm: must differ from infundibulum_start_mm")
+        if (self.lumen_path_mm is None) != (self.lumen_radii_mm is None):
+            raise ValueError("Calyx: give both lumen_path_mm and lumen_radii_mm, or neither")
+        if self.lumen_path_mm is not None:
+            path = np.array(self.lumen_path_mm, dtype=np.float64)
+            if path.ndim != 2 or path.shape[0] < 2 or path.shape[1] != 3:
+                raise ValueError(f"Calyx.lumen_path_mm: expected (P >= 2, 3), got {path.shape}")
+            radii = _vector(self.lumen_radii_mm, "Calyx.lumen_radii_mm", (path.shape[0] - 1,))
+            if not np.all(np.isfinite(path)) or np.any(radii <= 0):
+                raise ValueError("Calyx: lumen_path_mm must be finite and lumen_radii_mm > 0")
+            path.setflags(write=False)
+            object.__setattr__(self, "lumen_path_mm", path)
+            object.__setattr__(self, "lumen_radii_mm", radii)
+
+    def lumen_segments(self) -> list[tuple[np.ndarray, np.ndarray, float]]:
+        """The capsules (start, end, radius) of the calyx's neck: the lumen path's, or the
+        straight infundibulum."""
+        if self.lumen_path_mm is None:
+            return [
+                (self.infundibulum_start_mm, self.infundibulum_end_mm, self.infundibulum_radius_mm)
+            ]
+        path, radii = self.lumen_path_mm, self.lumen_radii_mm
+        return [(path[i], path[i + 1], float(radii[i])) for i in range(len(radii))]
 
     @property
     def direction(self) -> np.ndarray:
@@ -301,6 +169,8 @@ class KidneyAnatomy:
         margin_mm: Extra space around the lumen in :meth:`bounds_mm`, mm.
         entry_point_mm: (3,) the UPJ, the origin.
         entry_axis: (3,) unit insertion direction, +z.
+        lower_ipa_rad: the lower-pole infundibulopelvic angle it was drawn with, rad (None if
+            none was).
     """
 
     ureter_radius_mm: float
@@ -314,10 +184,13 @@ class KidneyAnatomy:
     blend_radius_mm: float = 2.0
     margin_mm: float = 3.0
     entry_point_mm: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    entry_axis: np.ndarray = field(default_factory=lambda: np.array(_ENTRY_AXIS))
+    entry_axis: np.ndarray = field(default_factory=lambda: np.array(ENTRY_AXIS))
+    lower_ipa_rad: float | None = None
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
+        if self.lower_ipa_rad is not None:
+            set_(self, "lower_ipa_rad", float(self.lower_ipa_rad))
         for name in ("ureter_radius_mm", "ureter_length_mm", "blend_radius_mm", "margin_mm"):
             value = float(getattr(self, name))
             low_ok = value >= 0 if name in ("blend_radius_mm", "margin_mm") else value > 0
@@ -398,13 +271,8 @@ class KidneyAnatomy:
             k,
         )
         for calyx in self.calyces:
-            neck = _capsule_sdf(
-                points,
-                calyx.infundibulum_start_mm,
-                calyx.infundibulum_end_mm,
-                calyx.infundibulum_radius_mm,
-            )
-            dist = _smooth_min(dist, neck, k)
+            for start, end, radius in calyx.lumen_segments():
+                dist = _smooth_min(dist, _capsule_sdf(points, start, end, radius), k)
             offset = points - calyx.cup_center_mm
             cup = np.sqrt(np.einsum("ij,ij->i", offset, offset)) - calyx.cup_radius_mm
             dist = _smooth_min(dist, cup, k)
@@ -428,8 +296,9 @@ class KidneyAnatomy:
         half = np.linalg.norm(self.pelvis_axes * self.pelvis_semi_axes_mm[None, :], axis=1)
         add(self.pelvis_center_mm, half)
         for calyx in self.calyces:
-            add(calyx.infundibulum_start_mm, calyx.infundibulum_radius_mm)
-            add(calyx.infundibulum_end_mm, calyx.infundibulum_radius_mm)
+            for start, end, radius in calyx.lumen_segments():
+                add(start, radius)
+                add(end, radius)
             add(calyx.cup_center_mm, calyx.cup_radius_mm)
         pad = self.margin_mm + self.blend_radius_mm / 4.0  # smooth union may bulge by k/4
         return np.min(lows, axis=0) - pad, np.max(highs, axis=0) + pad
@@ -502,104 +371,3 @@ def _ellipsoid_sdf(
     out = np.full(points.shape[0], -float(np.min(semi_axes)))
     out[safe] = k0[safe] * (k0[safe] - 1.0) / k1[safe]
     return out
-
-
-# --------------------------------------------------------------------------------------------
-# Sampling
-# --------------------------------------------------------------------------------------------
-
-
-def _uniform(rng: np.random.Generator, bounds: tuple[float, float]) -> float:
-    lo, hi = float(bounds[0]), float(bounds[1])
-    return lo if lo == hi else float(rng.uniform(lo, hi))
-
-
-def _ellipsoid_exit(
-    center: np.ndarray, axes: np.ndarray, semi_axes: np.ndarray, direction: np.ndarray
-) -> float:
-    """Distance from the ellipsoid centre to its wall along a unit direction, mm."""
-    local = axes.T @ direction
-    return float(1.0 / np.sqrt(np.sum((local / semi_axes) ** 2)))
-
-
-def sample_kidney(rng: np.random.Generator, config: KidneyConfig | None = None) -> KidneyAnatomy:
-    """Draw a kidney collecting system; every random number comes from ``rng``.
-
-    The same generator state and config always give an identical anatomy.
-
-    Args:
-        rng: The caller's generator (e.g. the env's ``self.np_random``).
-        config: Ranges to draw from; ``KidneyConfig()`` by default.
-
-    Returns:
-        The sampled :class:`KidneyAnatomy` (mm, rad).
-    """
-    if not isinstance(rng, np.random.Generator):
-        raise ValueError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
-    cfg = KidneyConfig() if config is None else config
-
-    azimuth = _uniform(rng, cfg.lateral_azimuth_rad)
-    e_lat = np.array([math.cos(azimuth), math.sin(azimuth), 0.0])
-    e_z = np.array(_ENTRY_AXIS)
-    e_ap = np.cross(e_z, e_lat)
-    axes = np.column_stack([e_lat, e_ap, e_z])
-
-    semi = np.array(
-        [
-            _uniform(rng, cfg.pelvis_lateral_semi_axis_mm),
-            _uniform(rng, cfg.pelvis_ap_semi_axis_mm),
-            _uniform(rng, cfg.pelvis_axial_semi_axis_mm),
-        ]
-    )
-    offset = _uniform(rng, cfg.pelvis_lateral_offset_mm)
-    # The wall crosses the ureter axis (lateral coordinate -offset in the ellipsoid frame) at z = 0.
-    height = semi[2] * math.sqrt(1.0 - (offset / semi[0]) ** 2)
-    center = offset * e_lat + height * e_z
-
-    calyces: list[Calyx] = []
-    targets: list[np.ndarray] = []
-    for group in GROUPS:
-        count = cfg.calyx_count(group)
-        if count == 0:
-            continue
-        fan = _uniform(rng, cfg.calyx_fan_rad)
-        fan_angles = np.linspace(-fan, fan, count) if count > 1 else np.zeros(1)
-        for fan_angle in fan_angles:
-            central = _uniform(rng, cfg.deflection_range_rad(group))
-            tilt = float(fan_angle) + _uniform(rng, (-cfg.calyx_jitter_rad, cfg.calyx_jitter_rad))
-            in_plane = math.sin(central) * e_lat + math.cos(central) * e_z
-            direction = math.cos(tilt) * in_plane + math.sin(tilt) * e_ap
-            radius = _uniform(rng, cfg.infundibulum_radius_mm)
-            length = _uniform(rng, cfg.infundibulum_length_mm)
-            cup_radius = _uniform(rng, cfg.cup_radius_mm)
-            wall = center + _ellipsoid_exit(center, axes, semi, direction) * direction
-            end = wall + length * direction
-            calyces.append(
-                Calyx(
-                    group=group,
-                    infundibulum_start_mm=wall - radius * direction,
-                    infundibulum_end_mm=end,
-                    infundibulum_radius_mm=radius,
-                    infundibulum_length_mm=length,
-                    cup_center_mm=end,
-                    cup_radius_mm=cup_radius,
-                )
-            )
-            # Stone: uniform in the ball keeping target_clearance from the cup wall.
-            unit = rng.normal(size=3)
-            unit /= max(float(np.linalg.norm(unit)), 1e-12)
-            reach = (cup_radius - cfg.target_clearance_mm) * float(rng.uniform()) ** (1.0 / 3.0)
-            targets.append(end + reach * unit)
-
-    return KidneyAnatomy(
-        ureter_radius_mm=float(cfg.ureter_radius_mm),
-        ureter_length_mm=float(cfg.ureter_length_mm),
-        pelvis_center_mm=center,
-        pelvis_semi_axes_mm=semi,
-        pelvis_axes=axes,
-        lateral_azimuth_rad=azimuth,
-        calyces=tuple(calyces),
-        targets_mm=np.array(targets),
-        blend_radius_mm=float(cfg.blend_radius_mm),
-        margin_mm=float(cfg.margin_mm),
-    )

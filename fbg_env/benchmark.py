@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fbg_env.anatomy import sample_kidney
+from fbg_env.clinical_kidney import sample_kidney
 from fbg_env.scenes import KidneyScene
 from fbg_env.scope_config import ScopeConfig
 from fbg_env.simulator import ActuatorState, ScopeSimulator

@@ -18,12 +18,14 @@ Two numbers describe a target:
   bottleneck shortest path). A lumen the tube could reach only by pushing through walls has a
   large path intrusion even where a final pose would fit.
 
-With the default anatomies and the 40 mm bending section the path intrusion separates the calyx
-groups cleanly (12 anatomies, 72 targets): upper 0.4-2.2 mm, middle 2.1-3.7 mm (three not
-reachable at all), lower 4.7-6.6 mm; a constant-curvature section that long cannot turn into a
-middle or lower calyx of a 20-30 mm pelvis without pressing the walls out of the way.
-:func:`reachable_targets` (``FBGUreteroscope-v0(target_group="reachable")``) keeps the targets
-whose path intrusion is at most a tolerance (default 2 mm).
+The clinical anatomies (:mod:`fbg_env.clinical_kidney`) place every calyx where the bending
+section's arc faces it, so this check mostly finds a free-space path; what it flags are
+infundibula narrower than the tube and bends the grid cannot follow. Whether the scope gets there
+under the force limit, walls giving way by the tissue law, is measured in the simulator by
+:mod:`agents.reachability_study` (``python examples/reachability_table.py``); this check is its
+fast free-space prefilter. :func:`reachable_targets`
+(``FBGUreteroscope-v0(target_group="reachable")``) keeps the targets whose path intrusion is at
+most a tolerance (default 2 mm).
 """
 
 from __future__ import annotations

@@ -512,7 +512,7 @@ def render_kidney_png(
     """
     import imageio.v3 as iio
 
-    from fbg_env.anatomy import sample_kidney
+    from fbg_env.clinical_kidney import sample_kidney
     from fbg_env.scenes import KidneyScene
     from fbg_env.simulator import ActuatorState, ScopeSimulator
 

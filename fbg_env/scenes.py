@@ -253,7 +253,9 @@ class KidneyScene(Scene):
         voxel_mm: resolution of the wall mesh, mm.
         tube_length_mm: length of the tube, to place its base, mm.
         tip_start_mm: distance of the tip behind the ureteropelvic junction at zero insertion, mm.
-        sheath_end_mm: the ureteral access sheath ends this far before the junction, mm.
+        sheath_end_mm: the ureteral access sheath ends this far before the junction, mm. Its
+            tip sits in the proximal ureter (15 mm below the UPJ by default), so the bending
+            section deflects in the compliant ureter and pelvis, not inside the rigid sheath.
         spacing_mm: distance between the anatomies' origins in the world, mm.
         mesh_dir: where meshes and distance grids are cached (default: a folder in the system
             temp dir).
@@ -270,7 +272,7 @@ class KidneyScene(Scene):
         voxel_mm: float = 0.75,
         tube_length_mm: float = 120.0,
         tip_start_mm: float = 5.0,
-        sheath_end_mm: float = 3.0,
+        sheath_end_mm: float = 15.0,
         spacing_mm: float = 300.0,
         mesh_dir: str | os.PathLike | None = None,
         wall_law: ContactLaw = WALL_LAW,

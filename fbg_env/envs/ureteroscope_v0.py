@@ -7,7 +7,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from fbg_env.anatomy import KidneyConfig, sample_kidney
+from fbg_env.clinical_kidney import KidneyConfig, sample_kidney
 from fbg_env.ground_truth import GroundTruth
 from fbg_env.observation import ObservationBuilder, ObservationScales
 from fbg_env.reachability import DEFAULT_TOLERANCE_MM, ReachGrid, reachable_targets
@@ -59,10 +59,12 @@ class FBGUreteroscopeEnv(gym.Env):
     exceeds ``force_limit_n`` (Safety-Gymnasium convention).
 
     ## Starting State
-    The tube lies straight in the access sheath with its tip 5 mm before the ureteropelvic
-    junction, zero roll and bend; the anatomy (of ``num_anatomies``) and the target calyx are
-    drawn from the env's seeded generator (with ``target_group="reachable"`` only anatomies and
-    calyces the 40 mm bending section can reach, see :mod:`fbg_env.reachability`); the sensor
+    The tube lies straight in the ureter with its tip 5 mm before the ureteropelvic junction
+    (the access sheath ends 15 mm before it), zero roll and bend; the anatomy (of
+    ``num_anatomies``, drawn from clinical measurements by :mod:`fbg_env.clinical_kidney`) and
+    the target calyx are drawn from the env's seeded generator (by default from every calyx;
+    ``target_group`` restricts them to a group, or to the calyces with a free-space path,
+    ``"reachable"``, see :mod:`fbg_env.reachability`); the sensor
     draws its temperature offset (and, with ``randomize_device``, a new device calibration).
 
     ## Episode End
@@ -77,7 +79,9 @@ class FBGUreteroscopeEnv(gym.Env):
     ``task_config``, ``voxel_mm``, ``reachable_tolerance_mm``.
 
     ## Version History
-    * v0: initial version.
+    * v0: initial version; later within v0: SDF tissue contact (compliant walls), then kidneys
+      drawn from clinical measurements with every calyx group reachable under the force limit
+      (the default task, ``target_group="any"``, became feasible).
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array", "human"], "render_fps": 20}
@@ -118,7 +122,8 @@ class FBGUreteroscopeEnv(gym.Env):
             control_period_s: simulated time per step, s.
             success_radius_mm: distance of tip to target that counts as reached, mm.
             scope_config: the scope chain's configuration.
-            kidney_config: ranges of the procedural anatomy.
+            kidney_config: the clinical distributions anatomies are drawn from
+                (:class:`~fbg_env.clinical_kidney.KidneyConfig`).
             task_config: reward weights (its force limit and radius are overridden by the two
                 arguments above).
             voxel_mm: wall mesh resolution, mm.
@@ -156,7 +161,7 @@ class FBGUreteroscopeEnv(gym.Env):
         )
         self.sensor = FBGSensor(noise=sensor_noise, randomize_calibration=randomize_device)
         anatomies = [
-            sample_kidney(np.random.default_rng(anatomy_seed + i), kidney_config)
+            sample_kidney(np.random.default_rng(anatomy_seed + i), kidney_config, self.scope_config)
             for i in range(num_anatomies)
         ]
         self.scene = KidneyScene(

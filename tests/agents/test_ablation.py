@@ -60,7 +60,7 @@ def test_tiny_sweep_reports_and_resume(tmp_path: Path) -> None:
 def test_target_group_draws_paired_reachable_targets(tmp_path: Path) -> None:
     import numpy as np
 
-    from fbg_env.anatomy import sample_kidney
+    from fbg_env.clinical_kidney import sample_kidney
     from fbg_env.reachability import reachable_targets
 
     result = run_ablation(

@@ -1,4 +1,5 @@
-"""Tests of the procedural kidney anatomy (fbg_env.anatomy)."""
+"""Tests of the kidney anatomy (fbg_env.anatomy) and its clinical generator
+(fbg_env.clinical_kidney)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from fbg_env.anatomy import GROUPS, KidneyAnatomy, KidneyConfig, sample_kidney
+from fbg_env.anatomy import GROUPS, KidneyAnatomy
+from fbg_env.clinical_kidney import KidneyConfig, TruncatedNormal, sample_kidney
+from fbg_env.scope_config import ScopeConfig
 
 TUBE_RADIUS_MM = 2.0
 SEEDS = range(8)
@@ -26,7 +29,9 @@ def test_same_seed_same_anatomy_and_different_seeds_differ() -> None:
     assert first == again
     assert first.to_dict() == again.to_dict()
     assert first != other
-    assert not np.allclose(first.targets_mm, other.targets_mm)
+    assert first.targets_mm.shape != other.targets_mm.shape or not np.allclose(
+        first.targets_mm, other.targets_mm
+    )
 
 
 def test_to_dict_is_json_and_round_trips() -> None:
@@ -76,27 +81,36 @@ def test_pelvis_wall_passes_through_the_upj(kidneys: list[KidneyAnatomy]) -> Non
         assert np.all(anatomy.signed_distance(beyond) < -TUBE_RADIUS_MM)
 
 
-def test_group_directions(kidneys: list[KidneyAnatomy]) -> None:
-    """Upper pole forward, middle sideways, lower pole back toward the entry (> 120 degrees)."""
+def test_group_directions_follow_the_drawn_angles(kidneys: list[KidneyAnatomy]) -> None:
+    """Upper infundibula point forward, middle ones sideways, lower ones 180 deg - IPA from the
+    entry axis (within the per-calyx jitter)."""
+    config = KidneyConfig()
+    jitter = math.radians(config.lower_calyx_jitter_deg)
     for anatomy in kidneys:
-        deflection = {
-            g: [c.deflection_rad for c in anatomy.calyces if c.group == g] for g in GROUPS
-        }
-        assert all(d < math.radians(60) for d in deflection["upper"])
-        assert all(math.radians(60) < d < math.radians(120) for d in deflection["middle"])
-        assert all(d > math.radians(120) for d in deflection["lower"])
-        z_center = anatomy.pelvis_center_mm[2]
-        upper_z = anatomy.targets_mm[anatomy.target_indices("upper"), 2]
-        lower_z = anatomy.targets_mm[anatomy.target_indices("lower"), 2]
-        assert np.all(lower_z < z_center)
-        assert np.all(upper_z > z_center)
-        assert lower_z.max() < upper_z.min()
+        ipa = anatomy.lower_ipa_rad
+        assert config.lower_ipa_deg.low <= math.degrees(ipa) <= config.lower_ipa_deg.high
+        for calyx in anatomy.calyces:
+            angle = calyx.deflection_rad  # the infundibulum's chord
+            if calyx.group == "lower":
+                assert abs(angle - (math.pi - ipa)) <= jitter + 1e-9
+            else:
+                low, high = getattr(config, f"{calyx.group}_deflection_deg")
+                assert math.radians(low) - 1e-9 <= angle <= math.radians(high) + 1e-9
+
+
+def test_pinned_ipa_sets_every_lower_infundibulum() -> None:
+    config = KidneyConfig(lower_ipa_deg=TruncatedNormal.pinned(40.0), lower_calyx_jitter_deg=0.0)
+    for seed in range(3):
+        anatomy = sample_kidney(np.random.default_rng(seed), config)
+        assert anatomy.lower_ipa_rad == pytest.approx(math.radians(40.0))
+        lower = [c.deflection_rad for c in anatomy.calyces if c.group == "lower"]
+        np.testing.assert_allclose(lower, math.radians(140.0), atol=1e-9)
 
 
 def test_sizes_within_configured_ranges(kidneys: list[KidneyAnatomy]) -> None:
     config = KidneyConfig()
 
-    def within(value: float, bounds: tuple[float, float]) -> bool:
+    def within(value: float, bounds) -> bool:
         return bounds[0] - 1e-9 <= value <= bounds[1] + 1e-9
 
     for anatomy in kidneys:
@@ -104,30 +118,58 @@ def test_sizes_within_configured_ranges(kidneys: list[KidneyAnatomy]) -> None:
         assert within(lateral, config.pelvis_lateral_semi_axis_mm)
         assert within(ap, config.pelvis_ap_semi_axis_mm)
         assert within(axial, config.pelvis_axial_semi_axis_mm)
-        assert 20.0 <= 2 * anatomy.pelvis_semi_axes_mm.max() <= 30.0
         assert anatomy.ureter_radius_mm == config.ureter_radius_mm
-        assert [c.group for c in anatomy.calyces] == ["upper"] * 2 + ["middle"] * 2 + ["lower"] * 2
+        groups = [c.group for c in anatomy.calyces]
+        assert groups == sorted(groups, key=GROUPS.index)  # upper, middle, lower
+        assert len(groups) in dict(config.minor_calyx_counts)
+        assert groups.count("lower") in dict(config.lower_calyx_counts)
         for calyx in anatomy.calyces:
-            assert within(calyx.infundibulum_radius_mm, config.infundibulum_radius_mm)
-            assert within(calyx.infundibulum_length_mm, config.infundibulum_length_mm)
-            assert within(calyx.cup_radius_mm, config.cup_radius_mm)
-            assert 5.0 <= 2 * calyx.infundibulum_radius_mm <= 8.0
-            assert 8.0 <= 2 * calyx.cup_radius_mm <= 10.0
-            # The neck leaves the pelvis wall and runs length_mm to the cup centre.
-            wall = calyx.infundibulum_start_mm + calyx.infundibulum_radius_mm * calyx.direction
-            local = (wall - anatomy.pelvis_center_mm) @ anatomy.pelvis_axes
-            assert np.sum((local / anatomy.pelvis_semi_axes_mm) ** 2) == pytest.approx(1.0)
-            assert np.linalg.norm(calyx.cup_center_mm - wall) == pytest.approx(
-                calyx.infundibulum_length_mm
+            width = 2 * calyx.infundibulum_radius_mm
+            widths = (
+                config.lower_infundibulum_width_mm
+                if calyx.group == "lower"
+                else config.infundibulum_width_mm
             )
+            assert within(width, (widths.low, widths.high))
+            assert within(calyx.cup_radius_mm, config.cup_radius_mm)
+            # The lumen path runs from inside the pelvis to the cup centre without gaps.
+            path = calyx.lumen_path_mm
+            local = (path[0] - anatomy.pelvis_center_mm) @ anatomy.pelvis_axes
+            assert np.sum((local / anatomy.pelvis_semi_axes_mm) ** 2) < 1.0
+            np.testing.assert_array_equal(path[-1], calyx.cup_center_mm)
+            assert np.all(anatomy.signed_distance(path) < -min(calyx.lumen_radii_mm) + 1e-6)
 
 
-def test_calyx_counts_are_configurable() -> None:
-    config = KidneyConfig(upper_calyces=1, middle_calyces=0, lower_calyces=3)
-    anatomy = sample_kidney(np.random.default_rng(0), config)
-    assert anatomy.target_groups == ("upper", "lower", "lower", "lower")
-    assert anatomy.targets_mm.shape == (4, 3)
-    assert np.all(anatomy.signed_distance(anatomy.targets_mm) < -TUBE_RADIUS_MM)
+def test_drawn_statistics_match_the_clinical_figures() -> None:
+    """Over 300 kidneys: lower-pole calyces 2.37 +/- 0.75 per kidney, 7-8 minor calyces in most,
+    IPA about 75.8 +/- 15.3 deg (truncated), lower infundibulum lengths skewed like the IVU's
+    11.95 +/- 6.52 mm (the cap at 0.75 of the bending section trims the tail)."""
+    kidneys = [sample_kidney(np.random.default_rng(1000 + s)) for s in range(300)]
+    lower = np.array([len(k.target_indices("lower")) for k in kidneys])
+    totals = np.array([len(k.calyces) for k in kidneys])
+    ipa = np.degrees([k.lower_ipa_rad for k in kidneys])
+    assert lower.mean() == pytest.approx(2.37, abs=0.12)
+    assert lower.std() == pytest.approx(0.73, abs=0.12)
+    assert np.mean((totals == 7) | (totals == 8)) == pytest.approx(0.81, abs=0.07)
+    assert ipa.mean() == pytest.approx(75.8, abs=2.5)
+    assert ipa.std() == pytest.approx(15.3, abs=2.5)
+    lengths = np.array(
+        [c.infundibulum_length_mm for k in kidneys for c in k.calyces if c.group == "lower"]
+    )
+    assert np.median(lengths) < lengths.mean() < 13.0  # right-skewed, mean near 12 mm
+    assert lengths.max() <= 0.75 * ScopeConfig().bending_length_mm + 1.0
+
+
+def test_truncated_normal_stays_in_range_and_pins() -> None:
+    rng = np.random.default_rng(0)
+    law = TruncatedNormal(10.0, 5.0, 8.0, 20.0)
+    values = np.array([law.draw(rng) for _ in range(500)])
+    assert values.min() >= 8.0 and values.max() <= 20.0
+    assert TruncatedNormal.pinned(3.0).draw(rng) == 3.0
+    with pytest.raises(ValueError, match="TruncatedNormal"):
+        TruncatedNormal(1.0, -1.0, 0.0, 2.0)
+    with pytest.raises(ValueError, match="log-normal"):
+        TruncatedNormal(1.0, 1.0, 0.0, 2.0, log_normal=True)
 
 
 def test_bounds_contain_the_lumen_with_margin(kidneys: list[KidneyAnatomy]) -> None:
@@ -193,14 +235,14 @@ def test_rng_must_be_a_generator() -> None:
         ({"pelvis_ap_semi_axis_mm": (-1.0, 5.0)}, "pelvis_ap_semi_axis_mm"),
         ({"pelvis_axial_semi_axis_mm": 12.0}, "pelvis_axial_semi_axis_mm"),
         ({"pelvis_lateral_offset_mm": (0.0, 20.0)}, "pelvis_lateral_offset_mm"),
-        ({"lower_deflection_rad": (2.0, 4.0)}, "lower_deflection_rad"),
-        ({"middle_calyces": -1}, "middle_calyces"),
-        ({"upper_calyces": 1.5}, "upper_calyces"),
-        ({"upper_calyces": 0, "middle_calyces": 0, "lower_calyces": 0}, "upper_calyces"),
-        ({"calyx_fan_rad": (0.1, 2.0)}, "calyx_fan_rad"),
-        ({"infundibulum_radius_mm": (0.0, 3.0)}, "infundibulum_radius_mm"),
-        ({"infundibulum_length_mm": (10.0, math.inf)}, "infundibulum_length_mm"),
-        ({"cup_radius_mm": (4.0,)}, "cup_radius_mm"),
+        ({"lower_ipa_deg": 55.0}, "lower_ipa_deg"),
+        ({"lower_ipa_deg": TruncatedNormal(100.0, 10.0, 90.0, 190.0)}, "lower_ipa_deg"),
+        ({"upper_deflection_deg": (-5.0, 10.0)}, "upper_deflection_deg"),
+        ({"minor_calyx_counts": ((7, 0.5), (8, 0.4))}, "minor_calyx_counts"),
+        ({"minor_calyx_counts": ((3, 1.0),)}, "minor_calyx_counts"),
+        ({"lower_calyx_counts": ((-1, 1.0),)}, "lower_calyx_counts"),
+        ({"fan_deg": (10.0,)}, "fan_deg"),
+        ({"cup_radius_mm": (4.0, math.inf)}, "cup_radius_mm"),
         ({"target_clearance_mm": 4.5}, "target_clearance_mm"),
         ({"blend_radius_mm": -1.0}, "blend_radius_mm"),
         ({"margin_mm": -0.5}, "margin_mm"),
@@ -209,3 +251,8 @@ def test_rng_must_be_a_generator() -> None:
 def test_config_validation_names_the_field(kwargs: dict, field: str) -> None:
     with pytest.raises(ValueError, match=field):
         KidneyConfig(**kwargs)
+
+
+def test_sample_kidney_rejects_a_wrong_config() -> None:
+    with pytest.raises(ValueError, match="KidneyConfig"):
+        sample_kidney(np.random.default_rng(0), {"lower_ipa_deg": 50})  # type: ignore[arg-type]

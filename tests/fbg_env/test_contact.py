@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from fbg_env.anatomy import sample_kidney
+from fbg_env.clinical_kidney import sample_kidney
 from fbg_env.contact_state import ContactState
 from fbg_env.scenes import KidneyScene, ProbeScene, Scene
 from fbg_env.scope_config import ScopeConfig

@@ -206,8 +206,15 @@ def test_reachable_target_group_draws_only_reachable_targets() -> None:
         assert len(drawn) > 1
     finally:
         environment.close()
-    # a tolerance nothing meets leaves no target to draw: a clear error, not a silent fallback
-    strict = FBGUreteroscopeEnv(target_group="reachable", reachable_tolerance_mm=0.0)
+
+
+def test_no_reachable_target_is_a_clear_error(monkeypatch) -> None:
+    """Anatomies where nothing meets the tolerance leave no target to draw: a clear error, not a
+    silent fallback (the clinical anatomies always have some, so the check is replaced)."""
+    import fbg_env.envs.ureteroscope_v0 as module
+
+    monkeypatch.setattr(module, "reachable_targets", lambda *a, **k: np.zeros(0, dtype=np.int64))
+    strict = FBGUreteroscopeEnv(target_group="reachable")
     try:
         with pytest.raises(ValueError, match="no anatomy has a reachable target"):
             strict.reset(seed=0)

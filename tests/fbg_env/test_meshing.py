@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from fbg_env import meshing
-from fbg_env.anatomy import KidneyAnatomy, sample_kidney
+from fbg_env.anatomy import KidneyAnatomy
+from fbg_env.clinical_kidney import sample_kidney
 from fbg_env.meshing import mesh_cache_path, read_obj, surface_mesh, write_obj
 
 CENTER = np.array([0.3, -0.2, 0.1])

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from fbg_env.anatomy import sample_kidney
 from fbg_env.chain_kinematics import ChainKinematics
+from fbg_env.clinical_kidney import sample_kidney
 from fbg_env.reachability import (
     ReachGrid,
     _bottleneck,
@@ -75,21 +75,20 @@ def test_bottleneck_takes_the_detour_with_the_lowest_peak() -> None:
     assert math.isinf(_bottleneck(cost, goal))
 
 
-def test_default_calyx_groups_separate_by_path_intrusion() -> None:
-    """The documented finding: a 40 mm arc reaches upper calyces with little wall intrusion but
-    must push the walls by millimetres to enter a middle or lower one."""
+def test_clinical_calyces_have_a_free_space_approach_except_narrow_necks() -> None:
+    """The generator places every calyx where the bending section's arc faces it: the upper and
+    middle calyces (wide infundibula) are entered without touching a wall; only infundibula
+    narrower than the tube need the walls to give way, and those are lower-pole ones."""
+    tube = 2 * ScopeConfig().tube_radius_mm
     for seed in (0, 1):
         kidney = sample_kidney(np.random.default_rng(seed))
-        by_group = {}
         for calyx, target in zip(kidney.calyces, kidney.targets_mm, strict=True):
             value = target_reachability(kidney, target).path_intrusion_mm
-            by_group.setdefault(calyx.group, []).append(value)
-        assert max(by_group["upper"]) < 2.0
-        assert min(by_group["middle"]) > 2.0
-        assert min(by_group["lower"]) > 4.0
-        assert list(reachable_targets(kidney)) == [
-            k for k, c in enumerate(kidney.calyces) if c.group == "upper"
-        ]
+            if calyx.group != "lower":
+                assert value < 0.5
+            if value > 0.5:
+                assert 2 * calyx.infundibulum_radius_mm < tube + 0.5
+        assert len(reachable_targets(kidney)) >= len(kidney.calyces) - 1
 
 
 def test_bad_arguments_raise_clear_errors(anatomy) -> None:

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fbg_env.anatomy import sample_kidney
+from fbg_env.clinical_kidney import sample_kidney
 from fbg_env.ground_truth import Contact
 from fbg_env.rendering import (
     SceneRenderer,

@@ -216,7 +216,7 @@ def test_bad_arguments_raise_clear_errors(free_sim: ScopeSimulator) -> None:
 def _random_actuation_in_the_kidney(steps: int, seed: int) -> None:
     """Uniform random rate commands, control steps of 0.05 s: finite ground truth, every node
     centre within one tube radius of the lumen, finite contact forces."""
-    from fbg_env.anatomy import sample_kidney
+    from fbg_env.clinical_kidney import sample_kidney
     from fbg_env.scenes import KidneyScene
 
     rng = np.random.default_rng(seed)
