@@ -4,7 +4,8 @@ For each anatomy seed the scripted force-aware controller (oracle observations) 
 to the first lower-pole target, and the env's ``rgb_array`` render (tube coloured by contact
 force) is tiled with the kidney's lower-pole IPA and calyx counts as titles.
 
-Run: ``python examples/render_kidney_gallery.py --seeds 0 1 2 --out docs/images/kidney_gallery.png``
+Run: ``python examples/render_kidney_gallery.py --seeds 12 9 39`` (writes
+``docs/images/kidney_gallery.png``).
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ def render_seed(seed: int, width: int, height: int) -> tuple[np.ndarray, str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[12, 9, 39])
     parser.add_argument("--width", type=int, default=480)
     parser.add_argument("--height", type=int, default=400)
     parser.add_argument("--out", default="docs/images/kidney_gallery.png")

@@ -42,14 +42,17 @@ Where the calyces are
 Clinically the scope reaches a calyx by its active deflection plus the passive bending of its
 shaft against the pelvis. The simulated scope bends actively only over its distal bending
 section, as a near constant-curvature arc. Each minor calyx is therefore placed where that arc
-(``ScopeConfig.bending_length_mm``, starting ``bend_start_mm`` above the UPJ, a drawn height in
-the pelvis) faces it: the infundibulum follows the arc's last ``length`` mm, so its chord points
-at the drawn angle, and the major calyx follows the arc from where it leaves the pelvis. The
-collecting system is thereby coherent and every calyx has a free-space approach, while what makes
-calyces hard clinically stays: steep IPAs need retroflexion (bends beyond 180 deg), long narrow
-lower infundibula (often narrower than the 4 mm tube) must be dilated by the tube, and the
-approach sweeps the tube along the pelvis and sheath. The price is a craniocaudal extent of the
-collecting system of ~50-70 mm rather than the ~80 mm inside a 110 mm kidney.
+(``ScopeConfig.bending_length_mm``, starting a drawn height above the UPJ: ``bend_start_mm``,
+for the lower pole ``lower_bend_start_mm``, which reaches down into the proximal ureter) faces
+it: the infundibulum follows the arc's last ``length`` mm, so its chord points at the drawn
+angle, and the major calyx follows the arc from where it leaves the pelvis (for a lower calyx
+placed from below the UPJ, from the proximal ureter: a UPJ funnel toward the lower pole). The
+collecting system is thereby coherent and every calyx has a free-space approach at its final
+pose, while what makes calyces hard clinically stays: steep IPAs need retroflexion (bends beyond
+180 deg), long narrow lower infundibula (often narrower than the 4 mm tube) must be dilated by
+the tube, and the approach, which the controller has to find, drags the tube along the UPJ,
+the pelvis and the other calyces. The price is a craniocaudal extent of the collecting system of
+~50-70 mm rather than the ~80 mm inside a 110 mm kidney.
 """
 
 from __future__ import annotations
@@ -156,8 +159,9 @@ class KidneyConfig:
             faces an upper or middle calyx, mm (the arc that places the calyx, see the module
             docstring).
         lower_bend_start_mm: the same for the lower pole, mm. Below 0 the bending section starts
-            in the proximal ureter: the tube must push the UPJ aside to face the calyx, the
-            passive (secondary) deflection needed clinically in about 20 % of kidneys.
+            in the proximal ureter, and the lower major calyx opens from there: a UPJ funnel
+            toward the lower pole, the path the clinical scope's passive (secondary) deflection
+            takes.
         fan_deg: half-angle over which a group's calyces spread about the entry axis
             (anterior to posterior), deg.
         pelvis_lateral_semi_axis_mm, pelvis_ap_semi_axis_mm, pelvis_axial_semi_axis_mm: the
@@ -352,7 +356,9 @@ def sample_kidney(
             )
             local = _arc_point(bending, bend, samples)
             path = local[:, :1] * plane + (local[:, 1:] + lift) * e_z
-            # The major calyx: the arc from where it leaves the pelvis to the infundibulum.
+            # The major calyx: the arc from where it leaves the pelvis to the infundibulum. An arc
+            # that starts below the UPJ (the lower pole's) leaves at once: its major calyx opens
+            # from the proximal ureter, a funnel of the UPJ toward the lower pole.
             inside = [_pelvis_depth(p, center, axes, semi) > 0.15 for p in path[: neck + 1]]
             first_out = next((i for i, flag in enumerate(inside) if not flag), neck)
             start = max(first_out - 1, 0)

@@ -338,6 +338,12 @@ class KidneyScene(Scene):
         """Distance (mm) of world points to the active anatomy's wall, negative in the lumen."""
         return self.anatomy.signed_distance(np.asarray(points_world_mm) - self.offset_mm)
 
+    def reset(self) -> None:
+        """After the world's state is restored: put the target marker back on the active
+        target (the restored state holds the marker where the world was saved)."""
+        if self._client is not None:
+            self._client.set_body_pose("target", self.target_mm)
+
     def select(self, anatomy_index: int, target_index: int) -> None:
         """Make anatomy ``anatomy_index`` and its target ``target_index`` the active ones."""
         if not 0 <= anatomy_index < len(self.anatomies):

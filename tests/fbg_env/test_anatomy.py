@@ -132,10 +132,13 @@ def test_sizes_within_configured_ranges(kidneys: list[KidneyAnatomy]) -> None:
             )
             assert within(width, (widths.low, widths.high))
             assert within(calyx.cup_radius_mm, config.cup_radius_mm)
-            # The lumen path runs from inside the pelvis to the cup centre without gaps.
+            # The lumen path runs from inside the pelvis (the lower pole's may open from the
+            # proximal ureter, a UPJ funnel) to the cup centre without gaps.
             path = calyx.lumen_path_mm
             local = (path[0] - anatomy.pelvis_center_mm) @ anatomy.pelvis_axes
-            assert np.sum((local / anatomy.pelvis_semi_axes_mm) ** 2) < 1.0
+            in_pelvis = np.sum((local / anatomy.pelvis_semi_axes_mm) ** 2) < 1.0
+            in_ureter = np.linalg.norm(path[0][:2]) < 1e-9 and -8.0 - 1e-9 <= path[0][2] <= 0.0
+            assert in_pelvis or (calyx.group == "lower" and in_ureter)
             np.testing.assert_array_equal(path[-1], calyx.cup_center_mm)
             assert np.all(anatomy.signed_distance(path) < -min(calyx.lumen_radii_mm) + 1e-6)
 
