@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fbg_env.anatomy.kidney import sample_kidney
+from fbg_env.anatomy.clinical_kidney import sample_kidney
 from fbg_env.sim.scenes import KidneyScene
 from fbg_env.sim.scope_config import ScopeConfig
 from fbg_env.sim.simulator import ScopeSimulator

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from estimators.data.container import PAPER_INITIAL_BENDS_DEG
-from fbg_env.anatomy.kidney import sample_kidney
+from fbg_env.anatomy.clinical_kidney import sample_kidney
 from fbg_env.sensing.sensor import FBGSensor
 from fbg_env.sensing.sensor_noise import SensorNoiseConfig
 from fbg_env.sim.scenes import KidneyScene, ProbeScene

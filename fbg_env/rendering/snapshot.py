@@ -11,7 +11,7 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 
-from fbg_env.anatomy.kidney import sample_kidney
+from fbg_env.anatomy.clinical_kidney import sample_kidney
 from fbg_env.rendering.colors import DEFAULT_FORCE_LIMIT_N
 from fbg_env.rendering.renderer import SceneRenderer
 from fbg_env.sim.scenes import KidneyScene

@@ -18,7 +18,7 @@ import gymnasium as gym
 import numpy as np
 
 import fbg_env  # noqa: F401  (registers the ids gym.make uses below)
-from fbg_env.anatomy.kidney import sample_kidney
+from fbg_env.anatomy.clinical_kidney import sample_kidney
 from fbg_env.sim.scenes import KidneyScene
 from fbg_env.sim.scope_config import ScopeConfig
 from fbg_env.sim.simulator import ActuatorState, ScopeSimulator

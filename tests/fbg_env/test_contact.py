@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from fbg_env.anatomy.kidney import sample_kidney
+from fbg_env.anatomy.clinical_kidney import sample_kidney
 from fbg_env.sim.contact_state import ContactState
 from fbg_env.sim.scenes import KidneyScene, ProbeScene, Scene
 from fbg_env.sim.scope_config import ScopeConfig

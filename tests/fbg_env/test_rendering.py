@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fbg_env.anatomy.kidney import sample_kidney
+from fbg_env.anatomy.clinical_kidney import sample_kidney
 from fbg_env.rendering import (
     SceneRenderer,
     default_camera,
