@@ -3,7 +3,8 @@
 A *cell* is one (controller, estimator, episode seed). Seeds are paired across estimators: the
 episode with seed ``s`` resets with ``reset(seed=s, options={"anatomy": a, "target": t})`` where
 ``(a, t)`` is drawn from ``numpy.random.default_rng(s)`` among the anatomies and targets the
-env's ``target_group`` allows (default ``"reachable"``: the calyces the scope can reach at all,
+env's ``target_group`` allows (default ``"any"``, the env's: every calyx; ``"reachable"``: those
+with a free-space path,
 see :mod:`fbg_env.anatomy.reachability`), so every estimator (and controller) faces the same
 anatomy, target and sensor draw. Each finished cell is written atomically to
 ``out_dir/cells/<controller>__<estimator>__seed<s>.json``; a rerun skips cells whose file exists
@@ -69,14 +70,16 @@ class Cell:
     seed: int
     num_anatomies: int = 1
     max_steps: int | None = None
-    target_group: str = "reachable"
+    target_group: str = "any"
+    anatomy_seed: int = 0
 
     @property
     def key(self) -> str:
         name = "scripted" if self.controller == SCRIPTED else "policy-" + Path(self.controller).stem
         safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in self.estimator)
         group = "" if self.target_group == "any" else f"__{self.target_group}"
-        return f"{name}__{safe}{group}__seed{self.seed}"
+        anatomy = "" if self.anatomy_seed == 0 else f"__anatomy{self.anatomy_seed}"
+        return f"{name}__{safe}{group}{anatomy}__seed{self.seed}"
 
 
 def controller_label(controller: str) -> str:
@@ -100,6 +103,7 @@ def run_episode(cell: Cell) -> dict[str, Any]:
     """Run one cell's episode and return its per-episode record (JSON-serialisable)."""
     env = make_env(
         estimator=cell.estimator,
+        anatomy_seed=cell.anatomy_seed,
         num_anatomies=cell.num_anatomies,
         target_group=cell.target_group,
     )
@@ -174,12 +178,21 @@ def build_cells(
     seeds: Sequence[int],
     num_anatomies: int = 1,
     max_steps: int | None = None,
-    target_group: str = "reachable",
+    target_group: str = "any",
+    anatomy_seed: int = 0,
 ) -> list[Cell]:
     """Every (controller, estimator, seed); ``scripted`` × ``raw`` is skipped (the scripted
     controller needs an estimated tip, see :mod:`agents.scripted`)."""
     return [
-        Cell(controller, estimator, int(seed), num_anatomies, max_steps, target_group)
+        Cell(
+            controller,
+            estimator,
+            int(seed),
+            num_anatomies,
+            max_steps,
+            target_group,
+            int(anatomy_seed),
+        )
         for controller in controllers
         for estimator in estimators
         if not (controller == SCRIPTED and estimator == RAW)
@@ -197,7 +210,8 @@ def run_ablation(
     out_dir: PathArg = "ablation",
     quick: bool = False,
     max_steps: int | None = None,
-    target_group: str = "reachable",
+    target_group: str = "any",
+    anatomy_seed: int = 0,
 ) -> dict[str, Any]:
     """Run (or resume) the sweep and write its reports.
 
@@ -212,8 +226,11 @@ def run_ablation(
         out_dir: where ``cells/`` and the reports go.
         quick: cap episodes at 100 steps (unless ``max_steps`` is given).
         max_steps: cap on steps per episode (None: the env's 400-step limit).
-        target_group: the env's ``target_group``: ``"reachable"`` (default; the calyces the
-            scope can reach, :mod:`fbg_env.anatomy.reachability`), ``"any"`` or a calyx group.
+        target_group: the env's ``target_group``: ``"any"`` (default, the env's: every calyx),
+            a calyx group, or ``"reachable"`` (a free-space path,
+            :mod:`fbg_env.anatomy.reachability`).
+        anatomy_seed: the env's ``anatomy_seed`` (anatomies ``anatomy_seed + i``); seeds other
+            than 0 are anatomies the defaults never use.
 
     Returns:
         ``{"rows": aggregated rows, "records": per-episode records, "computed": keys run now,
@@ -227,6 +244,8 @@ def run_ablation(
         raise ValueError(f"anatomies must be >= 1, got {anatomies}")
     if max_steps is not None and max_steps < 1:
         raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+    if isinstance(anatomy_seed, bool) or not isinstance(anatomy_seed, int) or anatomy_seed < 0:
+        raise ValueError(f"anatomy_seed must be an int >= 0, got {anatomy_seed!r}")
     check_target_group(target_group)
     estimators = _check_estimators(estimators)
     for controller in controllers:
@@ -238,7 +257,9 @@ def run_ablation(
     out = as_path(out_dir, "out_dir")
     cell_dir = out / "cells"
     cell_dir.mkdir(parents=True, exist_ok=True)
-    cells = build_cells(estimators, controllers, seeds, anatomies, max_steps, target_group)
+    cells = build_cells(
+        estimators, controllers, seeds, anatomies, max_steps, target_group, anatomy_seed
+    )
     records: dict[str, dict[str, Any]] = {}
     todo: list[Cell] = []
     for cell in cells:
@@ -343,12 +364,17 @@ def main_ablate(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--anatomies", type=positive_int, default=1, help="num_anatomies")
     parser.add_argument(
+        "--anatomy-seed",
+        type=non_negative_int,
+        default=0,
+        help="the env's anatomy_seed (default 0; e.g. 100 for anatomies the defaults never use)",
+    )
+    parser.add_argument(
         "--target-group",
         choices=TARGET_GROUPS,
-        default="reachable",
-        help="calyces targets are drawn from (default: reachable, the calyces the 40 mm "
-        "bending section can reach, see fbg_env.reachability; 'any' includes the middle and "
-        "lower calyces it cannot enter without pushing the walls)",
+        default="any",
+        help="calyces targets are drawn from (default: any, the env's default task; "
+        "'reachable': those with a free-space path, see fbg_env.anatomy.reachability)",
     )
     parser.add_argument(
         "--workers",
@@ -404,6 +430,7 @@ def main_ablate(argv: Sequence[str] | None = None) -> int:
         quick=args.quick,
         max_steps=args.max_steps,
         target_group=args.target_group,
+        anatomy_seed=args.anatomy_seed,
     )
     print(result["table"], end="")
     print(

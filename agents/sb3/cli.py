@@ -70,7 +70,8 @@ def build_parser() -> argparse.ArgumentParser:
         choices=TARGET_GROUPS,
         default=d.target_group,
         help=(
-            "calyces targets are drawn from (default: reachable, see fbg_env.anatomy.reachability)"
+            "calyces targets are drawn from (default: any, the env's default task; see "
+            "fbg_env.anatomy.reachability for 'reachable')"
         ),
     )
     p.add_argument(

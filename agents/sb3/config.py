@@ -89,7 +89,7 @@ class AgentTrainConfig:
     checkpoint_every: int = 10_000
     max_episode_steps: int | None = None
     num_anatomies: int = 1
-    target_group: str = "reachable"
+    target_group: str = "any"
     tensorboard_dir: str | None = None
     cost_penalty: float | None = None
     lagrangian: bool = False

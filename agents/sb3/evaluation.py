@@ -18,7 +18,7 @@ def evaluate_policy_stats(
     seed: int = 0,
     max_episode_steps: int | None = None,
     num_anatomies: int = 1,
-    target_group: str = "reachable",
+    target_group: str = "any",
 ) -> dict[str, float]:
     """Run a saved policy deterministically for ``episodes`` (seeds ``seed + i``).
 

@@ -64,8 +64,9 @@ def test_target_group_draws_paired_reachable_targets(tmp_path: Path) -> None:
     from fbg_env.anatomy.reachability import reachable_targets
 
     result = run_ablation(
-        ["oracle"], seeds=[0, 1, 2, 5], max_steps=2, anatomies=2, out_dir=tmp_path
-    )
+        ["oracle"], seeds=[0, 1, 2, 5], max_steps=2, anatomies=2, out_dir=tmp_path,
+        target_group="reachable",
+    )  # fmt: skip
     allowed = {
         a: set(reachable_targets(sample_kidney(np.random.default_rng(a))).tolist())
         for a in range(2)
@@ -98,13 +99,25 @@ def test_report_only_merges_sweeps_and_refuses_mixed_groups(tmp_path: Path, caps
     assert lines[0].startswith("| scripted | oracle | 2 |")
     assert lines[1].startswith("| scripted | model | 1 |")
     assert "| scripted | oracle | 2 |" in (tmp_path / "ablation.md").read_text()
-    run_ablation(["oracle"], seeds=[1], max_steps=2, out_dir=tmp_path, target_group="any")
+    run_ablation(["oracle"], seeds=[1], max_steps=2, out_dir=tmp_path, target_group="upper")
     with pytest.raises(SystemExit):
         main_ablate(["--report-only", "--out", str(tmp_path)])
     assert "mixes target groups" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main_ablate(["--report-only", "--out", str(tmp_path / "empty")])
     assert "no finished cells" in capsys.readouterr().err
+
+
+def test_anatomy_seed_is_part_of_the_cell(tmp_path: Path) -> None:
+    """Unseen anatomies (``anatomy_seed``) are their own cells: different keys, and the
+    episode's anatomy comes from that seed."""
+    default = run_ablation(["oracle"], seeds=[0], max_steps=1, out_dir=tmp_path)
+    unseen = run_ablation(["oracle"], seeds=[0], max_steps=1, out_dir=tmp_path, anatomy_seed=100)
+    assert default["computed"] == ["scripted__oracle__seed0"]
+    assert unseen["computed"] == ["scripted__oracle__anatomy100__seed0"]
+    assert unseen["records"][0]["cell"]["anatomy_seed"] == 100
+    with pytest.raises(ValueError, match="anatomy_seed"):
+        run_ablation(["oracle"], seeds=[0], out_dir=tmp_path, anatomy_seed=-1)
 
 
 def test_scripted_skips_raw() -> None:

@@ -74,12 +74,19 @@ def test_plot_strains_example_writes_a_png(tmp_path: Path) -> None:
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_reachability_table_example_prints_every_group() -> None:
-    result = _run("examples/reachability_table.py", "--anatomies", "1")
+def test_reachability_table_example_prints_every_group(tmp_path: Path) -> None:
+    csv_path, plot = tmp_path / "r.csv", tmp_path / "r.png"
+    result = _run(
+        "examples/reachability_table.py", "--anatomies", "1", "--workers", "1",
+        "--csv", str(csv_path), "--plot", str(plot),
+    )  # fmt: skip
     assert result.returncode == 0, result.stderr
     rows = [line for line in result.stdout.splitlines() if line.startswith("| ")][1:]
-    assert [row.split("|")[1].strip() for row in rows] == ["upper", "middle", "lower"]
-    assert "| upper | 2 | 100 % |" in result.stdout  # seed 0: both upper calyces reachable
+    assert [row.split("|")[1].strip() for row in rows] == ["upper", "middle", "lower", "all"]
+    # seed 0: all three upper calyces reached under the limit
+    assert "| upper | 3 | 100 % | 100 % | 100.0 % |" in result.stdout
+    assert len(csv_path.read_text().splitlines()) == 1 + 9  # header and one row per target
+    assert plot.stat().st_size > 0
 
 
 def test_compare_learning_curves_example_writes_a_png(tmp_path: Path) -> None:
