@@ -6,7 +6,7 @@ For every target of every anatomy (seeds ``first_seed, first_seed + 1, ...``) th
   intrusion, how far (mm) the walls must give way for the free-space arc to get there;
 * one episode of the scripted force-aware controller (:mod:`agents.scripted`) on ground-truth
   observations (the ``oracle``): the compliant walls give way as the tissue law says
-  (:mod:`fbg_env.tissue`), and the episode records whether the tip reached the target and the
+  (:mod:`fbg_env.sim.tissue`), and the episode records whether the tip reached the target and the
   largest contact force on the way.
 
 A target is *reachable under the limit* when an episode reaches it and the contact force never
@@ -30,42 +30,35 @@ from typing import Any
 
 import numpy as np
 
+from agents.rollout import base_env, make_env, run_episode
+from agents.scripted import ControllerConfig, ForceAwareController
 from fbg_env.anatomy import GROUPS
+from fbg_env.anatomy.reachability import target_reachability
 
-ENV_ID = "fbg_env:FBGUreteroscope-v0"
 #: Controller settings tried in turn (``ControllerConfig`` overrides).
 STRATEGIES: tuple[dict[str, float], ...] = ({}, {"ramp_exponent": 2.0})
 
 
 def _episode(env, controller, seed: int, target: int) -> tuple[bool, float, int, int]:
     """(reached, largest force N, steps over the limit, steps) of one scripted episode."""
-    obs, _ = env.reset(seed=seed, options={"anatomy": 0, "target": target})
-    controller.reset()
-    reached, peak, over, steps = False, 0.0, 0, 0
-    while True:
-        obs, _, terminated, truncated, info = env.step(controller(obs))
-        steps += 1
-        peak = max(peak, float(info.get("contact_force_n", 0.0)))
-        over += int(info["cost"] > 0)
-        reached = bool(info.get("is_success", False))
-        if terminated or truncated:
-            return reached, peak, over, steps
+    episode = run_episode(
+        env, controller, seed=seed, options={"anatomy": 0, "target": target},
+        on_reset=controller.reset,
+    )  # fmt: skip
+    peak = max(episode.forces_n, default=0.0)
+    over = int(sum(cost > 0 for cost in episode.costs))
+    return episode.success, float(peak), over, episode.steps
 
 
 def anatomy_records(seed: int, force_limit_n: float = 0.5) -> list[dict[str, Any]]:
     """One record per target of anatomy ``seed``: group, IPA (deg), path intrusion (mm),
     reached, largest force (N), steps over the limit, reachable under the limit."""
-    import gymnasium as gym
-    from fbg_env.reachability import target_reachability
-
-    from agents.scripted import ControllerConfig, ForceAwareController
-
-    env = gym.make(
-        ENV_ID, estimator="oracle", anatomy_seed=int(seed), num_anatomies=1, target_group="any",
+    env = make_env(
+        estimator="oracle", anatomy_seed=int(seed), num_anatomies=1, target_group="any",
         force_limit_n=float(force_limit_n),
     )  # fmt: skip
     try:
-        base = env.unwrapped
+        base = base_env(env)
         anatomy = base.scene.anatomies[0]
         controllers = [
             ForceAwareController.for_env(

@@ -1,6 +1,6 @@
 """Shape from curvature: integrate the tube's centreline from base to tip (material frame).
 
-Conventions are those of :mod:`fbg_env.ground_truth`: the curvature vector ``(c_x, c_y)`` (1/m)
+Conventions are those of :mod:`fbg_env.sim.ground_truth`: the curvature vector ``(c_x, c_y)`` (1/m)
 points to the centre of curvature in the material frame, ``kappa = |c|`` and
 ``phi_b = atan2(c_y, c_x)``; the twist rate ``tau`` (rad/m) turns the material frame about the
 tube axis. The frame's angular rate per unit arc is then ``u = (-c_y, c_x, tau)`` and each interval

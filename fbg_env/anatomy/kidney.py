@@ -73,7 +73,7 @@ class Calyx:
         cup_center_mm: (3,) cup sphere centre, mm.
         cup_radius_mm: Cup sphere radius, mm.
         lumen_path_mm: optional (P, 3) polyline from the pelvis to the cup (major calyx and a
-            curved infundibulum, :mod:`fbg_env.clinical_kidney`): its lumen is the chain of
+            curved infundibulum, :mod:`fbg_env.anatomy.clinical_kidney`): its lumen is the chain of
             capsules between consecutive points instead of the straight infundibulum, mm.
         lumen_radii_mm: (P - 1,) radius of each capsule of ``lumen_path_mm``, mm.
     """

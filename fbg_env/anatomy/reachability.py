@@ -18,7 +18,7 @@ Two numbers describe a target:
   bottleneck shortest path). A lumen the tube could reach only by pushing through walls has a
   large path intrusion even where a final pose would fit.
 
-The clinical anatomies (:mod:`fbg_env.clinical_kidney`) place every calyx where the bending
+The clinical anatomies (:mod:`fbg_env.anatomy.clinical_kidney`) place every calyx where the bending
 section's arc faces it, so this check mostly finds a free-space path; what it flags are
 infundibula narrower than the tube and bends the grid cannot follow. Whether the scope gets there
 under the force limit, walls giving way by the tissue law, is measured in the simulator by

@@ -24,7 +24,7 @@ from fbg_env.sim.scope_config import ScopeConfig
 from fbg_env.sim.simulator import ActuatorState, ScopeSimulator
 
 #: Target sets an episode's target can be drawn from: all calyces, one calyx group, or the
-#: calyces the scope can reach kinematically (:mod:`fbg_env.reachability`).
+#: calyces the scope can reach kinematically (:mod:`fbg_env.anatomy.reachability`).
 TARGET_GROUPS = ("any", "upper", "middle", "lower", "reachable")
 
 
@@ -67,11 +67,11 @@ class FBGUreteroscopeEnv(gym.Env):
     ## Starting State
     The tube lies straight in the ureter with its tip 5 mm before the ureteropelvic junction
     (the access sheath ends 15 mm before it), zero roll and bend; the anatomy (of
-    ``num_anatomies``, drawn from clinical measurements by :mod:`fbg_env.clinical_kidney`) and
-    the target calyx are drawn from the env's seeded generator (by default from every calyx;
-    ``target_group`` restricts them to a group, or to the calyces with a free-space path,
-    ``"reachable"``, see :mod:`fbg_env.reachability`); the sensor
-    draws its temperature offset (and, with ``randomize_device``, a new device calibration).
+    ``num_anatomies``, drawn from clinical measurements by
+    :mod:`fbg_env.anatomy.clinical_kidney`) and the target calyx are drawn from the env's seeded
+    generator (by default from every calyx; ``target_group`` restricts them to a group, or to
+    the calyces with a free-space path, ``"reachable"``, see
+    :mod:`fbg_env.anatomy.reachability`); the sensor draws its temperature offset (and, with ``randomize_device``, a new device calibration).
 
     ## Episode End
     Terminated when the true tip is within ``success_radius_mm`` of the target. Truncated by the

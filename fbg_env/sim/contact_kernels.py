@@ -1,4 +1,4 @@
-"""Compiled kernels of the SDF contact (:mod:`fbg_env.sdf_contact`): no Python loop per element.
+"""Compiled kernels of the SDF contact (:mod:`fbg_env.sim.sdf_contact`): no Python loop per element.
 
 ``element_centres`` places the contact elements on the chain, ``wall_and_sheath_depths`` asks the
 kidney's gridded wall and the analytic sheath how deep each element reaches, and

@@ -47,7 +47,7 @@ class Scene:
         :meth:`contact_fields`."""
 
     def contact_fields(self) -> tuple:
-        """What the tube can touch now, as :mod:`fbg_env.contact_fields` fields."""
+        """What the tube can touch now, as :mod:`fbg_env.sim.contact_fields` fields."""
         return ()
 
     def reset(self) -> None:

@@ -32,9 +32,9 @@ Numbers and where they come from
   pybullet-mesh reference contact's (``ScopeSimulator(contact="mesh")``), the first version's.
 * Substep (measured, ``benchmarks/compare_contact_models.py``): with the contact's stiffness in
   the same substep's implicit solve, 25 ms substeps (2 per 50 ms control step) stay within
-  0.18 mm (tip) and 0.075 N (largest contact force) RMS of 5 ms ones over a scripted kidney
-  trajectory, at 3.2x their speed; 50 ms drift by 0.5 N RMS, 12.5 ms gain 0.05 N for 1.5x the
-  cost.
+  0.36 mm (tip) and 0.027 N (largest contact force) RMS of 5 ms ones over a scripted kidney
+  trajectory, at 2.7x their speed; 50 ms ones drift by 0.12 N RMS, 12.5 ms ones halve the error
+  at 2.1x the speed of 5 ms ones.
 """
 
 from __future__ import annotations

@@ -2,8 +2,8 @@
 
 The tube is a swept sphere of radius ``r`` along its centreline. The centreline is cut into
 elements of ``spacing_mm`` (1 mm by default; the tip adds one element of weight ``r`` for its
-hemispherical cap). Each element's centre asks the scene's fields (:mod:`fbg_env.contact_fields`)
-how deep the tube reaches into them; an element in touch carries
+hemispherical cap). Each element's centre asks the scene's fields
+(:mod:`fbg_env.sim.contact_fields`) how deep the tube reaches into them; an element in touch carries
 
     normal force   f = w * law.load(depth) - c * v_n        (>= 0; w the element length)
     friction       -friction * f * v_t / sqrt(|v_t|^2 + slip^2)

@@ -74,7 +74,7 @@ class ScopeSimulator:
         gui: open the pybullet GUI instead of a headless client.
         mass_matrix_every: substeps between mass-matrix updates.
         contact: ``"sdf"`` (tissue contact from the scene's signed distance fields,
-            :mod:`fbg_env.sdf_contact`) or ``"mesh"`` (pybullet's contact with the wall meshes,
+            :mod:`fbg_env.sim.sdf_contact`) or ``"mesh"`` (pybullet's contact with the wall meshes,
             the first version's, kept as a reference: use 10 ms substeps with it).
     """
 
