@@ -71,7 +71,8 @@ class FBGUreteroscopeEnv(gym.Env):
     :mod:`fbg_env.anatomy.clinical_kidney`) and the target calyx are drawn from the env's seeded
     generator (by default from every calyx; ``target_group`` restricts them to a group, or to
     the calyces with a free-space path, ``"reachable"``, see
-    :mod:`fbg_env.anatomy.reachability`); the sensor draws its temperature offset (and, with ``randomize_device``, a new device calibration).
+    :mod:`fbg_env.anatomy.reachability`); the sensor draws its temperature offset (and, with
+    ``randomize_device``, a new device calibration).
 
     ## Episode End
     Terminated when the true tip is within ``success_radius_mm`` of the target. Truncated by the
