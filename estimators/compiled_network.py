@@ -216,21 +216,37 @@ class CompiledNetwork:
     def predict(self, strains_ue: np.ndarray) -> dict[str, np.ndarray]:
         """The keys of :meth:`~estimators.learned.LearnedEstimator.predict` for (B, M) float64
         strains (µε, NaN for dead gratings; the caller has checked shape and infinities)."""
-        kappa, phi, distribution, force, location, contact, dead = _predict(
-            np.ascontiguousarray(strains_ue, dtype=np.float64), self._mean, self._std,
-            self._encoder, self._weights, self._biases, self._kernel_size, self._feature_size,
-            self._head_weight, self._head_bias, self._head, self._scales, self._node_arc_mm,
-            self._threshold,
+        return prediction(
+            *_predict(
+                np.ascontiguousarray(strains_ue, dtype=np.float64), self._mean, self._std,
+                self._encoder, self._weights, self._biases, self._kernel_size,
+                self._feature_size, self._head_weight, self._head_bias, self._head,
+                self._scales, self._node_arc_mm, self._threshold,
+            )
         )  # fmt: skip
-        return {
-            "curvature_per_m": kappa,
-            "bend_direction_rad": phi,
-            "force_distribution_n": distribution,
-            "force_n": force,
-            "force_location_mm": location,
-            "contact": contact,
-            "dead_gratings": dead,
-        }
+
+
+def prediction(
+    kappa: np.ndarray,
+    phi: np.ndarray,
+    distribution: np.ndarray,
+    force: np.ndarray,
+    location: np.ndarray,
+    contact: np.ndarray,
+    dead: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """The record :meth:`~estimators.learned.LearnedEstimator.predict` returns: curvature (B, M)
+    1/m, bending direction (B, M) rad, force distribution (B, M) N, force (B,) N, location (B,)
+    mm, contact (B,), dead gratings (B, M)."""
+    return {
+        "curvature_per_m": kappa,
+        "bend_direction_rad": phi,
+        "force_distribution_n": distribution,
+        "force_n": force,
+        "force_location_mm": location,
+        "contact": contact,
+        "dead_gratings": dead,
+    }
 
 
 def compile_network(
@@ -246,4 +262,4 @@ def compile_network(
     return CompiledNetwork(network, normalization, node_arc_mm, contact_threshold_n)
 
 
-__all__ = ["MAX_COMPILED_BATCH", "CompiledNetwork", "compile_network"]
+__all__ = ["MAX_COMPILED_BATCH", "CompiledNetwork", "compile_network", "prediction"]

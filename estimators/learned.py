@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from estimators.checkpoints import load_checkpoint
-from estimators.compiled_network import MAX_COMPILED_BATCH, compile_network
+from estimators.compiled_network import MAX_COMPILED_BATCH, compile_network, prediction
 from estimators.interface import CONTACT_THRESHOLD_N, Estimate, Estimator
 from estimators.networks import ShapeForceNet, build_network
 from estimators.normalization import Normalization
@@ -165,15 +165,7 @@ class LearnedEstimator(Estimator):
         force = np.maximum(norm.force.inverse(out["force_magnitude"]), 0.0)
         contact = force > CONTACT_THRESHOLD_N
         location = np.where(contact, self.node_arc_mm[np.argmax(distribution, axis=1)], 0.0)
-        return {
-            "curvature_per_m": kappa,
-            "bend_direction_rad": phi,
-            "force_distribution_n": distribution,
-            "force_n": force,
-            "force_location_mm": location,
-            "contact": contact,
-            "dead_gratings": dead,
-        }
+        return prediction(kappa, phi, distribution, force, location, contact, dead)
 
     # ------------------------------------------------------------------ Estimator API
     def estimate(

@@ -259,3 +259,23 @@ def test_config_validation_names_the_field(kwargs: dict, field: str) -> None:
 def test_sample_kidney_rejects_a_wrong_config() -> None:
     with pytest.raises(ValueError, match="KidneyConfig"):
         sample_kidney(np.random.default_rng(0), {"lower_ipa_deg": 50})  # type: ignore[arg-type]
+
+
+def test_the_scope_can_put_its_bending_section_where_the_calyces_are_placed() -> None:
+    """Every placement height of the bending section's start is within the insertion range
+    (the tube starts with its tip ``tip_start_mm`` before the UPJ) and the whole section then
+    lies beyond the access sheath's end, in compliant tissue."""
+    import inspect
+
+    from fbg_env.sim.scenes import KidneyScene
+
+    config, scope = KidneyConfig(), ScopeConfig()
+    defaults = inspect.signature(KidneyScene.__init__).parameters
+    tip_start = defaults["tip_start_mm"].default
+    sheath_end = defaults["sheath_end_mm"].default
+    low, high = scope.insertion_range_mm
+    for lift_low, lift_high in (config.bend_start_mm, config.lower_bend_start_mm):
+        # insertion that puts the bending section's start at height h: h + tip_start + L
+        assert low <= lift_low + tip_start + scope.bending_length_mm
+        assert lift_high + tip_start + scope.bending_length_mm <= high
+        assert lift_low > -sheath_end
