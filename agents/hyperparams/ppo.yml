@@ -2,7 +2,7 @@
 #
 #   python -m rl_zoo3.train --algo ppo --env FBGUreteroscope-v0 --gym-packages fbg_env \
 #       --conf-file agents/hyperparams/ppo.yml --vec-env subproc \
-#       --env-kwargs estimator:"'conv1d'" target_group:"'reachable'" num_anatomies:3
+#       --env-kwargs estimator:"'conv1d'" num_anatomies:3
 #
 # The estimator is an env constructor argument, so it goes on the command line (--env-kwargs):
 # rl_zoo3's ExperimentManager passes every key it does not consume (n_envs, n_timesteps, policy
