@@ -2,7 +2,8 @@
 against the lower-pole IPA (see :mod:`agents.reachability_study`).
 
 Run: ``python examples/reachability_table.py --anatomies 50`` (anatomy seeds 0..49; about
-4 minutes on 2 cores). Writes ``--csv`` and ``--plot`` and prints the Markdown table.
+12 minutes on 2 cores shared with other jobs). Writes ``--csv`` and ``--plot`` and prints the
+Markdown table.
 """
 
 from __future__ import annotations
