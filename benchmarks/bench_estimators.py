@@ -1,0 +1,65 @@
+"""Latency and throughput of every shipped estimator (a script, not a test).
+
+For each registry name: the batch-1 latency of ``estimate`` (what one env step pays; FC and
+Conv1D take their compiled path, :mod:`estimators.compiled_network`) and the batch-1024
+throughput (what evaluation and data labelling pay; the networks take torch's path). The
+strains are 1024 samples of the shipped static data set when ``--data`` exists, otherwise
+seeded random strains of the right scale. The oracle needs ground truth and is skipped.
+
+Run: ``python benchmarks/bench_estimators.py [--data data/static.npz]``. One run on a shared
+machine: read the ratios between estimators, not the absolute numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from estimators.data import StrainDataset
+from estimators.registry import available_estimators, make_estimator
+
+
+def median_seconds(fn: Callable[[], object], number: int, repeats: int = 5) -> float:
+    """Median over ``repeats`` of the mean time of ``number`` calls, s."""
+    fn()  # warm caches and compiled kernels
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(number):
+            fn()
+        times.append((time.perf_counter() - start) / number)
+    return statistics.median(times)
+
+
+def strains(data: Path, count: int = 1024) -> np.ndarray:
+    """(count, 40) strains, µε: the data set's first rows, or seeded random ones."""
+    if data.is_file():
+        values = StrainDataset.load(data).strains_ue
+        return np.resize(values, (count, values.shape[1]))
+    return np.random.default_rng(0).normal(0.0, 800.0, size=(count, 40))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, default=Path("data/static.npz"))
+    parser.add_argument("--number", type=int, default=200, help="batch-1 calls per repeat")
+    args = parser.parse_args()
+    batch = strains(args.data)
+    print(f"{'estimator':28s} {'batch-1 (ms)':>13s} {'batch-1024 (samples/s)':>23s}")
+    for name in available_estimators():
+        if name.startswith("oracle"):
+            continue
+        estimator = make_estimator(name)
+        one = median_seconds(lambda e=estimator: e.estimate(batch[:1]), args.number)
+        estimator.reset()  # a Kalman smoother tracks one batch size per episode
+        many = median_seconds(lambda e=estimator: e.estimate(batch), 3)
+        print(f"{name:28s} {1e3 * one:13.3f} {batch.shape[0] / many:23.0f}")
+
+
+if __name__ == "__main__":
+    main()
