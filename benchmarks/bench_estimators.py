@@ -13,27 +13,13 @@ machine: read the ratios between estimators, not the absolute numbers.
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from estimators.data import StrainDataset
 from estimators.registry import available_estimators, make_estimator
-
-
-def median_seconds(fn: Callable[[], object], number: int, repeats: int = 5) -> float:
-    """Median over ``repeats`` of the mean time of ``number`` calls, s."""
-    fn()  # warm caches and compiled kernels
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        for _ in range(number):
-            fn()
-        times.append((time.perf_counter() - start) / number)
-    return statistics.median(times)
+from fbg_env.utils.benchmark import median_seconds
 
 
 def strains(data: Path, count: int = 1024) -> np.ndarray:
@@ -55,9 +41,9 @@ def main() -> None:
         if name.startswith("oracle"):
             continue
         estimator = make_estimator(name)
-        one = median_seconds(lambda e=estimator: e.estimate(batch[:1]), args.number)
+        one = median_seconds(lambda e=estimator: e.estimate(batch[:1]), args.number, repeats=5)
         estimator.reset()  # a Kalman smoother tracks one batch size per episode
-        many = median_seconds(lambda e=estimator: e.estimate(batch), 3)
+        many = median_seconds(lambda e=estimator: e.estimate(batch), 3, repeats=5)
         print(f"{name:28s} {1e3 * one:13.3f} {batch.shape[0] / many:23.0f}")
 
 

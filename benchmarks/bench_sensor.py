@@ -12,28 +12,13 @@ waiting for a busy core); ``OPENBLAS_NUM_THREADS=1`` gives stable figures.
 
 from __future__ import annotations
 
-import statistics
-import time
-from collections.abc import Callable
-
 import numpy as np
 
 from fbg_env.sensing.calibration import Calibration
 from fbg_env.sensing.fiber_layout import FiberLayout
 from fbg_env.sensing.sensor import FBGSensor
 from fbg_env.sim.ground_truth import CurvatureProfile
-
-
-def median_seconds(fn: Callable[[], object], number: int, repeats: int = 7) -> float:
-    """Median over ``repeats`` of the mean time of ``number`` calls, s."""
-    fn()  # warm caches
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        for _ in range(number):
-            fn()
-        times.append((time.perf_counter() - start) / number)
-    return statistics.median(times)
+from fbg_env.utils.benchmark import median_seconds
 
 
 def random_profile(rng: np.random.Generator, arc_mm: np.ndarray) -> CurvatureProfile:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import cProfile
 import io
 import pstats
+import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -39,6 +40,19 @@ class Throughput:
     @property
     def microseconds_each(self) -> float:
         return 1e6 * self.seconds / self.count if self.count else float("nan")
+
+
+def median_seconds(fn: Callable[[], object], number: int, repeats: int = 7) -> float:
+    """Median over ``repeats`` of the mean time of ``number`` calls of ``fn``, s (one call first
+    warms caches and compiled kernels)."""
+    fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(number):
+            fn()
+        times.append((time.perf_counter() - start) / number)
+    return statistics.median(times)
 
 
 def _time(label: str, count: int, body: Callable[[], None]) -> Throughput:
