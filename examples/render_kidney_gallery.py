@@ -12,36 +12,31 @@ from __future__ import annotations
 
 import argparse
 
-import gymnasium as gym
 import numpy as np
 
-import fbg_env  # noqa: F401  (registers the id)
+from agents.rollout import base_env, make_env, run_episode
 from agents.scripted import ForceAwareController
+from fbg_env.anatomy import GROUPS
+from fbg_env.rendering import SceneRenderer
 
 
 def render_seed(seed: int, width: int, height: int) -> tuple[np.ndarray, str]:
     """The render (H, W, 3) of anatomy ``seed`` with the scope at its first lower calyx, and a
     caption."""
-    env = gym.make("FBGUreteroscope-v0", anatomy_seed=seed, render_mode="rgb_array")
+    env = make_env(anatomy_seed=seed, render_mode="rgb_array")
     try:
-        base = env.unwrapped
+        base = base_env(env)
         anatomy = base.scene.anatomies[0]
         lower = anatomy.target_indices("lower")
         target = int(lower[0]) if lower.size else 0
-        obs, _ = env.reset(seed=seed, options={"anatomy": 0, "target": target})
         controller = ForceAwareController.for_env(env)
-        for _ in range(400):
-            obs, _, terminated, truncated, _ = env.step(controller(obs))
-            if terminated or truncated:
-                break
-        base._renderer = None
-        from fbg_env.rendering import SceneRenderer
-
+        options = {"anatomy": 0, "target": target}
+        run_episode(env, controller, seed=seed, options=options, on_reset=controller.reset)
         renderer = SceneRenderer(
             base.sim, width, height, force_limit_n=base.task.config.force_limit_n
         )
         image = renderer.render(base.ground_truth)
-        counts = {g: len(anatomy.target_indices(g)) for g in ("upper", "middle", "lower")}
+        counts = {g: len(anatomy.target_indices(g)) for g in GROUPS}
         caption = (
             f"seed {seed}: IPA {np.degrees(anatomy.lower_ipa_rad):.0f} deg, calyces "
             f"{counts['upper']}/{counts['middle']}/{counts['lower']} (upper/middle/lower)"
