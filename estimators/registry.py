@@ -30,7 +30,19 @@ from fbg_env.sensing.fiber_layout import FiberLayout
 ENTRY_POINT = "estimators.registry:make_estimator"
 
 KALMAN_SUFFIX = "+kalman"
-LEARNED_KINDS = ("fc", "lstm", "conv1d", "conv1d_components")
+#: Learned estimators (each usable when ``estimators/pretrained/<name>.pt`` ships): the paper's
+#: networks trained on the multi-device static set, the ``paper_*`` ones trained on one device
+#: (the paper's protocol, for Tables I and II), and ``conv1d_kidney``, trained on kidney data.
+LEARNED_KINDS = (
+    "fc",
+    "lstm",
+    "conv1d",
+    "conv1d_components",
+    "conv1d_kidney",
+    "paper_fc",
+    "paper_lstm",
+    "paper_conv1d",
+)
 
 
 def _oracle(num_nodes: int, **_: object) -> Estimator:
@@ -58,8 +70,8 @@ def _learned(kind: str) -> Callable[..., Estimator]:
         path = Path(checkpoint) if checkpoint is not None else checkpoint_path(kind)
         if not path.is_file():
             raise ValueError(
-                f"{kind}: no checkpoint at {path}; train one with "
-                f"`fbg train-estimator --kind {kind} --out {path}`"
+                f"{kind}: no checkpoint at {path}; train one with `fbg train-estimator "
+                f"--out {path} ...` (the README's accuracy section has the command)"
             )
         estimator = LearnedEstimator(path, expected_layout=layout)
         if estimator.num_nodes != num_nodes:

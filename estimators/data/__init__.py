@@ -17,6 +17,7 @@ from estimators.data.container import (
     KINDS,
     PAPER_INITIAL_BENDS_DEG,
     StrainDataset,
+    load_datasets,
     summarize,
 )
 
@@ -47,6 +48,7 @@ __all__ = [
     "generate_dynamic",
     "generate_kidney",
     "generate_static",
+    "load_datasets",
     "main_dataset",
     "summarize",
 ]

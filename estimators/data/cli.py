@@ -4,11 +4,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from estimators.data.container import KINDS, StrainDataset
-from estimators.data.generation import generate_dynamic, generate_kidney, generate_static
+from estimators.data.generation import (
+    MOTIONS,
+    generate_dynamic,
+    generate_kidney,
+    generate_static,
+)
+from fbg_env.sensing.sensor_noise import SensorNoiseConfig
 from fbg_env.utils.cli_args import non_negative_int, positive_int
 
 # ---------------------------------------------------------------------- CLI
@@ -40,6 +47,45 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--workers", type=positive_int, default=None, help="worker processes (default: all cores)"
     )
+    parser.add_argument(
+        "--device-seed",
+        type=non_negative_int,
+        default=None,
+        help="one device for every sample/trajectory, its calibration drawn from this seed (the "
+        "paper's platform); default: a new device per sample (static, kidney) or trajectory",
+    )
+    kidney = parser.add_argument_group("kidney only")
+    kidney.add_argument(
+        "--motion",
+        choices=MOTIONS,
+        default=None,
+        help="sweeps (insert, bend out and back; the default) or random waypoints over the "
+        "whole actuator range with force-aware back-offs (the kidney-domain training set)",
+    )
+    kidney.add_argument(
+        "--anatomies", type=positive_int, default=None, help="kidneys drawn from --seed (4)"
+    )
+    kidney.add_argument(
+        "--waypoints", type=positive_int, default=None, help="waypoints per trajectory (8)"
+    )
+    spread = parser.add_argument_group(
+        "devices outside the training range (robustness sets; static and kidney only)"
+    )
+    spread.add_argument(
+        "--transfer-std",
+        type=float,
+        default=None,
+        help="per-grating strain-transfer spread, relative (default 0.08)",
+    )
+    spread.add_argument(
+        "--angle-std-deg", type=float, default=None, help="grating angle spread, deg (default 3)"
+    )
+    spread.add_argument(
+        "--temperature-std-c",
+        type=float,
+        default=None,
+        help="temperature offset spread, degC (default 1; any kind)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return parser
 
@@ -56,12 +102,34 @@ def main_dataset(argv: Sequence[str] | None = None) -> int:
 
     Generates, saves atomically, prints timing and statistics as JSON; returns 0.
     """
-    args = build_parser().parse_args(None if argv is None else list(argv))
+    parser = build_parser()
+    args = parser.parse_args(None if argv is None else list(argv))
     count = args.samples if args.samples is not None else _DEFAULT_COUNTS[args.kind]
     seed = args.seed if args.seed is not None else _DEFAULT_SEEDS[args.kind]
-    dataset = _GENERATORS[args.kind](
-        count, seed=seed, workers=args.workers, progress=not args.no_progress
-    )
+    options = {} if args.device_seed is None else {"device_seed": args.device_seed}
+    kidney_only = {  # flag: (generate_kidney argument, value)
+        "--motion": ("motion", args.motion),
+        "--anatomies": ("num_anatomies", args.anatomies),
+        "--waypoints": ("num_waypoints", args.waypoints),
+    }
+    given = {flag: pair for flag, pair in kidney_only.items() if pair[1] is not None}
+    if given and args.kind != "kidney":
+        parser.error(f"{', '.join(given)} apply to kidney data sets only")
+    options.update(dict(given.values()))
+    angle = None if args.angle_std_deg is None else math.radians(args.angle_std_deg)
+    device = {"transfer_std_rel": args.transfer_std, "angle_std_rad": angle}
+    device = {k: v for k, v in device.items() if v is not None}
+    if device and args.kind == "dynamic":
+        parser.error("--transfer-std and --angle-std-deg apply to static and kidney sets")
+    options.update(device)
+    try:
+        if args.temperature_std_c is not None:
+            options["noise"] = SensorNoiseConfig(temperature_offset_std_c=args.temperature_std_c)
+        dataset = _GENERATORS[args.kind](
+            count, seed=seed, workers=args.workers, progress=not args.no_progress, **options
+        )
+    except ValueError as error:  # bad values: a one-line usage error, nothing written
+        parser.error(str(error))
     path = dataset.save(args.out)
     report = {
         "out": str(path),

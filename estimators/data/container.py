@@ -325,6 +325,20 @@ class StrainDataset:
         return dataset
 
 
+def load_datasets(
+    paths: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+) -> StrainDataset:
+    """One data set from one file, or several files concatenated in the given order
+    (:meth:`StrainDataset.concatenate`: the same rows, hence the same split, every time)."""
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    paths = list(paths)
+    if not paths:
+        raise ValueError("load_datasets: need at least one path")
+    parts = [StrainDataset.load(path) for path in paths]
+    return parts[0] if len(parts) == 1 else StrainDataset.concatenate(parts)
+
+
 def summarize(dataset: StrainDataset) -> dict[str, Any]:
     """Statistics of a data set (JSON-safe): contact fraction, force percentiles (N), how many
     commanded probe contacts were lost or moved by more than one node spacing."""

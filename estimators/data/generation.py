@@ -33,6 +33,7 @@ from dataclasses import asdict
 from typing import Any
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from estimators.data.container import (
     DEFAULT_CONTACT_THRESHOLD_N,
@@ -47,6 +48,11 @@ from estimators.data.pool import generate_rows
 from estimators.data.protocols import GeneratorSettings, build_anatomies
 from fbg_env import __version__
 from fbg_env.envs.task import TaskConfig
+from fbg_env.sensing.calibration import (
+    DEFAULT_ANGLE_STD_RAD,
+    DEFAULT_TRANSFER_STD_REL,
+    check_spread,
+)
 from fbg_env.sensing.fiber_layout import FiberLayout
 from fbg_env.sensing.sensor_noise import SensorNoiseConfig
 from fbg_env.sim.scenes import KidneyScene
@@ -120,6 +126,26 @@ def _check_common(
         )
 
 
+#: Motions of :func:`generate_kidney`.
+MOTIONS = ("sweep", "waypoints")
+
+
+def _check_device_spread(transfer_std_rel: float | None, angle_std_rad: float | None) -> None:
+    """ValueError in the caller's process (not a broken worker pool) for unusable spreads."""
+    check_spread(
+        DEFAULT_TRANSFER_STD_REL if transfer_std_rel is None else transfer_std_rel,
+        DEFAULT_ANGLE_STD_RAD if angle_std_rad is None else angle_std_rad,
+    )
+
+
+def _check_device_seed(device_seed: int | None) -> int | None:
+    if device_seed is None:
+        return None
+    if isinstance(device_seed, bool) or not isinstance(device_seed, int) or device_seed < 0:
+        raise ValueError(f"device_seed must be an int >= 0 or None, got {device_seed!r}")
+    return int(device_seed)
+
+
 def _settings(
     kind: str,
     noise: Any,
@@ -171,6 +197,7 @@ def generate_static(
     mp_context: str = "spawn",
     transfer_std_rel: float | None = None,
     angle_std_rad: float | None = None,
+    device_seed: int | None = None,
 ) -> StrainDataset:
     """The paper's static set (Sec. IV-B): one settled, noisy measurement per random setup.
 
@@ -197,8 +224,12 @@ def generate_static(
         transfer_std_rel: per-device strain-transfer error spread (relative; None: the sensor's
             default 8 %), for robustness sets outside the training range.
         angle_std_rad: per-device grating angle error spread, rad (None: the default 3 deg).
-            With "spawn" (the default: safe with torch and a connected pybullet in the parent)
-            a calling script needs the ``if __name__ == "__main__":`` guard.
+        device_seed: one device for every sample, the calibration drawn from this seed (the
+            paper's platform: one tube, calibrated once); None (default) draws a new device per
+            sample.
+
+    With ``mp_context="spawn"`` (the default: safe with torch and a connected pybullet in the
+    parent) a calling script needs the ``if __name__ == "__main__":`` guard.
 
     Returns:
         A :class:`StrainDataset` of kind "static" with ``num_samples`` rows.
@@ -206,6 +237,7 @@ def generate_static(
     if not 0.0 <= contact_probability <= 1.0:
         raise ValueError(f"contact_probability must lie in [0, 1], got {contact_probability}")
     _check_common(max_force_n, contact_span_mm, settle_s, max_settle_s)
+    _check_device_spread(transfer_std_rel, angle_std_rad)
     settings = _settings(
         "static",
         noise,
@@ -220,6 +252,7 @@ def generate_static(
         contact_probability=float(contact_probability),
         transfer_std_rel=transfer_std_rel,
         angle_std_rad=angle_std_rad,
+        device_seed=_check_device_seed(device_seed),
     )
     rows = generate_rows(
         settings, num_samples, seed, workers, progress, chunk_size, mp_context, "sample"
@@ -243,6 +276,7 @@ def generate_dynamic(
     max_settle_s: float = 2.5,
     contact_threshold_n: float = DEFAULT_CONTACT_THRESHOLD_N,
     mp_context: str = "spawn",
+    device_seed: int | None = None,
 ) -> StrainDataset:
     """The paper's dynamic tests (Sec. IV-C): bend sweeps against a fixture that holds still.
 
@@ -253,6 +287,7 @@ def generate_dynamic(
     (:meth:`~fbg_env.sim.scenes.ProbeScene.hold`) while the bend sweeps at the rate limit to 270 deg
     and back, one row per ``control_period_s`` (s) step (the temperature drifts between rows).
     Forces beyond ``max_force_n`` or lost contacts are what the held fixture gives.
+    ``device_seed``: one device for every trajectory (as :func:`generate_static`).
 
     Returns:
         A :class:`StrainDataset` of kind "dynamic"; ``sequence_id`` is the trajectory.
@@ -277,6 +312,7 @@ def generate_dynamic(
         initial_bends_deg=bends,
         bend_jitter_deg=float(bend_jitter_deg),
         min_force_n=float(min_force_n),
+        device_seed=_check_device_seed(device_seed),
     )
     rows = generate_rows(
         settings, num_trajectories, seed, workers, progress, 1, mp_context, "trajectory"
@@ -291,8 +327,8 @@ def generate_kidney(
     progress: bool = True,
     noise: Any = None,
     num_anatomies: int = 4,
-    insertion_range_mm: tuple[float, float] = (20.0, 40.0),
-    max_roll_deg: float = 60.0,
+    insertion_range_mm: tuple[float, float] | None = None,
+    max_roll_deg: float | None = None,
     bend_speed_fraction: float = 0.5,
     turn_back_force_n: float = TaskConfig.force_limit_n,
     control_period_s: float = 0.05,
@@ -300,6 +336,11 @@ def generate_kidney(
     mesh_dir: str | os.PathLike[str] | None = None,
     contact_threshold_n: float = DEFAULT_CONTACT_THRESHOLD_N,
     mp_context: str = "spawn",
+    device_seed: int | None = None,
+    motion: str = "sweep",
+    num_waypoints: int = 8,
+    transfer_std_rel: float | None = None,
+    angle_std_rad: float | None = None,
 ) -> StrainDataset:
     """Trajectories in procedural kidneys: insert, sweep the bend out and back with some roll.
 
@@ -310,10 +351,30 @@ def generate_kidney(
     +/-``max_roll_deg`` (deg), turning back early once a wall contact exceeds
     ``turn_back_force_n`` (N, as a careful operator would), and bends back to straight. One row per
     ``control_period_s`` (s) step; a physics fault ends the trajectory (the faulted step is
-    dropped).
+    dropped). Defaults: ``insertion_range_mm`` 20-40 mm and ``max_roll_deg`` 60 deg for sweeps,
+    the scope's whole insertion range and 180 deg for waypoints. ``device_seed``: one device for
+    every trajectory (as :func:`generate_static`; default: a new device per trajectory);
+    ``transfer_std_rel`` and ``angle_std_rad`` widen the device spread (as there).
+
+    ``motion="waypoints"`` covers what the env produces instead (the kidney-domain training
+    set): from the ureter the scope moves toward ``num_waypoints`` random actuator states
+    (insertion uniform in ``insertion_range_mm``, roll in +/-``max_roll_deg``, bend in
+    +/-270 deg), each at a speed uniform between ``bend_speed_fraction`` and 1 of the rate
+    limits, and backs off (3-8 mm of insertion, the bend relaxed to 30-80 %) whenever a contact
+    exceeds ``turn_back_force_n``: insertion through the sheath, roll, several contacts at once
+    and contacts along the shaft, as in an episode.
     """
+    if motion not in MOTIONS:
+        raise ValueError(f"motion must be one of {MOTIONS}, got {motion!r}")
+    if isinstance(num_waypoints, bool) or not isinstance(num_waypoints, int) or num_waypoints < 1:
+        raise ValueError(f"num_waypoints must be an int >= 1, got {num_waypoints!r}")
     if not 1 <= num_anatomies:
         raise ValueError(f"num_anatomies must be >= 1, got {num_anatomies}")
+    sweep = motion == "sweep"
+    if insertion_range_mm is None:  # sweeps start in the pelvis; waypoints roam the whole range
+        insertion_range_mm = (20.0, 40.0) if sweep else ScopeConfig.insertion_range_mm
+    if max_roll_deg is None:
+        max_roll_deg = 60.0 if sweep else 180.0
     low, high = (float(v) for v in insertion_range_mm)
     if not 0.0 <= low <= high <= 60.0:
         raise ValueError(
@@ -323,6 +384,7 @@ def generate_kidney(
         raise ValueError(f"bend_speed_fraction must lie in (0, 1], got {bend_speed_fraction}")
     if not control_period_s > 0 or not turn_back_force_n > 0:
         raise ValueError("control_period_s and turn_back_force_n must be > 0")
+    _check_device_spread(transfer_std_rel, angle_std_rad)
     anatomy_seeds = tuple((int(seed), 1, i) for i in range(num_anatomies))
     settings = _settings(
         "kidney",
@@ -340,13 +402,19 @@ def generate_kidney(
         max_roll_rad=math.radians(max_roll_deg),
         bend_speed_fraction=float(bend_speed_fraction),
         turn_back_force_n=float(turn_back_force_n),
+        device_seed=_check_device_seed(device_seed),
+        motion=motion,
+        num_waypoints=num_waypoints if motion == "waypoints" else 0,
+        transfer_std_rel=transfer_std_rel,
+        angle_std_rad=angle_std_rad,
     )
-    # Mesh the walls once here, so parallel workers only read the cache (no racing writers).
+    # Build the distance grids once here, so parallel workers only read the cache (no racing
+    # writers); the workers need no wall meshes (SDF contact, nothing rendered).
     scene = KidneyScene(
         build_anatomies(anatomy_seeds), voxel_mm=voxel_mm, mesh_dir=settings.mesh_dir
     )
-    for anatomy in scene.anatomies:
-        scene.mesh_paths(anatomy)
+    for anatomy in tqdm(scene.anatomies, desc="distance grids", disable=not progress):
+        scene.distance_grid(anatomy)
     rows = generate_rows(
         settings, num_trajectories, seed, workers, progress, 1, mp_context, "trajectory"
     )

@@ -52,9 +52,14 @@ class GeneratorSettings:
     max_roll_rad: float = 0.0
     bend_speed_fraction: float = 1.0
     turn_back_force_n: float = 0.0
+    motion: str = "sweep"
+    num_waypoints: int = 0
     # device calibration spread (per-grating transfer error, relative; angle error, rad)
     transfer_std_rel: float | None = None
     angle_std_rad: float | None = None
+    # one device for every sample (the paper's platform): its calibration seed; None = a new
+    # device per sample / trajectory
+    device_seed: int | None = None
 
 
 class SimulationProtocol:
@@ -68,14 +73,17 @@ class SimulationProtocol:
             spread["transfer_std_rel"] = settings.transfer_std_rel
         if settings.angle_std_rad is not None:
             spread["angle_std_rad"] = settings.angle_std_rad
-        self.sensor = FBGSensor(
-            noise=SensorNoiseConfig.from_dict(settings.noise), randomize_calibration=True, **spread
-        )
+        noise = SensorNoiseConfig.from_dict(settings.noise)
+        if settings.device_seed is None:
+            self.sensor = FBGSensor(noise=noise, randomize_calibration=True, **spread)
+        else:
+            self.sensor = FBGSensor.for_device(settings.device_seed, noise=noise, **spread)
         if settings.kind == "kidney":
             scene = KidneyScene(
                 build_anatomies(settings.anatomy_seeds),
                 voxel_mm=settings.voxel_mm,
                 mesh_dir=settings.mesh_dir,
+                visual_meshes=False,  # SDF contact; nothing is rendered
             )
         else:
             scene = ProbeScene()
@@ -226,6 +234,8 @@ class SimulationProtocol:
 
     def _kidney(self, index: int, rng: np.random.Generator) -> tuple[list[dict], dict]:
 
+        if self.settings.motion == "waypoints":
+            return self._kidney_waypoints(index, rng)
         s = self.settings
         scene = self.sim.scene
         scene.select(index % len(scene.anatomies), 0)
@@ -269,6 +279,50 @@ class SimulationProtocol:
                             ("retract", np.array([depth, 0.0, 0.0])),
                             *((n, np.array([depth, *g[1:]])) for n, g in phases),
                         ]
+                    break
+        return rows, {"settle_s": 0.0, "retries": 0, "dropped_steps": int(row is None)}
+
+    def _kidney_waypoints(self, index: int, rng: np.random.Generator) -> tuple[list[dict], dict]:
+        """From the ureter, move toward ``num_waypoints`` random actuator states (insertion, roll
+        and bend uniform over the settings' ranges, each at its own fraction of the rate
+        limits), backing off (insertion and bend) whenever a contact exceeds
+        ``turn_back_force_n``."""
+        s = self.settings
+        sim, config = self.sim, self.sim.config
+        sim.scene.select(index % len(sim.scene.anatomies), 0)
+        self._start(ActuatorState(insertion_mm=config.insertion_range_mm[0]))
+        self.sensor.reset(rng)
+        row = self._record(rng, 0.0, index, 0, 0.0, 0.0)
+        if row is None:
+            return [], {"settle_s": 0.0, "retries": 0, "dropped_steps": 1}
+        rows = [row]
+        dt = s.control_period_s
+        low = np.array([s.insertion_range_mm[0], -s.max_roll_rad, -config.max_bend_rad])
+        high = np.array([s.insertion_range_mm[1], s.max_roll_rad, config.max_bend_rad])
+        max_steps = math.ceil(2 * config.max_bend_rad / config.max_bend_rate_rad_s / dt)
+        goals = [rng.uniform(low, high) for _ in range(s.num_waypoints)]
+        while goals and row is not None:
+            goal = goals.pop(0)
+            rate = config.max_rates * rng.uniform(s.bend_speed_fraction, 1.0)
+            for _ in range(max_steps):
+                current = sim.actuators.as_array()
+                if np.max(np.abs(current - goal)) <= 1e-9:
+                    break
+                sim.step(
+                    ActuatorState.from_array(
+                        current + np.clip(goal - current, -rate * dt, rate * dt)
+                    ),
+                    dt,
+                )
+                row = self._record(rng, dt, index, len(rows), 0.0, 0.0)
+                if row is None:
+                    break
+                rows.append(row)
+                if row["force_n"] > s.turn_back_force_n:
+                    back = row["actuators"].copy()
+                    back[0] = max(low[0], back[0] - rng.uniform(3.0, 8.0))
+                    back[2] *= rng.uniform(0.3, 0.8)
+                    goals.insert(0, back)
                     break
         return rows, {"settle_s": 0.0, "retries": 0, "dropped_steps": int(row is None)}
 

@@ -19,6 +19,7 @@ import numpy as np
 
 from estimators.data import StrainDataset
 from estimators.evaluation.metrics import METRICS, evaluate, format_table
+from estimators.evaluation.paper_tables import PAPER_TABLES, format_comparison
 from estimators.pretrained_files import SPLIT_SEED, VALIDATION_FRACTION
 from estimators.registry import KALMAN_SUFFIX, available_estimators, make_estimator
 from fbg_env.utils.atomic_files import atomic_write
@@ -29,14 +30,26 @@ _DISPLAY = {
     "lstm": "LSTM",
     "conv1d": "Conv1D",
     "conv1d_components": "Conv1D (kappa cos/sin head)",
+    "conv1d_kidney": "Conv1D kidney (static + kidney data)",
+    "paper_fc": "FC (one device)",
+    "paper_lstm": "LSTM (one device)",
+    "paper_conv1d": "Conv1D (one device)",
     "oracle": "Oracle",
 }
+_PAPER_PREFIX = "paper_"
 
 
 def display_name(name: str) -> str:
     base = name.removesuffix(KALMAN_SUFFIX)
     label = _DISPLAY.get(base, base)
     return label + (" + Kalman" if name.endswith(KALMAN_SUFFIX) else "")
+
+
+def paper_row(name: str) -> str:
+    """The paper's table row an estimator reproduces ("" if none): ``model``, and the paper's
+    three networks (``fc``/``paper_fc``, ... with or without ``+kalman``)."""
+    base = name.removesuffix(KALMAN_SUFFIX).removeprefix(_PAPER_PREFIX)
+    return _DISPLAY[base] if base in ("model", "fc", "lstm", "conv1d") else ""
 
 
 def evaluate_all(names: Sequence[str], dataset: Any) -> dict[str, dict[str, Any]]:
@@ -123,7 +136,8 @@ def plot_examples(
 
 
 def main_evaluate(argv: Sequence[str] | None = None) -> int:
-    """``fbg evaluate-estimators --static S.npz [--dynamic D.npz] [--robust R.npz] ...``"""
+    """``fbg evaluate-estimators --static S.npz [--dynamic D.npz] [--robust R.npz]
+    [--set NAME=PATH ...] [--compare-paper] ...``"""
     parser = argparse.ArgumentParser(
         prog="fbg evaluate-estimators",
         description="Accuracy tables (paper format) of every estimator on held-out data.",
@@ -137,10 +151,25 @@ def main_evaluate(argv: Sequence[str] | None = None) -> int:
         help="data set with calibration/temperature outside the training range",
     )
     parser.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="NAME=PATH",
+        help="a further data set evaluated whole (repeatable), e.g. kidney=data/kidney_test.npz: "
+        "kidney trajectories in anatomies no estimator trained on",
+    )
+    parser.add_argument(
         "--estimators",
         nargs="+",
         default=None,
         help="names (default: every available one but the oracle)",
+    )
+    parser.add_argument(
+        "--compare-paper",
+        action="store_true",
+        help="also write the static and dynamic tables side by side with the paper's Tables I "
+        "and II (paper_<set>.md)",
     )
     parser.add_argument("--out", type=Path, default=Path("results/estimators"))
     args = parser.parse_args(None if argv is None else list(argv))
@@ -156,6 +185,16 @@ def main_evaluate(argv: Sequence[str] | None = None) -> int:
         sets["dynamic"] = StrainDataset.load(args.dynamic)
     if args.robust is not None:
         sets["robust"] = StrainDataset.load(args.robust)
+    for item in args.sets:
+        name, _, path = item.partition("=")
+        if not name or not path or not name.isidentifier() or name in sets:
+            parser.error(
+                f"--set expects NAME=PATH with a new identifier NAME (not {sorted(sets)}), "
+                f"got {item!r}"
+            )
+        if not Path(path).is_file():
+            parser.error(f"--set {name}: no such file {path}")
+        sets[name] = StrainDataset.load(path)
     csv_rows: list[dict[str, Any]] = []
     for set_name, dataset in sets.items():
         results = evaluate_all(names, dataset)
@@ -168,6 +207,17 @@ def main_evaluate(argv: Sequence[str] | None = None) -> int:
             binary=False,
         )
         csv_rows += _csv_rows(set_name, results)
+        if args.compare_paper and set_name in PAPER_TABLES:
+            labelled = {display_name(n): r for n, r in results.items()}
+            rows = {display_name(n): paper_row(n) for n in results}
+            comparison = format_comparison(set_name, labelled, rows)
+            heading = f"{title}, beside the paper's Table {'I' if set_name == 'static' else 'II'}"
+            print(f"\n## {heading}\n\n{comparison}")
+            atomic_write(
+                args.out / f"paper_{set_name}.md",
+                lambda s, t=comparison, h=heading: s.write(f"## {h}\n\n{t}\n"),
+                binary=False,
+            )
 
     def write_csv(stream) -> None:
         writer = csv.DictWriter(stream, fieldnames=list(csv_rows[0]))

@@ -8,7 +8,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from estimators.data import StrainDataset
+from estimators.data import load_datasets
 from estimators.networks import HEADS, KINDS
 from estimators.training.config import TrainConfig
 from estimators.training.loop import train_estimator
@@ -24,7 +24,13 @@ def build_parser() -> argparse.ArgumentParser:
         description="Train a learned shape/force estimator (paper Sec. III) on a strain data set.",
     )
     parser.add_argument("--kind", required=True, choices=KINDS, help="encoder")
-    parser.add_argument("--data", required=True, type=Path, help="StrainDataset file (.npz)")
+    parser.add_argument(
+        "--data",
+        required=True,
+        type=Path,
+        nargs="+",
+        help="StrainDataset file(s) (.npz); several are concatenated in order",
+    )
     parser.add_argument("--out", required=True, type=Path, help="output checkpoint (.pt)")
     parser.add_argument("--head", choices=HEADS, default="paper", help="shape head variant")
     parser.add_argument(
@@ -52,8 +58,9 @@ def main_train(argv: Sequence[str] | None = None) -> int:
     """
     parser = build_parser()
     args = parser.parse_args(None if argv is None else list(argv))
-    if not args.data.is_file():
-        parser.error(f"--data: no such file {args.data}")
+    missing = [str(path) for path in args.data if not path.is_file()]
+    if missing:
+        parser.error(f"--data: no such file {', '.join(missing)}")
     try:
         config = TrainConfig(
             kind=args.kind,
@@ -65,7 +72,7 @@ def main_train(argv: Sequence[str] | None = None) -> int:
             lr=args.lr,
             num_threads=args.threads,
         )
-        dataset = StrainDataset.load(args.data)
+        dataset = load_datasets(args.data)
         result = train_estimator(
             dataset, config, args.out, resume=not args.no_resume, progress=not args.no_progress
         )

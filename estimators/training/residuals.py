@@ -15,18 +15,21 @@ from pathlib import Path
 
 import numpy as np
 
-from estimators.data import StrainDataset
+from estimators.data import load_datasets
 from estimators.pretrained_files import SPLIT_SEED, VALIDATION_FRACTION, residuals_path
 from estimators.registry import make_estimator
 from estimators.residual_stats import residual_variances
 
 
 def fit_residuals(
-    name: str, data_path: str | os.PathLike[str], out: str | os.PathLike[str] | None = None
+    name: str,
+    data_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+    out: str | os.PathLike[str] | None = None,
 ) -> Path:
-    """Measure estimator ``name``'s residuals on the validation split of a static data set and
-    save them (atomic JSON) where ``<name>+kalman`` finds them."""
-    dataset = StrainDataset.load(data_path)
+    """Measure estimator ``name``'s residuals on the validation split of the data set it trained
+    on (one file, or several concatenated as ``fbg train-estimator --data`` does) and save them
+    (atomic JSON) where ``<name>+kalman`` finds them."""
+    dataset = load_datasets(data_path)
     _, validation = dataset.split(1.0 - VALIDATION_FRACTION, np.random.default_rng(SPLIT_SEED))
     estimator = make_estimator(name, num_nodes=validation.strains_ue.shape[1])
     stats = residual_variances(
@@ -49,7 +52,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         metavar="NAME",
         help="estimator whose validation residuals to measure",
     )
-    parser.add_argument("--data", required=True, type=Path, help="static data set (.npz)")
+    parser.add_argument(
+        "--data",
+        required=True,
+        type=Path,
+        nargs="+",
+        help="the estimator's training data set(s) (.npz), as given to fbg train-estimator",
+    )
     parser.add_argument("--out", type=Path, default=None, help="output JSON (default: shipped)")
     args = parser.parse_args(argv)
     print(fit_residuals(args.fit_residuals, args.data, args.out))

@@ -263,6 +263,9 @@ class KidneyScene(Scene):
         wall_law: contact law of the collecting-system wall (:data:`fbg_env.tissue.WALL_LAW`).
         sheath_law: contact law of the access sheath (:data:`fbg_env.tissue.SHEATH_LAW`).
         sdf_spacing_mm: node spacing of the wall's distance grid, mm.
+        visual_meshes: load the wall and sheath meshes into the world (for rendering, and
+            needed by ``contact="mesh"``). Without them (data generation with SDF contact) a
+            new anatomy costs its distance grid only, not its surface mesh as well.
     """
 
     name = "kidney"
@@ -279,8 +282,10 @@ class KidneyScene(Scene):
         wall_law: ContactLaw = WALL_LAW,
         sheath_law: ContactLaw = SHEATH_LAW,
         sdf_spacing_mm: float = 0.5,
+        visual_meshes: bool = True,
     ) -> None:
         super().__init__()
+        self.visual_meshes = bool(visual_meshes)
         if voxel_mm <= 0:
             raise ValueError(f"voxel_mm must be > 0, got {voxel_mm}")
         if sheath_end_mm < 0 or spacing_mm <= 0 or not sdf_spacing_mm > 0:
@@ -441,7 +446,10 @@ class KidneyScene(Scene):
 
     def build(self, client: PhysicsClient, mesh_contact: MeshCompliance | None = None) -> None:
         self._grids = [self.distance_grid(anatomy) for anatomy in self.anatomies]
-        for i, (anatomy, offset) in enumerate(zip(self.anatomies, self.offsets_mm, strict=True)):
+        if mesh_contact is not None and not self.visual_meshes:
+            raise ValueError("mesh contact needs the wall meshes: KidneyScene(visual_meshes=True)")
+        meshed = self.anatomies if self.visual_meshes else ()
+        for i, (anatomy, offset) in enumerate(zip(meshed, self.offsets_mm, strict=False)):
             sheath_path, kidney_path = self.mesh_paths(anatomy)
             for name, path, rgba in (
                 (f"sheath{i}", sheath_path, (0.6, 0.6, 0.65, 0.3)),

@@ -136,9 +136,15 @@ def test_dynamic_sweeps_to_270_and_back(dynamic_set: StrainDataset) -> None:
             assert np.all(np.isfinite(value)), name
 
 
-def test_kidney_trajectory_records_every_step(tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def kidney_cache(tmp_path_factory) -> Path:
+    """One cache of distance grids for the kidney tests (they share anatomy (4, 1, 0))."""
+    return tmp_path_factory.mktemp("meshes")
+
+
+def test_kidney_trajectory_records_every_step(kidney_cache: Path) -> None:
     ds = generate_kidney(
-        1, seed=4, workers=1, progress=False, num_anatomies=1, mesh_dir=tmp_path / "meshes"
+        1, seed=4, workers=1, progress=False, num_anatomies=1, mesh_dir=kidney_cache
     )
     assert ds.kind == "kidney" and len(ds) > 20
     np.testing.assert_array_equal(ds.time_index, np.arange(len(ds)))
@@ -150,7 +156,7 @@ def test_kidney_trajectory_records_every_step(tmp_path: Path) -> None:
     assert abs(ds.actuators[-1, 2]) < 1e-9
     # any worker count: trajectory 0 of two drawn on two workers is this one
     two = generate_kidney(
-        2, seed=4, workers=2, progress=False, num_anatomies=1, mesh_dir=tmp_path / "meshes"
+        2, seed=4, workers=2, progress=False, num_anatomies=1, mesh_dir=kidney_cache
     )
     assert set(np.unique(two.sequence_id)) == {0, 1} and two.metadata["timing"]["workers"] == 2
     first = two.sequence_id == 0
@@ -289,3 +295,89 @@ def test_cli_generates_and_saves(tmp_path: Path, capsys: pytest.CaptureFixture[s
     )
     assert code == 0 and len(StrainDataset.load(out)) == 2
     assert json.loads(capsys.readouterr().out)["stats"]["rows"] == 2
+
+
+# ---------------------------------------------------------------------- one device, waypoints
+def test_device_seed_gives_one_device_for_every_sample() -> None:
+    from estimators.data.generation import _settings
+    from estimators.data.protocols import SimulationProtocol
+    from fbg_env.sensing.calibration import Calibration
+    from fbg_env.sensing.fiber_layout import FiberLayout
+
+    one = generate_static(3, seed=5, workers=1, device_seed=7, **FAST)
+    many = generate_static(3, seed=5, workers=1, **FAST)
+    assert one.metadata["generator"]["device_seed"] == 7
+    # the same setups (bend, probe, temperature) measured by another device: other strains
+    np.testing.assert_array_equal(one.tip_mm, many.tip_mm)
+    assert not np.allclose(one.strains_ue, many.strains_ue)
+    # the protocol's sensor keeps the seeded device through resets
+    protocol = SimulationProtocol(
+        _settings("static", None, 1e-3, 0.5, 90.0, 0.3, 0.8, device_seed=7)
+    )
+    try:
+        expected = Calibration.from_device_seed(FiberLayout(), 7)
+        for seed in (0, 1):
+            protocol.sensor.reset(np.random.default_rng(seed))
+            np.testing.assert_array_equal(protocol.sensor.calibration.transfer, expected.transfer)
+    finally:
+        protocol.close()
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="device_seed must be an int >= 0 or None"):
+            generate_static(1, seed=0, workers=1, device_seed=bad, **FAST)
+
+
+def test_kidney_waypoints_roam_the_actuator_range_and_back_off_at_the_limit(
+    kidney_cache: Path,
+) -> None:
+    ds = generate_kidney(
+        2,
+        seed=4,
+        workers=1,
+        progress=False,
+        num_anatomies=1,
+        mesh_dir=kidney_cache,
+        motion="waypoints",
+        num_waypoints=4,
+        turn_back_force_n=0.2,
+    )
+    assert ds.metadata["generator"]["motion"] == "waypoints"
+    insertion, roll, bend = ds.actuators.T
+    # beyond the sweeps' 20-40 mm and +-60 deg: the whole insertion range and any roll
+    assert insertion.min() < 20.0 and insertion.max() > 20.0
+    assert np.max(np.abs(roll)) > math.radians(60.0)
+    assert np.max(np.abs(bend)) > math.radians(90.0)
+    # every step over the turn-back force is followed by a retreat of the insertion drive
+    over = np.flatnonzero(ds.force_n > 0.2)
+    assert over.size > 0
+    for row in over:
+        later = np.flatnonzero(
+            (ds.sequence_id == ds.sequence_id[row]) & (ds.time_index > ds.time_index[row])
+        )[:20]
+        if later.size and insertion[row] > 3.0:
+            assert insertion[later].min() < insertion[row] - 1.0
+    # no wall meshes are built for data generation (SDF contact only)
+    assert not list(kidney_cache.glob("*.obj"))
+    with pytest.raises(ValueError, match="motion must be one of"):
+        generate_kidney(1, seed=4, workers=1, progress=False, motion="spiral")
+    with pytest.raises(ValueError, match="num_waypoints must be an int >= 1"):
+        generate_kidney(1, seed=4, workers=1, progress=False, motion="waypoints", num_waypoints=0)
+
+
+def test_dataset_cli_rejects_kidney_flags_for_other_kinds(tmp_path: Path) -> None:
+    with pytest.raises(SystemExit):
+        main_dataset(["static", "--out", str(tmp_path / "s.npz"), "--waypoints", "3"])
+
+
+def test_load_datasets_concatenates_files_in_order(
+    static_set: StrainDataset, dynamic_set: StrainDataset, tmp_path: Path
+) -> None:
+    from estimators.data import load_datasets
+
+    a = static_set.save(tmp_path / "a.npz")
+    b = dynamic_set.save(tmp_path / "b.npz")
+    _assert_same(load_datasets(str(a)), static_set)
+    both = load_datasets([a, b])
+    _assert_same(both, StrainDataset.concatenate([static_set, dynamic_set]))
+    assert both.kind == "mixed" and both.num_sequences == 16 + 2
+    with pytest.raises(ValueError, match="need at least one path"):
+        load_datasets([])

@@ -115,3 +115,25 @@ def test_table_has_the_paper_columns_and_na_without_force(data) -> None:
 def test_empty_data_set_is_an_error(data) -> None:
     with pytest.raises(ValueError, match="empty"):
         evaluate(LookupEstimator(data), data.subset(np.zeros(len(data), dtype=bool)))
+
+
+def test_paper_comparison_puts_the_papers_numbers_beside_ours(data) -> None:
+    from estimators.evaluation.paper_tables import PAPER_TABLES, format_comparison
+    from estimators.evaluation.report import paper_row
+
+    ours = {
+        "Conv1D (one device)": evaluate(LookupEstimator(data, (0, 2, 0)), data),
+        "Conv1D kidney": evaluate(LookupEstimator(data, (1, 0, 0)), data),
+    }
+    names = {"Conv1D (one device)": paper_row("paper_conv1d+kalman"), "Conv1D kidney": ""}
+    lines = format_comparison("dynamic", ours, names).splitlines()
+    assert lines[0].startswith("| | Tip position error (mm) ours | paper | Shape error (mm) ours")
+    # ours first, then the paper's Table II row for Conv1D (1.05 ± 0.59 mm tip, ...)
+    assert lines[2].startswith("| Conv1D (one device) | 2.00 ± 0.00 | 1.05 ± 0.59 | 2.00 ± 0.00 |")
+    assert lines[2].endswith("| 27.81 ± 19.54 | 0.00 ± 0.00 | 3.79 ± 3.25 |")
+    # a row the paper does not have shows a dash in the paper's columns
+    assert lines[3].split(" | ")[2] == "–"
+    assert PAPER_TABLES["static"]["Conv1D"]["tip_position_error_mm"] == {"mean": 0.93, "std": 1.03}
+    assert paper_row("model") == "Model" and paper_row("fc") == "FC" and paper_row("oracle") == ""
+    with pytest.raises(ValueError, match="the paper has tables for"):
+        format_comparison("kidney", ours, names)
