@@ -115,6 +115,8 @@ class KalmanSmoothedEstimator(Estimator):
     first call after :meth:`reset` and a different one raises ValueError.
     """
 
+    stateful = True
+
     def __init__(
         self,
         base: Estimator,

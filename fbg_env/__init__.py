@@ -8,6 +8,9 @@ sensed by a helically wrapped single-core FBG fiber.
 
     env = gym.make("FBGUreteroscope-v0", estimator="oracle")
 
+``gym.make_vec("FBGUreteroscope-v0", num_envs=N, vectorization_mode="vector_entry_point")``
+makes the native batched env (:mod:`fbg_env.envs.ureteroscope_vector`).
+
 ``gym.make("fbg_env:FBGUreteroscope-v0")`` works without the import (Gymnasium imports the module
 named before the colon), which is what subprocess workers need.
 """
@@ -22,6 +25,7 @@ __version__ = "0.1.0"
 ENV_IDS: tuple[str, ...] = ("FBGUreteroscope-v0",)
 
 _ENTRY_POINTS = {"FBGUreteroscope-v0": "fbg_env.envs.ureteroscope_v0:FBGUreteroscopeEnv"}
+_VECTOR_ENTRY_POINTS = {"FBGUreteroscope-v0": "fbg_env.envs.ureteroscope_vector:make_vector_env"}
 _MAX_EPISODE_STEPS = {"FBGUreteroscope-v0": 400}
 
 
@@ -32,6 +36,7 @@ def register_envs() -> None:
             register(
                 id=env_id,
                 entry_point=_ENTRY_POINTS[env_id],
+                vector_entry_point=_VECTOR_ENTRY_POINTS[env_id],
                 max_episode_steps=_MAX_EPISODE_STEPS[env_id],
             )
 

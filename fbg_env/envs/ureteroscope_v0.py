@@ -214,6 +214,7 @@ class FBGUreteroscopeEnv(gym.Env):
         self._last_obs: np.ndarray | None = None
         self._truth: GroundTruth | None = None
         self._estimate: Estimate | None = None
+        self._estimate_row = 0
         self._strains: np.ndarray | None = None
         self._clipped_total = 0
         self._needs_reset = True
@@ -247,17 +248,51 @@ class FBGUreteroscopeEnv(gym.Env):
         return obs, self._info(truth, reward_terms=None, cost=0.0, fault=False, clipped=0)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        target, clipped = self.prepare_step(action)
+        self.sim.step(target, self.control_period_s)
+        truth = self.read_truth()
+        if truth is None:
+            return self._fault(clipped)
+        strains = self.measure(truth)
+        return self.complete_step(truth, self.estimate(strains[None, :], [truth]), 0, clipped)
+
+    # The pieces of step(), in order; the native vector env (ureteroscope_vector) runs the
+    # physics and the estimator of many envs in one batch between them.
+    def prepare_step(self, action: np.ndarray) -> tuple[ActuatorState, int]:
+        """Check ``action`` and turn it into the actuator target of this step; returns the
+        target and the number of clipped components."""
         if self._needs_reset:
             raise RuntimeError("call reset() before step() (and after a physics fault)")
         clipped_action, clipped = self._check_action(action)
         target = ActuatorState.from_array(
             self.sim.actuators.as_array() + clipped_action * self._max_rates * self.control_period_s
         )
-        self.sim.step(target, self.control_period_s)
+        return target, clipped
+
+    def read_truth(self) -> GroundTruth | None:
+        """The ground truth after the physics of a step, None on a physics fault."""
         truth = self.sim.ground_truth()
         if self.sim.physics_fault or not truth.is_finite():
-            return self._fault(clipped)
-        obs = self._observe(truth)
+            return None
+        return truth
+
+    def measure(self, truth: GroundTruth) -> np.ndarray:
+        """The sensor's strains (M,) µε of ``truth`` (drawn from the env's generator)."""
+        self._truth = truth
+        self._strains = self.sensor.measure(truth.profile, self.control_period_s, self.np_random)
+        return self._strains
+
+    def estimate(self, strains: np.ndarray, truth: list[GroundTruth]) -> Estimate | None:
+        """The estimator's output for (B, M) strains (None for ``"raw"``)."""
+        if self.estimator is None:
+            return None
+        return self.estimator.estimate(strains, truth=truth)
+
+    def complete_step(
+        self, truth: GroundTruth, estimate: Estimate | None, row: int, clipped: int
+    ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Observation (from row ``row`` of ``estimate``), reward, flags and info of a step."""
+        obs = self._encode(estimate, row)
         verdict = self.task.evaluate(truth)
         info = self._info(truth, verdict.reward_terms, verdict.cost, False, clipped)
         info["is_success"] = verdict.success
@@ -342,14 +377,16 @@ class FBGUreteroscopeEnv(gym.Env):
         return rotation.T @ (self.scene.target_mm - position)
 
     def _observe(self, truth: GroundTruth) -> np.ndarray:
-        self._truth = truth
-        self._strains = self.sensor.measure(truth.profile, self.control_period_s, self.np_random)
+        strains = self.measure(truth)
+        return self._encode(self.estimate(strains[None, :], [truth]), 0)
+
+    def _encode(self, estimate: Estimate | None, row: int) -> np.ndarray:
+        """The observation of the latest strains and row ``row`` of ``estimate``."""
         a = self.sim.actuators
         actuators = self.observer.actuator_block(a.insertion_mm, a.roll_rad, a.bend_rad)
         target_base = self._target_in_base_frame()
-        if self.estimator is not None:
-            self._estimate = self.estimator.estimate(self._strains[None, :], truth=[truth])
-        obs = self.observer.encode(self._strains, self._estimate, target_base, actuators)
+        self._estimate, self._estimate_row = estimate, row
+        obs = self.observer.encode(self._strains, estimate, target_base, actuators, row)
         self._last_obs = obs
         return obs
 
@@ -407,8 +444,10 @@ class FBGUreteroscopeEnv(gym.Env):
 
     @property
     def last_estimate(self) -> Estimate | None:
-        """The estimator's latest output (None for ``"raw"``)."""
-        return self._estimate
+        """The estimator's latest output for this env, a batch of one (None for ``"raw"``)."""
+        if self._estimate is None or self._estimate.batch_size == 1:
+            return self._estimate
+        return self._estimate.row(self._estimate_row)
 
     def privileged_observation(self, estimator: str = "oracle") -> np.ndarray:
         """This step's observation as ``estimator`` would have made it from the same strains,

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from numbers import Integral
 
 import numpy as np
@@ -54,6 +54,13 @@ class Estimate:
     def batch_size(self) -> int:
         return int(self.curvature_per_m.shape[0])
 
+    def row(self, index: int) -> Estimate:
+        """Row ``index`` of the batch as a batch of one."""
+        if not -self.batch_size <= index < self.batch_size:
+            raise IndexError(f"row {index} out of a batch of {self.batch_size}")
+        pick = slice(index, index + 1) if index != -1 else slice(index, None)
+        return Estimate(**{f.name: getattr(self, f.name)[pick] for f in fields(self)})
+
     @property
     def has_force(self) -> bool:
         """False for estimators that give shape only (their force fields are NaN)."""
@@ -69,6 +76,10 @@ class Estimator(ABC):
 
     #: Registry name, e.g. "oracle", "conv1d+kalman".
     name: str = "estimator"
+    #: Whether estimates depend on earlier calls (a temporal filter, reset per episode): such an
+    #: estimator serves one env, a stateless one may serve a batch of envs in one call (the
+    #: native vector env, :mod:`fbg_env.envs.ureteroscope_vector`).
+    stateful: bool = False
 
     def __init__(self, num_nodes: int) -> None:
         if isinstance(num_nodes, bool) or not isinstance(num_nodes, Integral):

@@ -95,7 +95,7 @@ class ContactState:
 
     def axial_resistance_n(self, axis: np.ndarray) -> float:
         """Force (N) with which the contacts push the tube back along unit ``axis``."""
-        return float(-(self.force_world_n.sum(axis=0) @ axis)) if self.in_contact else 0.0
+        return axial_resistance(self.force_world_n, axis) if self.in_contact else 0.0
 
     def contacts(self, merge_gap_mm: float) -> tuple[Contact, ...]:
         """Elements merged into contacts, largest normal force first: one per touching body
@@ -180,3 +180,15 @@ def merge_runs(
             for i in range(3):
                 mean_normal[r, i] /= norm
     return total, mean_point, mean_normal, mean_arc, main, run_body, run_force
+
+
+@numba.njit(cache=True)
+def axial_resistance(force_world_n: np.ndarray, axis: np.ndarray) -> float:
+    """Force (N) with which element forces (A, 3) N push the tube back along unit ``axis``:
+    minus their sum's component along it (summed element by element, then x, y, z: the single
+    and the batched substep both call this, so they agree to the last bit)."""
+    total = np.zeros(3)
+    for e in range(force_world_n.shape[0]):
+        for d in range(3):
+            total[d] += force_world_n[e, d]
+    return -(total[0] * axis[0] + total[1] * axis[1] + total[2] * axis[2])

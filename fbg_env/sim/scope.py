@@ -182,8 +182,12 @@ class ScopeChain:
             contact.damping if has_contact else np.zeros((dof, dof)),
             has_contact, contact.engine_applies, self.timestep_s, LOCK_STIFFNESS_FACTOR,
         )  # fmt: skip
-        self.client.set_joint_torques(self.name, self.joints, torque)
+        self.set_torques(torque)
         return torque
+
+    def set_torques(self, torque: np.ndarray) -> None:
+        """Hand pybullet the joint torques (2N,) mN*mm for its next step."""
+        self.client.set_joint_torques(self.name, self.joints, torque)
 
 
 @numba.njit(cache=True)

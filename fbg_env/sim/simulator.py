@@ -63,6 +63,19 @@ def default_node_arcs(config: ScopeConfig, num_nodes: int = 40) -> np.ndarray:
     return np.asarray(layout.axial_positions_mm)
 
 
+@dataclass(frozen=True)
+class StepPlan:
+    """One control step's plan (:meth:`ScopeSimulator.begin_step`): the rate-limited goal, the
+    number of substeps of ``timestep_s`` (s), the per-substep actuator ``increment`` (mm, rad,
+    rad) and the snapshot a refined redo restarts from."""
+
+    goal: ActuatorState
+    substeps: int
+    timestep_s: float
+    increment: np.ndarray
+    snapshot: tuple
+
+
 class ScopeSimulator:
     """A :class:`ScopeChain` in a :class:`Scene`, with rate-limited actuation.
 
@@ -254,21 +267,34 @@ class ScopeSimulator:
         """Advance ``duration_s`` (rounded to whole substeps) moving the actuators toward
         ``target`` at their rate limits, linearly within the interval. Returns the state reached.
         """
+        plan = self.begin_step(target, duration_s)
+        self._run_substeps(plan.goal, plan.substeps, plan.timestep_s)
+        self.finish_step(plan)
+        return self.actuators
+
+    def begin_step(self, target: ActuatorState, duration_s: float) -> StepPlan:
+        """The first part of :meth:`step`: the goal, substeps and a snapshot to redo from (the
+        batched driver, :mod:`fbg_env.sim.batched`, runs the substeps of many simulators
+        between this and :meth:`finish_step`)."""
         h = self.config.physics_timestep_s
         n = max(1, round(duration_s / h))
         goal = self.rate_limit(target, n * h)
-        snapshot = self._snapshot()
-        self._run_substeps(goal, n, h)
+        increment = (goal.as_array() - self.actuators.as_array()) / n
+        return StepPlan(goal, n, h, increment, self._snapshot())
+
+    def finish_step(self, plan: StepPlan) -> None:
+        """The last part of :meth:`step`: if the substeps faulted or went unsettled, redo the
+        control step from the plan's snapshot with :data:`REFINE` times shorter substeps."""
         if self.physics_fault or self._unsettled():
             # A contact-rich moment the default substep cannot resolve: redo this control step
             # with substeps REFINE times shorter (stable where the default is not).
-            self._restore(snapshot)
+            h = plan.timestep_s
+            self._restore(plan.snapshot)
             self._set_timestep(h / REFINE)
             # The redo covers the whole control step; only a fault stops it.
-            self._run_substeps(goal, n * REFINE, h / REFINE, stop_unsettled=False)
+            self._run_substeps(plan.goal, plan.substeps * REFINE, h / REFINE, stop_unsettled=False)
             self._set_timestep(h)
             self.refined_steps += 1
-        return self.actuators
 
     def _run_substeps(
         self, goal: ActuatorState, n: int, h: float, stop_unsettled: bool = True
@@ -276,13 +302,24 @@ class ScopeSimulator:
         start = self.actuators.as_array()
         increment = (goal.as_array() - start) / n
         for _ in range(n):
-            step = increment.copy()
-            if step[0] > 0 and self._resistance_n > self.config.max_insertion_force_n:
-                step[0] = 0.0  # the insertion drive slips against the wall
-            self._base_speed = (step[0] / h, step[1] / h)
-            self._substep(ActuatorState.from_array(self.actuators.as_array() + step), h)
+            self._substep(self.next_substep_state(increment, h), h)
             if self.physics_fault or (stop_unsettled and self._unsettled()):
                 return
+
+    def next_substep_state(self, increment: np.ndarray, h: float) -> ActuatorState:
+        """The actuator state one substep of ``h`` (s) on, moving by ``increment`` (insertion mm,
+        roll rad, bend rad) unless the insertion drive slips against the wall; sets the base
+        speed the contact reads."""
+        step = increment.copy()
+        if step[0] > 0 and self._resistance_n > self.config.max_insertion_force_n:
+            step[0] = 0.0  # the insertion drive slips against the wall
+        self._base_speed = (step[0] / h, step[1] / h)
+        return ActuatorState.from_array(self.actuators.as_array() + step)
+
+    @property
+    def settled(self) -> bool:
+        """No fault and no joint speed that calls for a refined redo (see :meth:`step`)."""
+        return not (self.physics_fault or self._unsettled())
 
     def _unsettled(self) -> bool:
         """Joint speeds no rate-limited actuation produces: the start of a numerical blow-up."""
@@ -341,12 +378,7 @@ class ScopeSimulator:
         self.step(self.actuators, duration_s)
 
     def _substep(self, state: ActuatorState, h: float) -> None:
-        self.actuators = state
-        self._place_base(state)
-        if self.substeps % self.mass_matrix_every == 0:
-            self.scope.update_mass_matrix(self._state[0])
-        # The base moved: contact at the start of this substep, looking one substep ahead.
-        position, rotation = self.base_pose(state)
+        position, rotation = self.begin_substep(state)
         q, qd = self._state
         contact = self.contact_model.evaluate(
             self.scene.contact_fields(), q, qd, position, rotation, self._base_speed, h
@@ -357,6 +389,24 @@ class ScopeSimulator:
         self.scene.before_substep(self.client, h, contact)
         load = self._tip_load_torque(q) if self.tip_load_n.any() else None
         self.scope.apply_torques(q, qd, state.bend_rad, contact, load)
+        self.end_substep(h)
+
+    def begin_substep(self, state: ActuatorState) -> tuple[np.ndarray, np.ndarray]:
+        """Move the actuators to ``state`` for the coming substep (and refresh the mass matrix
+        when due); returns the base position (mm) and rotation the substep's contact uses."""
+        self.actuators = state
+        self._place_base(state)
+        if self.substeps % self.mass_matrix_every == 0:
+            self.scope.update_mass_matrix(self._state[0])
+        # The base moved: contact at the start of this substep, looking one substep ahead.
+        return self.base_pose(state)
+
+    def end_substep(self, h: float, resistance_n: float | None = None) -> None:
+        """Step pybullet once with the torques set (``h`` s) and read the new joint state;
+        flags a physics fault. ``resistance_n`` (N), when given, is the substep's axial
+        resistance computed by a batched caller."""
+        if resistance_n is not None:
+            self._resistance_n = resistance_n
         self.client.step()
         self.substeps += 1
         self.time_s += h
@@ -369,6 +419,12 @@ class ScopeSimulator:
             and float(np.max(np.abs(q))) < _FAULT_JOINT_ANGLE
         ):
             self.physics_fault = True
+
+    @property
+    def joint_state_now(self) -> tuple[np.ndarray, np.ndarray]:
+        """The chain's joint angles (rad) and rates (rad/s) after the last substep (read-only
+        use)."""
+        return self._state
 
     def engage_probe(self, arc_mm: float, force_n: float, azimuth_rad: float = np.pi) -> None:
         """Press the :class:`ProbeScene` probe on the tube at ``arc_mm`` (mm from the proximal

@@ -1,0 +1,306 @@
+"""FBGUreteroscope-v0 as a native Gymnasium vector env: N scopes stepped together.
+
+``gym.make_vec("FBGUreteroscope-v0", num_envs=N, vectorization_mode="vector_entry_point", ...)``
+makes a :class:`FBGUreteroscopeVectorEnv`. Sub-env ``i`` is an
+:class:`~fbg_env.envs.ureteroscope_v0.FBGUreteroscopeEnv` (its task, sensor, observation and
+info are the single env's own code), and a step runs the pieces of the single env's ``step`` for
+all N with the expensive ones batched:
+
+* the physics of all N control steps in lockstep (:class:`~fbg_env.sim.batched.BatchedPhysics`:
+  one compiled contact-and-solve call per substep for every scope; pybullet stays per scope);
+* one estimator call on the (N, M) strains (a stateless estimator is shared by all sub-envs; a
+  stateful one, ``+kalman``, keeps one instance per sub-env and is called per sub-env);
+* the observations written into one (N, D) buffer.
+
+Seeding, episodes and numbers are the single env's: sub-env ``i`` reset with seed ``s`` and
+driven with the same actions reproduces ``gym.make("FBGUreteroscope-v0")`` reset with ``s``
+(the tests hold them equal), with the single env's ``max_episode_steps`` time limit applied here.
+``reset(seed=s)`` seeds sub-env ``i`` with ``s + i`` (as Gymnasium's ``SyncVectorEnv`` does), and
+a list of N seeds (``None`` entries allowed) seeds them one by one.
+
+Autoreset (``autoreset_mode``, also in ``metadata["autoreset_mode"]``): ``NEXT_STEP`` (default,
+Gymnasium's): the step after an episode's end resets that sub-env and returns its first
+observation with reward 0; ``SAME_STEP``: the ending step resets at once, the ended episode's
+last observation and info in ``info["final_obs"]`` / ``info["final_info"]`` (what SB3 needs,
+:mod:`agents.sb3.vector`); ``DISABLED``: reset sub-envs with ``reset(options={"reset_mask":
+mask})``. ``info`` follows the vector API: every key of the single env's info holds an array
+over sub-envs with a boolean mask ``info["_key"]`` of the sub-envs that reported it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from numbers import Integral
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from fbg_env.envs.ureteroscope_v0 import FBGUreteroscopeEnv
+from fbg_env.estimation.interface import Estimate, Estimator
+from fbg_env.sim.batched import BatchedPhysics
+from fbg_env.sim.ground_truth import GroundTruth
+
+#: The single env's episode step limit (the registered ``max_episode_steps``).
+DEFAULT_MAX_EPISODE_STEPS = 400
+
+
+class FBGUreteroscopeVectorEnv(VectorEnv):
+    """``num_envs`` FBGUreteroscope-v0 envs stepped as one batch (see the module docstring).
+
+    Args:
+        num_envs: sub-envs, >= 1.
+        max_episode_steps: steps after which an episode is truncated (None: no limit).
+        autoreset_mode: an :class:`~gymnasium.vector.AutoresetMode` or its value string.
+        estimator: as the single env's (a registry name or an
+            :class:`~fbg_env.estimation.interface.Estimator`; a stateful instance can serve only
+            ``num_envs=1``).
+        **env_kwargs: the single env's other constructor arguments (``render_mode`` excepted:
+            the vector env does not render).
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        max_episode_steps: int | None = DEFAULT_MAX_EPISODE_STEPS,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        estimator: str | Estimator = "oracle",
+        **env_kwargs: Any,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, Integral):
+            raise TypeError(f"num_envs must be an int, got {type(num_envs).__name__}")
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if max_episode_steps is not None and (
+            isinstance(max_episode_steps, bool)
+            or not isinstance(max_episode_steps, Integral)
+            or max_episode_steps < 1
+        ):
+            raise ValueError(
+                f"max_episode_steps must be an int >= 1 or None, got {max_episode_steps!r}"
+            )
+        try:
+            mode = AutoresetMode(autoreset_mode)
+        except ValueError as error:
+            raise ValueError(
+                f"autoreset_mode must be one of {[m.value for m in AutoresetMode]}, "
+                f"got {autoreset_mode!r}"
+            ) from error
+        if env_kwargs.get("render_mode") is not None:
+            raise ValueError("the vector env does not render; use the single env to render")
+        env_kwargs.pop("render_mode", None)
+        self.num_envs = int(num_envs)
+        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
+        self.autoreset_mode = mode
+        self.metadata = {**type(self).metadata, "autoreset_mode": mode}
+        first = FBGUreteroscopeEnv(estimator=estimator, **env_kwargs)
+        shared = first.estimator is not None and not first.estimator.stateful
+        if first.estimator is not None and first.estimator.stateful and self.num_envs > 1:
+            if isinstance(estimator, Estimator):
+                raise ValueError(
+                    f"a stateful Estimator instance ({estimator.name}) can serve one env only; "
+                    "pass its registry name so that each sub-env gets its own"
+                )
+        rest = [
+            FBGUreteroscopeEnv(estimator=first.estimator if shared else estimator, **env_kwargs)
+            for _ in range(self.num_envs - 1)
+        ]
+        #: The sub-envs (single envs, never stepped on their own by this class).
+        self.envs: list[FBGUreteroscopeEnv] = [first, *rest]
+        #: The estimator all sub-envs share, called once per step (None: per sub-env or raw).
+        self.shared_estimator: Estimator | None = first.estimator if shared else None
+        self.physics = BatchedPhysics([env.sim for env in self.envs])
+        self.single_observation_space = first.observation_space
+        self.single_action_space = first.action_space
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.render_mode = None
+        self.control_period_s = first.control_period_s
+        self._observations = np.zeros(
+            (self.num_envs, *self.single_observation_space.shape), dtype=np.float32
+        )
+        self._elapsed = np.zeros(self.num_envs, dtype=np.int64)
+        self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)
+        self._started = np.zeros(self.num_envs, dtype=np.bool_)
+
+    # ------------------------------------------------------------------ vector API
+    def reset(
+        self,
+        *,
+        seed: int | Sequence[int | None] | None = None,
+        options: dict[str, Any] | None = None,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset the sub-envs (all, or those of ``options["reset_mask"]``, a (N,) bool array);
+        ``seed``: an int (sub-env i gets ``seed + i``), a list of N seeds or None. Other
+        ``options`` go to every reset sub-env (the single env's ``anatomy`` / ``target``)."""
+        seeds = self._seeds(seed)
+        options = dict(options) if options is not None else {}
+        mask = options.pop("reset_mask", None)
+        if mask is None:
+            mask = np.ones(self.num_envs, dtype=np.bool_)
+        elif not (
+            isinstance(mask, np.ndarray)
+            and mask.dtype == np.bool_
+            and mask.shape == (self.num_envs,)
+        ):
+            raise ValueError(
+                f"options['reset_mask'] must be a bool array of shape ({self.num_envs},)"
+            )
+        elif not mask.any():
+            raise ValueError("options['reset_mask'] must select at least one sub-env")
+        infos: dict[str, Any] = {}
+        for i in np.flatnonzero(mask):
+            self._observations[i], info = self._reset_one(int(i), seeds[i], options or None)
+            infos = self._add_info(infos, info, int(i))
+        return self._observations.copy(), infos
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Step every sub-env with its row of ``actions`` (N, 3) (see the module docstring for
+        what happens at an episode's end in each autoreset mode)."""
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.shape != (self.num_envs, *self.single_action_space.shape):
+            raise ValueError(
+                f"actions must have shape ({self.num_envs}, "
+                f"{', '.join(map(str, self.single_action_space.shape))}), got {actions.shape}"
+            )
+        if not np.all(np.isfinite(actions)):
+            bad = np.flatnonzero(~np.all(np.isfinite(actions), axis=1)).tolist()
+            raise ValueError(f"actions must be finite (sub-envs {bad} are not)")
+        if not self._started.all():
+            raise RuntimeError("call reset() before step()")
+        rewards = np.zeros(self.num_envs)
+        terminated = np.zeros(self.num_envs, dtype=np.bool_)
+        truncated = np.zeros(self.num_envs, dtype=np.bool_)
+        infos: dict[str, Any] = {}
+        stepping = np.ones(self.num_envs, dtype=np.bool_)
+        if self.autoreset_mode is AutoresetMode.NEXT_STEP:
+            stepping = ~self._autoreset
+            for i in np.flatnonzero(self._autoreset):
+                self._observations[i], info = self._reset_one(int(i), None, None)
+                infos = self._add_info(infos, info, int(i))
+        elif self.autoreset_mode is AutoresetMode.DISABLED and self._autoreset.any():
+            raise RuntimeError(
+                f"sub-envs {np.flatnonzero(self._autoreset).tolist()} ended their episodes: reset "
+                "them with reset(options={'reset_mask': mask}) (autoreset is disabled)"
+            )
+        results = self._step_batch(np.flatnonzero(stepping), actions)
+        for i, (obs, reward, term, trunc, info) in results.items():
+            self._elapsed[i] += 1
+            if self.max_episode_steps is not None and self._elapsed[i] >= self.max_episode_steps:
+                trunc = True
+            self._observations[i] = obs
+            rewards[i], terminated[i], truncated[i] = reward, term, trunc
+            if self.autoreset_mode is AutoresetMode.SAME_STEP and (term or trunc):
+                infos = self._add_info(infos, {"final_obs": obs, "final_info": info}, i)
+                self._observations[i], info = self._reset_one(i, None, None)
+            infos = self._add_info(infos, info, i)
+        ended = terminated | truncated
+        if self.autoreset_mode is AutoresetMode.SAME_STEP:
+            self._autoreset[:] = False
+        else:
+            self._autoreset = ended
+        return self._observations.copy(), rewards, terminated, truncated, infos
+
+    def close_extras(self, **kwargs: Any) -> None:
+        for env in self.envs:
+            env.close()
+
+    # ------------------------------------------------------------------ sub-env access
+    def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
+        """``getattr(sub_env, name)`` of every sub-env, called with the arguments if callable."""
+        out = []
+        for env in self.envs:
+            attribute = getattr(env, name)
+            out.append(attribute(*args, **kwargs) if callable(attribute) else attribute)
+        return tuple(out)
+
+    def get_attr(self, name: str) -> tuple[Any, ...]:
+        """Attribute ``name`` of every sub-env."""
+        return tuple(getattr(env, name) for env in self.envs)
+
+    def set_attr(self, name: str, values: Any | Sequence[Any]) -> None:
+        """Set attribute ``name`` of the sub-envs: one value for all, or a list of N."""
+        if not isinstance(values, (list, tuple)):
+            values = [values] * self.num_envs
+        if len(values) != self.num_envs:
+            raise ValueError(f"set_attr needs {self.num_envs} values, got {len(values)}")
+        for env, value in zip(self.envs, values, strict=True):
+            setattr(env, name, value)
+
+    # ------------------------------------------------------------------ internals
+    def _seeds(self, seed: int | Sequence[int | None] | None) -> list[int | None]:
+        if seed is None:
+            return [None] * self.num_envs
+        if isinstance(seed, Integral) and not isinstance(seed, bool):
+            return [int(seed) + i for i in range(self.num_envs)]
+        if isinstance(seed, (list, tuple, np.ndarray)):
+            if len(seed) != self.num_envs:
+                raise ValueError(
+                    f"a list of seeds needs num_envs={self.num_envs} entries, got {len(seed)}"
+                )
+            return [None if s is None else int(s) for s in seed]
+        raise TypeError(f"seed must be an int, a list of ints or None, got {type(seed).__name__}")
+
+    def _reset_one(
+        self, i: int, seed: int | None, options: dict[str, Any] | None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        self._elapsed[i] = 0
+        self._autoreset[i] = False
+        self._started[i] = True
+        return self.envs[i].reset(seed=seed, options=options)
+
+    def _step_batch(
+        self, rows: np.ndarray, actions: np.ndarray
+    ) -> dict[int, tuple[np.ndarray, float, bool, bool, dict[str, Any]]]:
+        """The single env's ``step`` for sub-envs ``rows``: physics and estimator batched."""
+        rows = [int(i) for i in rows]
+        if not rows:
+            return {}
+        prepared = [self.envs[i].prepare_step(actions[i]) for i in rows]
+        self.physics.step(rows, [target for target, _ in prepared], self.control_period_s)
+        results: dict[int, tuple] = {}
+        good: list[int] = []
+        truths: list[GroundTruth] = []
+        strains: list[np.ndarray] = []
+        for i, (_, clipped) in zip(rows, prepared, strict=True):
+            env = self.envs[i]
+            truth = env.read_truth()
+            if truth is None:
+                results[i] = env._fault(clipped)
+                continue
+            good.append(i)
+            truths.append(truth)
+            strains.append(env.measure(truth))
+        estimates = self._estimates(good, strains, truths)
+        clipped_of = dict(zip(rows, (c for _, c in prepared), strict=True))
+        for row, (i, truth) in enumerate(zip(good, truths, strict=True)):
+            estimate, index = estimates[row]
+            results[i] = self.envs[i].complete_step(truth, estimate, index, clipped_of[i])
+        return dict(sorted(results.items()))
+
+    def _estimates(
+        self, rows: list[int], strains: list[np.ndarray], truths: list[GroundTruth]
+    ) -> list[tuple[Estimate | None, int]]:
+        """Per stepped sub-env, its estimate batch and row in it: one call for all with a shared
+        estimator, one per sub-env otherwise."""
+        if not rows:
+            return []
+        if self.shared_estimator is not None:
+            batch = self.shared_estimator.estimate(np.stack(strains), truth=truths)
+            return [(batch, row) for row in range(len(rows))]
+        return [
+            (self.envs[i].estimate(s[None, :], [t]), 0)
+            for i, s, t in zip(rows, strains, truths, strict=True)
+        ]
+
+
+def make_vector_env(num_envs: int = 1, **kwargs: Any) -> gym.vector.VectorEnv:
+    """The ``vector_entry_point`` of FBGUreteroscope-v0 (``gym.make_vec`` passes ``num_envs``,
+    the spec's ``max_episode_steps`` and the keyword arguments)."""
+    return FBGUreteroscopeVectorEnv(num_envs=num_envs, **kwargs)

@@ -1,0 +1,281 @@
+"""Many scopes' control steps at once: the substeps of N :class:`ScopeSimulator` in lockstep.
+
+Each simulator keeps its own pybullet client (DIRECT). One world holding all N chains would
+need one ``stepSimulation`` per substep instead of N, but bullet's step grows faster than
+linearly with the multibodies in a world (16 chains in one world took 2-8x the time of 16
+one-chain worlds here, see ``benchmarks/bench_vector_env.py --one-world``), so the chains stay
+apart and what is batched is everything around pybullet: per substep, the SDF contact
+(:func:`~fbg_env.sim.contact_kernels.wall_and_sheath_contact`), the insertion drive's axial
+resistance, the tendon's push-limited rest angles and the linearly implicit solve
+(:func:`~fbg_env.sim.scope.implicit_torques`) of every scope run in one compiled call, on the
+same compiled functions the single simulator calls, so the physics is the single simulator's to
+the last bit. The pybullet calls (mass matrix every ``mass_matrix_every`` substeps, bias forces,
+torques, ``stepSimulation``, joint states) stay per scope: pybullet has no batched form of them.
+
+A control step that faults or goes unsettled in any scope is redone for that scope alone by
+its own simulator (:meth:`ScopeSimulator.finish_step`), exactly as a single step would be.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numba
+import numpy as np
+from numba.typed import List as TypedList
+
+from fbg_env.sim.contact_kernels import wall_and_sheath_contact
+from fbg_env.sim.contact_state import axial_resistance
+from fbg_env.sim.scenes import Scene
+from fbg_env.sim.scope import LOCK_STIFFNESS_FACTOR, implicit_torques
+from fbg_env.sim.sdf_contact import SPECULATIVE_GAP_MM, SdfContact
+from fbg_env.sim.simulator import ActuatorState, ScopeSimulator, StepPlan
+
+
+def batchable(sim: ScopeSimulator) -> bool:
+    """Whether ``sim``'s substep is what :class:`BatchedPhysics` computes: SDF contact of at most
+    one gridded wall and one sheath (no point field), no GUI, no tip load, a scene without
+    actuated bodies."""
+    if not isinstance(sim.contact_model, SdfContact) or not sim._engine_pose_lazy:
+        return False
+    if type(sim.scene).before_substep is not Scene.before_substep or sim.tip_load_n.any():
+        return False
+    plan = sim.contact_model._plan(sim.scene.contact_fields())
+    return plan.compiled and not plan.points
+
+
+class BatchedPhysics:
+    """Steps the control steps of several simulators together (see the module docstring).
+
+    Args:
+        sims: the simulators, all of the same :class:`~fbg_env.sim.scope_config.ScopeConfig`
+            (equal chain geometry, substep and mass-matrix period).
+    """
+
+    def __init__(self, sims: Sequence[ScopeSimulator]) -> None:
+        self.sims = list(sims)
+        if not self.sims:
+            raise ValueError("BatchedPhysics needs at least one simulator")
+        first = self.sims[0]
+        for sim in self.sims[1:]:
+            if sim.config != first.config or sim.mass_matrix_every != first.mass_matrix_every:
+                raise ValueError("BatchedPhysics: every simulator needs the same ScopeConfig")
+        count, dof = len(self.sims), 2 * first.kinematics.num_joints
+        contact: SdfContact = first.contact_model  # type: ignore[assignment]
+        scope = first.scope
+        self._geometry = (
+            first.kinematics.joint_offsets_mm,
+            contact._segment,
+            contact._along,
+            contact.element_arc_mm,
+            contact.element_weight_mm,
+        )
+        self._chain = (
+            scope.stiffness,
+            scope._angle_limit,
+            np.ascontiguousarray(scope._bend_joints, dtype=np.int64),
+            np.ascontiguousarray(scope._push_limit_rad),
+        )
+        self._bend_segments = first.config.num_bending_segments
+        self._q = np.zeros((count, dof))
+        self._qd = np.zeros((count, dof))
+        self._bias = np.zeros((count, dof))
+        self._position = np.zeros((count, 3))
+        self._rotation = np.zeros((count, 3, 3))
+        self._speed = np.zeros((count, 2))
+        self._bend = np.zeros(count)
+        self._mass = np.zeros((count, dof, dof))
+        self._system = np.zeros((count, dof, dof))
+        self._damping = np.zeros((count, dof, dof))
+        self._mass_source: list[object] = [None] * count
+        # Per scope, its scene's fields as the kernel reads them (refreshed when they change).
+        self._field_plans: list[object] = [None] * count
+        self._grids = TypedList()
+        self._has_wall = np.zeros(count, dtype=np.bool_)
+        self._has_sheath = np.zeros(count, dtype=np.bool_)
+        self._origin = np.zeros((count, 3))
+        self._inv_h = np.ones(count)
+        self._wall = np.zeros((count, 3, 3))  # offset, entry, axis
+        self._wall_min_depth = np.zeros(count)
+        self._sheath = np.zeros((count, 2, 3))  # entry, axis
+        self._sheath_size = np.zeros((count, 2))  # radius, end depth
+        self._laws = np.zeros((count, 2, 5))
+        self._entry_axis = np.zeros((count, 3))
+
+    # ------------------------------------------------------------------ stepping
+    def step(
+        self, indices: Sequence[int], targets: Sequence[ActuatorState], duration_s: float
+    ) -> None:
+        """Advance simulators ``indices`` by ``duration_s`` toward ``targets`` (one each), as
+        :meth:`ScopeSimulator.step` would one by one. A simulator whose substep this class does
+        not compute (:func:`batchable`) steps on its own."""
+        if len(indices) != len(targets):
+            raise ValueError(f"{len(indices)} indices but {len(targets)} targets")
+        batch: list[int] = []
+        for i, target in zip(indices, targets, strict=True):
+            if batchable(self.sims[i]):
+                batch.append(i)
+            else:
+                self.sims[i].step(target, duration_s)
+        if not batch:
+            return
+        plans: dict[int, StepPlan] = {}
+        for i, target in zip(indices, targets, strict=True):
+            if i in batch:
+                plans[i] = self.sims[i].begin_step(target, duration_s)
+        self._refresh_fields(batch)
+        substeps = {plans[i].substeps for i in batch}
+        if len(substeps) != 1:
+            raise ValueError("BatchedPhysics: every simulator needs the same substep count")
+        h = plans[batch[0]].timestep_s
+        running = batch
+        for _ in range(substeps.pop()):
+            self._substep(running, plans, h)
+            running = [i for i in running if self.sims[i].settled]
+            if not running:
+                break
+        for i in batch:
+            self.sims[i].finish_step(plans[i])
+
+    def _substep(self, running: list[int], plans: dict[int, StepPlan], h: float) -> None:
+        for i in running:
+            sim = self.sims[i]
+            state = sim.next_substep_state(plans[i].increment, h)
+            position, rotation = sim.begin_substep(state)
+            q, qd = sim.joint_state_now
+            self._q[i] = q
+            self._qd[i] = qd
+            self._position[i] = position
+            self._rotation[i] = rotation
+            self._speed[i] = sim._base_speed
+            self._bend[i] = state.bend_rad / self._bend_segments
+            self._bias[i] = sim.client.bias_forces(sim.scope.name, q, qd)
+            scope = sim.scope
+            if self._mass_source[i] is not scope._mass:
+                self._mass[i] = scope._mass
+                self._system[i] = scope._system
+                self._damping[i] = scope._damping
+                self._mass_source[i] = scope._mass
+        active = np.asarray(running, dtype=np.int64)
+        torques, resistance = batched_substep_torques(
+            active, self._q, self._qd, *self._geometry, self._position, self._rotation,
+            self._speed, h, SPECULATIVE_GAP_MM, self.sims[running[0]].config.tube_radius_mm,
+            self._has_wall, self._grids, self._origin, self._inv_h, self._wall,
+            self._wall_min_depth, self._has_sheath, self._sheath, self._sheath_size, self._laws,
+            self._mass, self._system, self._damping, *self._chain, self._bend, self._bias,
+            self._entry_axis, LOCK_STIFFNESS_FACTOR,
+        )  # fmt: skip
+        for i in running:
+            sim = self.sims[i]
+            sim.scope.set_torques(torques[i])
+            sim.end_substep(h, float(resistance[i]))
+
+    def _refresh_fields(self, batch: list[int]) -> None:
+        """Load each scope's wall and sheath into the kernel's arrays when they changed (an
+        anatomy is selected at reset)."""
+        changed = False
+        for i in batch:
+            sim = self.sims[i]
+            plan = sim.contact_model._plan(sim.scene.contact_fields())
+            if plan is self._field_plans[i]:
+                continue
+            changed = True
+            self._field_plans[i] = plan
+            wall, sheath = plan.kernel_wall, plan.kernel_sheath
+            self._has_wall[i] = plan.wall is not None
+            self._has_sheath[i] = plan.sheath is not None
+            self._origin[i] = wall.grid.origin_mm
+            self._inv_h[i] = 1.0 / wall.grid.spacing_mm
+            self._wall[i] = (wall.offset_mm, wall.entry_mm, wall.axis)
+            self._wall_min_depth[i] = wall.min_depth_mm
+            self._sheath[i] = (sheath.entry_mm, sheath.axis)
+            self._sheath_size[i] = (sheath.radius_mm, sheath.end_depth_mm)
+            self._laws[i] = plan.kernel_laws
+            self._entry_axis[i] = sim.scene.entry_rotation[:, 2]
+        if changed or len(self._grids) == 0:
+            grids = TypedList()
+            for plan in self._field_plans:
+                grid = plan.kernel_wall.grid if plan is not None else None
+                grids.append(grid.values if grid is not None else _EMPTY_GRID)
+            self._grids = grids
+
+
+_EMPTY_GRID = np.zeros((2, 2, 2), dtype=np.float32)
+
+
+@numba.njit(cache=True)
+def batched_substep_torques(
+    active: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    offsets: np.ndarray,
+    segment_all: np.ndarray,
+    along_all: np.ndarray,
+    arc_all: np.ndarray,
+    weight_all: np.ndarray,
+    base_position: np.ndarray,
+    base_rotation: np.ndarray,
+    base_speed: np.ndarray,
+    h: float,
+    gap: float,
+    radius: float,
+    has_wall: np.ndarray,
+    grids,
+    origin: np.ndarray,
+    inv_h: np.ndarray,
+    wall: np.ndarray,
+    wall_min_depth: np.ndarray,
+    has_sheath: np.ndarray,
+    sheath: np.ndarray,
+    sheath_size: np.ndarray,
+    laws: np.ndarray,
+    mass: np.ndarray,
+    system: np.ndarray,
+    damping: np.ndarray,
+    stiffness: np.ndarray,
+    angle_limit: np.ndarray,
+    bend_joints: np.ndarray,
+    push_limit: np.ndarray,
+    bend_per_joint: np.ndarray,
+    bias: np.ndarray,
+    entry_axis: np.ndarray,
+    lock_factor: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One substep's joint torques (B, 2N) mN*mm and axial resistances (B,) N of the scopes
+    ``active`` (rows of the (B, ...) arrays): per scope, the SDF contact with look-ahead
+    (``wall_and_sheath_contact``), its resistance along the entry axis, the tendon's
+    push-limited rest angles (``ScopeChain.effective_rest_angles``) and the implicit solve
+    (``implicit_torques``), as :meth:`ScopeSimulator._substep` computes them. ``wall`` rows are
+    (offset, entry, axis) of each scope's wall, ``sheath`` rows (entry, axis), ``sheath_size``
+    (radius mm, end depth mm); ``base_speed`` (insertion mm/s, roll rad/s)."""
+    count, dof = q.shape
+    torques = np.zeros((count, dof))
+    resistance = np.zeros(count)
+    load = np.zeros(dof)
+    none = np.zeros((dof, dof))
+    for k in range(active.shape[0]):
+        b = active[k]
+        _, index, _, _, _, _, force, contact_torque, k_c, c_c = wall_and_sheath_contact(
+            q[b], qd[b], offsets, segment_all, along_all, arc_all, weight_all,
+            base_position[b], base_rotation[b], base_speed[b, 0], base_speed[b, 1], h, gap,
+            radius, has_wall[b], grids[b], origin[b], inv_h[b], wall[b, 0], wall[b, 1],
+            wall[b, 2], wall_min_depth[b], has_sheath[b], sheath[b, 0], sheath[b, 1],
+            sheath_size[b, 0], sheath_size[b, 1], laws[b], True,
+        )  # fmt: skip
+        has_contact = index.shape[0] > 0
+        if has_contact:
+            resistance[b] = axial_resistance(force, entry_axis[b])
+        else:
+            contact_torque = load
+            k_c = none
+            c_c = none
+        rest = np.zeros(dof)
+        for m in range(bend_joints.shape[0]):
+            j = bend_joints[m]
+            reach = push_limit[m]
+            rest[j] = q[b, j] + min(max(bend_per_joint[b] - q[b, j], -reach), reach)
+        torques[b] = implicit_torques(
+            mass[b], system[b], damping[b], stiffness, angle_limit, q[b], qd[b], rest, bias[b],
+            contact_torque, load, k_c, c_c, has_contact, False, h, lock_factor,
+        )  # fmt: skip
+    return torques, resistance
