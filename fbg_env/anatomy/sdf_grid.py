@@ -104,31 +104,37 @@ class SdfGrid:
         return _trilinear(points, self.origin_mm, 1.0 / self.spacing_mm, self.values)
 
 
+@numba.njit(cache=True, inline="always")
+def _cell(p: float, origin: float, inv_h: float, size: int) -> tuple[int, float, float]:
+    """Grid cell index, fraction within it and squared distance (mm^2) beyond the grid of one
+    coordinate ``p`` (mm) on an axis of ``size`` nodes from ``origin`` (mm)."""
+    u = (p - origin) * inv_h
+    top = size - 1.0
+    outside2 = 0.0
+    if u < 0.0:
+        outside2 = (u / inv_h) ** 2
+        u = 0.0
+    elif u > top:
+        outside2 = ((u - top) / inv_h) ** 2
+        u = top
+    i = min(int(u), size - 2)
+    return i, u - i, outside2
+
+
 @numba.njit(cache=True)
 def trilinear_point(
     values: np.ndarray, origin: np.ndarray, inv_h: float, px: float, py: float, pz: float
 ) -> tuple[float, float, float, float]:
     """Distance (mm) and its gradient (3 floats) at one point of a grid (compiled; see
     :meth:`SdfGrid.query`): trilinear interpolation and its exact partial derivatives."""
-    shape = values.shape
-    point = (px, py, pz)
+    # Scalars only: no per-call allocation (this runs per contact element, per substep).
+    i, fx, out_x = _cell(px, origin[0], inv_h, values.shape[0])
+    j, fy, out_y = _cell(py, origin[1], inv_h, values.shape[1])
+    m, fz, out_z = _cell(pz, origin[2], inv_h, values.shape[2])
     outside2 = 0.0
-    idx = [0, 0, 0]
-    frac = [0.0, 0.0, 0.0]
-    for a in range(3):
-        u = (point[a] - origin[a]) * inv_h
-        top = shape[a] - 1.0
-        if u < 0.0:
-            outside2 += (u / inv_h) ** 2
-            u = 0.0
-        elif u > top:
-            outside2 += ((u - top) / inv_h) ** 2
-            u = top
-        i = min(int(u), shape[a] - 2)
-        idx[a] = i
-        frac[a] = u - i
-    i, j, m = idx[0], idx[1], idx[2]
-    fx, fy, fz = frac[0], frac[1], frac[2]
+    outside2 += out_x
+    outside2 += out_y
+    outside2 += out_z
     c000 = values[i, j, m]
     c100 = values[i + 1, j, m]
     c010 = values[i, j + 1, m]

@@ -81,18 +81,23 @@ def wall_and_sheath_depths(
             for i in range(3):
                 axial += (centres[e, i] - sheath_entry[i]) * sheath_axis[i]
             if axial < sheath_end:
+                # Scalars, not a per-element array: no allocation in this loop.
+                rx = centres[e, 0] - sheath_entry[0] - axial * sheath_axis[0]
+                ry = centres[e, 1] - sheath_entry[1] - axial * sheath_axis[1]
+                rz = centres[e, 2] - sheath_entry[2] - axial * sheath_axis[2]
                 rho2 = 0.0
-                radial = np.empty(3)
-                for i in range(3):
-                    radial[i] = centres[e, i] - sheath_entry[i] - axial * sheath_axis[i]
-                    rho2 += radial[i] * radial[i]
+                rho2 += rx * rx
+                rho2 += ry * ry
+                rho2 += rz * rz
                 rho = np.sqrt(rho2)
                 d = rho - sheath_radius + radius
                 if d > depth[e]:
                     depth[e] = d
                     which[e] = 0
-                    for i in range(3):
-                        normal[e, i] = -radial[i] / max(rho, 1e-12)
+                    scale = max(rho, 1e-12)
+                    normal[e, 0] = -rx / scale
+                    normal[e, 1] = -ry / scale
+                    normal[e, 2] = -rz / scale
         if has_wall:
             axial = 0.0
             for i in range(3):
@@ -264,25 +269,32 @@ def wall_and_sheath_contact(
     if gap > 0.0:
         # Elements short of a wall are candidates only if the chain's current motion (joints
         # and base, over the lookahead) brings them in; element_forces then decides exactly.
-        q_ahead = q + lookahead_s * qd
-        axis = base_rotation[:, 2]
-        position_ahead = base_position + (insertion_speed * lookahead_s) * axis
-        angle = roll_rate * lookahead_s
-        turn = np.eye(3)
-        turn[0, 0] = turn[1, 1] = np.cos(angle)
-        turn[1, 0] = np.sin(angle)
-        turn[0, 1] = -turn[1, 0]
-        rotation_ahead = base_rotation @ turn  # the roll is about the base's own z axis
-        p_ahead, _, r_ahead = chain_frames(q_ahead, offsets)
-        centres_ahead = element_centres(
-            p_ahead, r_ahead, segment_all, along_all, arc_all, position_ahead, rotation_ahead
-        )
-        depth_ahead, _, _ = wall_and_sheath_depths(
-            centres_ahead, radius, has_wall, values, origin, inv_h, wall_offset, wall_entry,
-            wall_axis, wall_min_depth, has_sheath, sheath_entry, sheath_axis, sheath_radius,
-            sheath_end,
-        )  # fmt: skip
-        active = np.flatnonzero((depth > 0.0) | ((depth > -gap) & (depth_ahead > 0.0)))
+        # Only the elements within the gap need the look-ahead pose.
+        near = np.flatnonzero((depth > -gap) & (depth <= 0.0))
+        brought_in = np.zeros(depth.shape[0], dtype=np.bool_)
+        if near.shape[0] > 0:
+            q_ahead = q + lookahead_s * qd
+            axis = base_rotation[:, 2]
+            position_ahead = base_position + (insertion_speed * lookahead_s) * axis
+            angle = roll_rate * lookahead_s
+            turn = np.eye(3)
+            turn[0, 0] = turn[1, 1] = np.cos(angle)
+            turn[1, 0] = np.sin(angle)
+            turn[0, 1] = -turn[1, 0]
+            rotation_ahead = base_rotation @ turn  # the roll is about the base's own z axis
+            p_ahead, _, r_ahead = chain_frames(q_ahead, offsets)
+            centres_ahead = element_centres(
+                p_ahead, r_ahead, segment_all[near], along_all[near], arc_all[near],
+                position_ahead, rotation_ahead,
+            )  # fmt: skip
+            depth_ahead, _, _ = wall_and_sheath_depths(
+                centres_ahead, radius, has_wall, values, origin, inv_h, wall_offset, wall_entry,
+                wall_axis, wall_min_depth, has_sheath, sheath_entry, sheath_axis, sheath_radius,
+                sheath_end,
+            )  # fmt: skip
+            for k in range(near.shape[0]):
+                brought_in[near[k]] = depth_ahead[k] > 0.0
+        active = np.flatnonzero((depth > 0.0) | brought_in)
     else:
         active = np.flatnonzero(depth > 0.0)
     count = active.shape[0]
