@@ -34,6 +34,58 @@ from typing import Any, SupportsFloat
 import gymnasium as gym
 
 
+class DualAscent:
+    """The multiplier of one env and its dual-ascent update (module docstring).
+
+    Args:
+        cost_limit: per-step cost budget ``d`` (fraction of steps allowed over the limit), >= 0.
+        lambda_init: initial multiplier, reward units per unit cost, >= 0.
+        lambda_lr: dual step size ``eta`` per episode, >= 0 (0: fixed penalty).
+        lambda_max: upper clip of the multiplier, > 0.
+        running_decay: weight of the old value in the monitoring moving average, in [0, 1).
+    """
+
+    def __init__(
+        self,
+        cost_limit: float = 0.0,
+        lambda_init: float = 1.0,
+        lambda_lr: float = 0.05,
+        lambda_max: float = 100.0,
+        running_decay: float = 0.9,
+    ) -> None:
+        for name, value in (
+            ("cost_limit", cost_limit),
+            ("lambda_init", lambda_init),
+            ("lambda_lr", lambda_lr),
+        ):
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value}")
+        if not (math.isfinite(lambda_max) and lambda_max > 0):
+            raise ValueError(f"lambda_max must be finite and > 0, got {lambda_max}")
+        if not 0 <= running_decay < 1:
+            raise ValueError(f"running_decay must be in [0, 1), got {running_decay}")
+        self.cost_limit = float(cost_limit)
+        self.lambda_lr = float(lambda_lr)
+        self.lambda_max = float(lambda_max)
+        self.running_decay = float(running_decay)
+        self.lagrange_lambda = min(float(lambda_init), self.lambda_max)
+        self.cost_rate_running: float | None = None
+
+    def update(self, cost_rate: SupportsFloat) -> float:
+        """One dual-ascent step from an observed cost rate (costs per step); returns new lambda."""
+        rate = float(cost_rate)
+        if not math.isfinite(rate):
+            raise ValueError(f"cost_rate must be finite, got {rate}")
+        step = self.lambda_lr * (rate - self.cost_limit)
+        self.lagrange_lambda = min(max(self.lagrange_lambda + step, 0.0), self.lambda_max)
+        if self.cost_rate_running is None:
+            self.cost_rate_running = rate
+        else:
+            d = self.running_decay
+            self.cost_rate_running = d * self.cost_rate_running + (1 - d) * rate
+        return self.lagrange_lambda
+
+
 class LagrangianCostWrapper(gym.Wrapper):
     """Subtract ``lambda * info["cost"]`` from the reward; update ``lambda`` by dual ascent.
 
@@ -56,34 +108,25 @@ class LagrangianCostWrapper(gym.Wrapper):
 
         Args:
             env: an env that puts a per-step cost (>= 0; 1.0 = violation) in ``info[cost_key]``.
-            cost_limit: per-step cost budget ``d`` (fraction of steps allowed over the limit), >= 0.
-            lambda_init: initial multiplier, reward units per unit cost, >= 0.
-            lambda_lr: dual step size ``eta`` per episode, >= 0 (0: fixed penalty).
-            lambda_max: upper clip of the multiplier, > 0.
             cost_key: the ``info`` key holding the cost.
-            running_decay: weight of the old value in the monitoring moving average, in [0, 1).
+            cost_limit, lambda_init, lambda_lr, lambda_max, running_decay: as
+                :class:`DualAscent`'s.
         """
         super().__init__(env)
-        for name, value in (
-            ("cost_limit", cost_limit),
-            ("lambda_init", lambda_init),
-            ("lambda_lr", lambda_lr),
-        ):
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be finite and >= 0, got {value}")
-        if not (math.isfinite(lambda_max) and lambda_max > 0):
-            raise ValueError(f"lambda_max must be finite and > 0, got {lambda_max}")
-        if not 0 <= running_decay < 1:
-            raise ValueError(f"running_decay must be in [0, 1), got {running_decay}")
-        self.cost_limit = float(cost_limit)
-        self.lambda_lr = float(lambda_lr)
-        self.lambda_max = float(lambda_max)
+        self.dual = DualAscent(cost_limit, lambda_init, lambda_lr, lambda_max, running_decay)
         self.cost_key = cost_key
-        self.running_decay = float(running_decay)
-        self.lagrange_lambda = min(float(lambda_init), self.lambda_max)
-        self.cost_rate_running: float | None = None
         self._episode_cost = 0.0
         self._episode_steps = 0
+
+    @property
+    def lagrange_lambda(self) -> float:
+        """The multiplier the next step uses."""
+        return self.dual.lagrange_lambda
+
+    @property
+    def cost_rate_running(self) -> float | None:
+        """Moving average of the finished episodes' cost rates (None before the first)."""
+        return self.dual.cost_rate_running
 
     def reset(self, **kwargs: Any):
         self._episode_cost = 0.0
@@ -109,14 +152,4 @@ class LagrangianCostWrapper(gym.Wrapper):
 
     def update_lambda(self, cost_rate: SupportsFloat) -> float:
         """One dual-ascent step from an observed cost rate (costs per step); returns new lambda."""
-        rate = float(cost_rate)
-        if not math.isfinite(rate):
-            raise ValueError(f"cost_rate must be finite, got {rate}")
-        step = self.lambda_lr * (rate - self.cost_limit)
-        self.lagrange_lambda = min(max(self.lagrange_lambda + step, 0.0), self.lambda_max)
-        if self.cost_rate_running is None:
-            self.cost_rate_running = rate
-        else:
-            d = self.running_decay
-            self.cost_rate_running = d * self.cost_rate_running + (1 - d) * rate
-        return self.lagrange_lambda
+        return self.dual.update(cost_rate)

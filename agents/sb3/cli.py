@@ -8,7 +8,7 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from agents.sb3.config import ALGOS, AgentTrainConfig, valid_estimators
+from agents.sb3.config import ALGOS, VEC_ENVS, AgentTrainConfig, valid_estimators
 from agents.sb3.evaluation import evaluate_policy_stats
 from agents.sb3.training import train_agent
 from fbg_env.envs.ureteroscope_v0 import TARGET_GROUPS
@@ -44,6 +44,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--estimator", default=d.estimator, help="estimator name, or 'raw' (strains)")
     p.add_argument("--timesteps", type=positive_int, default=d.total_timesteps, help="env steps")
     p.add_argument("--envs", type=positive_int, default=d.n_envs, help="parallel envs")
+    p.add_argument(
+        "--vec-env",
+        choices=VEC_ENVS,
+        default=d.vec_env,
+        help="native: the batched env, the scopes stepped together in one process (default); "
+        "subproc: one process per env (SubprocVecEnv); dummy: envs one after another",
+    )
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--out", type=Path, default=Path("agent"), help="output directory")
     p.add_argument("--net", type=positive_int, nargs="+", default=d.net_arch, help="layer sizes")
@@ -112,6 +119,7 @@ def main_train_agent(argv: Sequence[str]) -> int:
         estimator=args.estimator,
         total_timesteps=args.timesteps,
         n_envs=args.envs,
+        vec_env=args.vec_env,
         seed=args.seed,
         net_arch=list(args.net),
         learning_rate=args.lr,

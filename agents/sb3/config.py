@@ -14,6 +14,10 @@ from agents.rollout import env_estimator_choices
 from fbg_env.envs.ureteroscope_v0 import check_target_group
 
 ALGOS: tuple[str, ...] = ("ppo", "sac")
+#: How the training envs are vectorised: the native batched env (one process, the scopes
+#: stepped together, :mod:`agents.sb3.vector`), ``SubprocVecEnv`` (one process per env when
+#: ``n_envs > 1``) or ``DummyVecEnv`` (envs stepped one after another).
+VEC_ENVS: tuple[str, ...] = ("native", "subproc", "dummy")
 CHECKPOINT_PREFIX = "agent"
 CURVE_COLUMNS: tuple[str, ...] = (
     "source",
@@ -36,7 +40,9 @@ class AgentTrainConfig:
             ``"raw"``).
         total_timesteps: env steps to train for, counted over all envs (a resumed run trains up to
             this total).
-        n_envs: parallel envs (``SubprocVecEnv`` when > 1).
+        n_envs: parallel envs.
+        vec_env: how they are vectorised (:data:`VEC_ENVS`): ``"native"`` (the batched env,
+            default), ``"subproc"`` (``SubprocVecEnv`` when ``n_envs > 1``) or ``"dummy"``.
         seed: seed of the envs (``seed + i`` for env i), of the eval env (``seed + 10_000``) and of
             the algorithm.
         net_arch: hidden layer sizes of the policy and value/Q networks.
@@ -74,6 +80,7 @@ class AgentTrainConfig:
     estimator: str = "conv1d"
     total_timesteps: int = 100_000
     n_envs: int = 2
+    vec_env: str = "native"
     seed: int = 0
     net_arch: list[int] = field(default_factory=lambda: [64, 64])
     learning_rate: float = 3e-4
@@ -106,6 +113,8 @@ class AgentTrainConfig:
         """Raise ``ValueError`` naming the first bad field; return ``self``."""
         if self.algo not in ALGOS:
             raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
+        if self.vec_env not in VEC_ENVS:
+            raise ValueError(f"vec_env must be one of {VEC_ENVS}, got {self.vec_env!r}")
         valid = valid_estimators()
         if self.estimator not in valid:
             raise ValueError(

@@ -39,6 +39,7 @@ from agents.rollout import ENV_ID
 from agents.sb3.callbacks import make_callbacks
 from agents.sb3.config import CHECKPOINT_PREFIX, AgentTrainConfig, env_kwargs
 from agents.sb3.curve import LearningCurve, plot_learning_curve
+from agents.sb3.vector import make_native_vec_env
 from fbg_env.estimation.registry import RAW
 from fbg_env.utils.atomic_files import atomic_write
 from fbg_env.utils.paths import PathArg, as_path
@@ -56,7 +57,9 @@ def _wrap_env(env, lagrangian: dict[str, float] | None):
 def make_train_env(
     config: AgentTrainConfig, lambda_init: float | None = None, seed_offset: int = 0
 ):
-    """The vectorised training env (``SubprocVecEnv`` for ``n_envs > 1``), Monitor-wrapped.
+    """The vectorised training env: by ``config.vec_env``, the native batched env through
+    :class:`~agents.sb3.vector.NativeVecEnv` (default), or Monitor-wrapped envs in a
+    ``SubprocVecEnv`` (``n_envs > 1``) or ``DummyVecEnv``.
 
     Env ``i`` is seeded ``config.seed + seed_offset + i`` (a resumed run passes its timestep
     count as ``seed_offset`` so it does not replay the first run's episodes).
@@ -69,11 +72,16 @@ def make_train_env(
             "lambda_init": initial if lambda_init is None else lambda_init,
             "lambda_lr": config.lambda_lr if config.lagrangian else 0.0,
         }
+    if config.vec_env == "native":
+        return make_native_vec_env(
+            config.n_envs, config.seed + seed_offset, env_kwargs(config), lagrangian
+        )
+    subproc = config.vec_env == "subproc" and config.n_envs > 1
     return make_vec_env(
         ENV_ID,
         n_envs=config.n_envs,
         seed=config.seed + seed_offset,
-        vec_env_cls=SubprocVecEnv if config.n_envs > 1 else DummyVecEnv,
+        vec_env_cls=SubprocVecEnv if subproc else DummyVecEnv,
         env_kwargs=env_kwargs(config),
         wrapper_class=partial(_wrap_env, lagrangian=lagrangian),
     )
