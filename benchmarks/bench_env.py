@@ -15,44 +15,13 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import dataclass, field
 
 import gymnasium as gym
 import numpy as np
 
 import fbg_env  # noqa: F401  (registers the id)
 from agents.scripted import ForceAwareController
-
-
-@dataclass
-class Tally:
-    """Accumulated time and counts of one workload."""
-
-    steps: int = 0
-    seconds: float = 0.0
-    physics_s: float = 0.0
-    estimator_s: float = 0.0
-    in_contact: int = 0
-    extra: dict = field(default_factory=dict)
-
-    @property
-    def per_second(self) -> float:
-        return self.steps / self.seconds if self.seconds else float("nan")
-
-
-class Timed:
-    """Wraps a callable, adding up the seconds spent in it."""
-
-    def __init__(self, call) -> None:
-        self.call = call
-        self.seconds = 0.0
-
-    def __call__(self, *args, **kwargs):
-        start = time.perf_counter()
-        try:
-            return self.call(*args, **kwargs)
-        finally:
-            self.seconds += time.perf_counter() - start
+from fbg_env.utils.benchmark import Tally, Timed, make_panda, panda_block
 
 
 class Workload:
@@ -96,17 +65,6 @@ class Workload:
             self.tally.estimator_s += self.estimate.seconds - estimate0
 
 
-def panda_block(env, steps: int, rng: np.random.Generator, tally: Tally) -> None:
-    for _ in range(steps):
-        action = rng.uniform(-1.0, 1.0, 3).astype(np.float32)
-        start = time.perf_counter()
-        _, _, terminated, truncated, _ = env.step(action)
-        tally.seconds += time.perf_counter() - start
-        if terminated or truncated:
-            env.reset()
-    tally.steps += steps
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--steps", type=int, default=200, help="steps per block")
@@ -116,11 +74,9 @@ def main() -> None:
     if args.steps < 1 or args.blocks < 1:
         parser.error("--steps and --blocks must be >= 1")
     try:
-        import panda_gym  # noqa: F401
-    except ImportError:
-        parser.error('PandaReach-v3 needs panda-gym: pip install -e ".[bench]"')
-    panda = gym.make("PandaReach-v3")
-    panda.reset(seed=0)
+        panda = make_panda()
+    except ImportError as error:
+        parser.error(str(error))
     panda_rng = np.random.default_rng(0)
     panda_tally = Tally()
     workloads = {

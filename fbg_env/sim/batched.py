@@ -77,6 +77,8 @@ class BatchedPhysics:
             np.ascontiguousarray(scope._push_limit_rad),
         )
         self._bend_segments = first.config.num_bending_segments
+        #: The compiled substep kernel (an attribute, so that a benchmark can time it).
+        self.kernel = batched_substep_torques
         self._q = np.zeros((count, dof))
         self._qd = np.zeros((count, dof))
         self._bias = np.zeros((count, dof))
@@ -157,7 +159,7 @@ class BatchedPhysics:
                 self._damping[i] = scope._damping
                 self._mass_source[i] = scope._mass
         active = np.asarray(running, dtype=np.int64)
-        torques, resistance = batched_substep_torques(
+        torques, resistance = self.kernel(
             active, self._q, self._qd, *self._geometry, self._position, self._rotation,
             self._speed, h, SPECULATIVE_GAP_MM, self.sims[running[0]].config.tube_radius_mm,
             self._has_wall, self._grids, self._origin, self._inv_h, self._wall,

@@ -13,7 +13,7 @@ import pstats
 import statistics
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import gymnasium as gym
 import numpy as np
@@ -40,6 +40,64 @@ class Throughput:
     @property
     def microseconds_each(self) -> float:
         return 1e6 * self.seconds / self.count if self.count else float("nan")
+
+
+@dataclass
+class Tally:
+    """Accumulated time and counts of one workload of an alternating benchmark."""
+
+    steps: int = 0
+    seconds: float = 0.0
+    physics_s: float = 0.0
+    estimator_s: float = 0.0
+    in_contact: int = 0
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def per_second(self) -> float:
+        return self.steps / self.seconds if self.seconds else float("nan")
+
+
+class Timed:
+    """Wraps a callable, adding up the seconds spent in it (and counting the calls)."""
+
+    def __init__(self, call: Callable) -> None:
+        self.call = call
+        self.seconds = 0.0
+        self.calls = 0
+
+    def __call__(self, *args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return self.call(*args, **kwargs)
+        finally:
+            self.seconds += time.perf_counter() - start
+            self.calls += 1
+
+
+def make_panda() -> gym.Env:
+    """panda-gym's ``PandaReach-v3``, reset with seed 0 (the reference of the env benchmarks;
+    ImportError naming the extra if panda-gym is missing)."""
+    try:
+        import panda_gym  # noqa: F401
+    except ImportError as error:
+        raise ImportError('PandaReach-v3 needs panda-gym: pip install -e ".[bench]"') from error
+    panda = gym.make("PandaReach-v3")
+    panda.reset(seed=0)
+    return panda
+
+
+def panda_block(env: gym.Env, steps: int, rng: np.random.Generator, tally: Tally) -> None:
+    """``steps`` steps of ``env`` with uniform random actions from ``rng``, resetting at episode
+    ends; only the ``step`` calls are timed, into ``tally``."""
+    for _ in range(steps):
+        action = rng.uniform(-1.0, 1.0, 3).astype(np.float32)
+        start = time.perf_counter()
+        _, _, terminated, truncated, _ = env.step(action)
+        tally.seconds += time.perf_counter() - start
+        if terminated or truncated:
+            env.reset()
+    tally.steps += steps
 
 
 def median_seconds(fn: Callable[[], object], number: int, repeats: int = 7) -> float:

@@ -1,0 +1,250 @@
+"""Env steps/s of the native vector env (N scopes stepped together) against PandaReach-v3.
+
+Blocks of PandaReach-v3 steps (random actions, one env), of the native
+``FBGUreteroscope-v0`` vector env (``--num-envs`` sub-envs, ``--estimator``, in the kidney with
+contact: seeded random actions that keep inserting, and the scripted force-aware controller per
+sub-env) and of the single env (random actions) are alternated in one process, so all see the
+same machine load; the ratios are what to read. Only the ``step`` calls are timed. Env steps
+count every sub-env: a vector step of N sub-envs is N env steps.
+
+Inside the vector step it also times (shares of the step): the batched physics
+(``BatchedPhysics.step``) and within it the pybullet calls (``stepSimulation``, joint states,
+torques, bias forces, mass matrices) and the one compiled contact-and-solve call per substep;
+the ground-truth read-out (``ScopeSimulator.ground_truth``); the estimator call; the rest
+(sensor, observation, reward, info, Python glue).
+
+``--one-world`` first compares stepping N bare chains in one pybullet world against N one-chain
+worlds (why each scope keeps its own client, :mod:`fbg_env.sim.batched`).
+
+Run: ``pip install -e ".[bench]"`` then
+``OMP_NUM_THREADS=1 python benchmarks/bench_vector_env.py`` (``--num-envs``, ``--blocks``,
+``--steps``, ``--estimator``, ``--one-world``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import fbg_env  # noqa: F401  (registers the id)
+from agents.scripted import ForceAwareController
+from fbg_env.sim.physics_client import PhysicsClient
+from fbg_env.sim.scope import ScopeChain
+from fbg_env.sim.scope_config import ScopeConfig
+from fbg_env.utils.benchmark import Tally, Timed, make_panda, panda_block
+
+#: The pybullet facade's methods a substep calls (timed together as "pybullet").
+PYBULLET_CALLS = ("step", "joint_states", "set_joint_torques", "bias_forces", "mass_matrix")
+
+
+class VectorWorkload:
+    """The vector env driven by ``"random"`` actions (seeded, inserting) or ``"scripted"`` (one
+    force-aware controller per sub-env), with timers on the parts of its step."""
+
+    def __init__(self, num_envs: int, estimator: str, policy: str, seed: int = 0) -> None:
+        self.env = gym.make_vec(
+            "FBGUreteroscope-v0",
+            num_envs=num_envs,
+            vectorization_mode="vector_entry_point",
+            autoreset_mode="SameStep",
+            estimator=estimator,
+            target_group="reachable",
+        )
+        self.num_envs = num_envs
+        self.policy = policy
+        self.rng = np.random.default_rng(seed)
+        self.timers = {name: Timed(lambda: None) for name in ("physics", "truth", "estimator")}
+        self.timers["pybullet"] = Timed(lambda: None)
+        self.timers["kernel"] = Timed(self.env.physics.kernel)
+        self._instrument()
+        self.controllers = (
+            [ForceAwareController.for_env(sub) for sub in self.env.envs]
+            if policy == "scripted"
+            else None
+        )
+        self.obs, _ = self.env.reset(seed=seed)
+        self.tally = Tally()
+        self.shares = dict.fromkeys(self.timers, 0.0)
+        self.contact_steps = 0
+
+    def _instrument(self) -> None:
+        env = self.env
+        self.timers["physics"].call = env.physics.step
+        env.physics.step = self.timers["physics"]
+        env.physics.kernel = self.timers["kernel"]
+        for sub in env.envs:
+            sim = sub.sim
+            sim.ground_truth = _shared(self.timers["truth"], sim.ground_truth)
+            for name in PYBULLET_CALLS:
+                setattr(
+                    sim.client, name, _shared(self.timers["pybullet"], getattr(sim.client, name))
+                )
+        if env.shared_estimator is not None:
+            estimator = env.shared_estimator
+            estimator.estimate = _shared(self.timers["estimator"], estimator.estimate)
+
+    def run(self, steps: int) -> None:
+        before = {name: t.seconds for name, t in self.timers.items()}
+        for _ in range(steps):
+            if self.controllers is not None:
+                actions = np.stack([c(o) for c, o in zip(self.controllers, self.obs, strict=True)])
+            else:
+                actions = self.rng.uniform(-1.0, 1.0, (self.num_envs, 3))
+                actions[:, 0] = np.abs(actions[:, 0])
+            start = time.perf_counter()
+            self.obs, _, terminated, truncated, info = self.env.step(actions)
+            self.tally.seconds += time.perf_counter() - start
+            force = np.array(info["contact_force_n"])
+            if "final_info" in info:  # an ended episode's step info (the reset's is on top)
+                ended = info["_final_info"]
+                force[ended] = info["final_info"]["contact_force_n"][ended]
+            self.contact_steps += int(np.sum(force > 0.0))
+            if self.controllers is not None:
+                for i in np.flatnonzero(terminated | truncated):
+                    self.controllers[i].reset()
+        self.tally.steps += steps * self.num_envs
+        for name, t in self.timers.items():
+            self.shares[name] += t.seconds - before[name]
+
+
+def _shared(timer: Timed, call):
+    """``call`` timed into ``timer`` (several callables add into one timer)."""
+
+    def timed(*args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return call(*args, **kwargs)
+        finally:
+            timer.seconds += time.perf_counter() - start
+            timer.calls += 1
+
+    return timed
+
+
+class SingleWorkload:
+    """The single env on seeded random actions that keep inserting."""
+
+    def __init__(self, estimator: str, seed: int = 0) -> None:
+        self.env = gym.make("FBGUreteroscope-v0", estimator=estimator, target_group="reachable")
+        self.rng = np.random.default_rng(seed)
+        self.env.reset(seed=seed)
+        self.tally = Tally()
+
+    def run(self, steps: int) -> None:
+        for _ in range(steps):
+            action = self.rng.uniform(-1.0, 1.0, 3)
+            action[0] = abs(action[0])
+            start = time.perf_counter()
+            _, _, terminated, truncated, _ = self.env.step(action)
+            self.tally.seconds += time.perf_counter() - start
+            if terminated or truncated:
+                self.env.reset()
+        self.tally.steps += steps
+
+
+def one_world_check(num_chains: int, steps: int, rounds: int = 3) -> tuple[float, float]:
+    """Seconds per substep of ``num_chains`` bare chains in one pybullet world and in one world
+    each (random torques, alternated ``rounds`` times)."""
+    config = ScopeConfig()
+    rng = np.random.default_rng(0)
+    shared = PhysicsClient(config.physics_timestep_s)
+    together = [ScopeChain(shared, config, name=f"scope{i}") for i in range(num_chains)]
+    apart = []
+    for _ in range(num_chains):
+        client = PhysicsClient(config.physics_timestep_s)
+        apart.append((client, ScopeChain(client, config)))
+    torques = rng.normal(0.0, 1.0, (steps, 2 * together[0].kinematics.num_joints))
+    one = separate = 0.0
+    for _ in range(rounds):
+        start = time.perf_counter()
+        for k in range(steps):
+            for chain in together:
+                chain.set_torques(torques[k])
+            shared.step()
+        one += time.perf_counter() - start
+        start = time.perf_counter()
+        for k in range(steps):
+            for client, chain in apart:
+                chain.set_torques(torques[k])
+                client.step()
+        separate += time.perf_counter() - start
+    for client in [shared, *(c for c, _ in apart)]:
+        client.close()
+    return one / (rounds * steps), separate / (rounds * steps)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--num-envs", type=int, default=16, help="sub-envs of the vector env")
+    parser.add_argument("--estimator", default="conv1d")
+    parser.add_argument("--steps", type=int, default=200, help="env steps per block (per env)")
+    parser.add_argument("--blocks", type=int, default=5, help="alternation rounds")
+    parser.add_argument("--one-world", action="store_true", help="also time one shared world")
+    args = parser.parse_args()
+    if args.steps < 1 or args.blocks < 1 or args.num_envs < 1:
+        parser.error("--steps, --blocks and --num-envs must be >= 1")
+    try:
+        panda = make_panda()
+    except ImportError as error:
+        parser.error(str(error))
+    if args.one_world:
+        one, separate = one_world_check(args.num_envs, 100)
+        print(
+            f"{args.num_envs} chains, one substep: one world {1e6 * one:.0f} us, "
+            f"{args.num_envs} worlds {1e6 * separate:.0f} us ({one / separate:.2f}x)"
+        )
+    panda_rng = np.random.default_rng(0)
+    panda_tally = Tally()
+    vector = {p: VectorWorkload(args.num_envs, args.estimator, p) for p in ("random", "scripted")}
+    single = SingleWorkload(args.estimator)
+    vector_steps = max(1, args.steps // args.num_envs)
+    for load in vector.values():  # warm up (compiled kernels, caches)
+        load.run(2)
+        load.tally, load.shares, load.contact_steps = Tally(), dict.fromkeys(load.timers, 0.0), 0
+    single.run(20)
+    single.tally = Tally()
+    panda_block(panda, 20, panda_rng, Tally())
+    for _ in range(args.blocks):
+        panda_block(panda, args.steps, panda_rng, panda_tally)
+        single.run(args.steps)
+        for load in vector.values():
+            load.run(vector_steps)
+    reference = panda_tally.per_second
+    print(f"PandaReach-v3 (random actions): {reference:.0f} steps/s")
+    print(
+        f"single env, {args.estimator}, random: {single.tally.per_second:.0f} steps/s "
+        f"({single.tally.per_second / reference:.2f}x Panda)"
+    )
+    header = (
+        f"{'vector env':<22}{'env steps/s':>12}{'x Panda':>9}{'x single':>10}{'contact':>9}"
+        f"{'physics':>9}{'pybullet':>10}{'kernel':>8}{'truth':>7}{'estim.':>8}{'rest':>7}"
+    )
+    print(header)
+    for policy, load in vector.items():
+        t, s = load.tally, load.shares
+        rest = t.seconds - s["physics"] - s["truth"] - s["estimator"]
+        print(
+            f"{f'N={args.num_envs} {policy}':<22}{t.per_second:>12.0f}"
+            f"{t.per_second / reference:>8.2f}x{t.per_second / single.tally.per_second:>9.2f}x"
+            f"{100 * load.contact_steps / t.steps:>8.0f}%"
+            + "".join(
+                f"{100 * v / t.seconds:>{w}.0f}%"
+                for v, w in (
+                    (s["physics"], 8),
+                    (s["pybullet"], 9),
+                    (s["kernel"], 7),
+                    (s["truth"], 6),
+                    (s["estimator"], 7),
+                    (rest, 6),
+                )
+            )
+        )
+    refined = sum(sub.sim.refined_steps for load in vector.values() for sub in load.env.envs)
+    print(f"refined redos: {refined} of {sum(v.tally.steps for v in vector.values())} env steps")
+
+
+if __name__ == "__main__":
+    main()
