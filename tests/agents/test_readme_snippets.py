@@ -13,7 +13,7 @@ SNIPPETS = re.findall(r"```python\n(.*?)```", README.read_text(encoding="utf-8")
 
 
 def test_readme_has_python_snippets() -> None:
-    assert len(SNIPPETS) >= 2
+    assert len(SNIPPETS) >= 3
 
 
 def run_snippet(index: int, capsys) -> list[str]:
@@ -34,7 +34,13 @@ def test_quick_start_prints_the_reward_terms_cost_and_force_of_each_step(capsys)
         assert terms["force_penalty"] == pytest.approx(-2.0 * max(0.0, float(force) - 0.5))
 
 
-def test_controller_snippet_prints_the_outcome(capsys) -> None:
+def test_vector_env_snippet_prints_batched_shapes_and_cost_masks(capsys) -> None:
     (line,) = run_snippet(1, capsys)
+    assert line.startswith("(4, 31) (4,) [")  # observations (N, 31), rewards (N,), costs
+    assert line.endswith("[ True  True  True  True]")  # every sub-env reported its cost
+
+
+def test_controller_snippet_prints_the_outcome(capsys) -> None:
+    (line,) = run_snippet(2, capsys)
     success, force = line.split(" ")
     assert success in ("True", "False") and float(force) >= 0.0
