@@ -88,7 +88,10 @@ def make_train_env(
 
 
 def make_eval_env(config: AgentTrainConfig):
-    """A one-env ``DummyVecEnv`` for evaluation: unpenalised reward, its own seed."""
+    """A one-env vectorised env for evaluation, of the training env's kind (the native one, or
+    a ``DummyVecEnv``): unpenalised reward, its own seed."""
+    if config.vec_env == "native":
+        return make_native_vec_env(1, config.seed + 10_000, env_kwargs(config))
     return make_vec_env(
         ENV_ID,
         n_envs=1,

@@ -21,6 +21,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
@@ -180,9 +181,13 @@ class NativeVecEnv(VecEnv):
     def env_is_wrapped(
         self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None
     ) -> list[bool]:
-        """The sub-envs are bare envs: wrapped in nothing (the adapter does Monitor's and the
-        Lagrangian wrapper's work itself)."""
-        return [isinstance(self.venv.envs[i], wrapper_class) for i in self._get_indices(indices)]
+        """The sub-envs are bare envs; the adapter itself does ``Monitor``'s work (the
+        ``"episode"`` record), so it answers True for ``Monitor`` (what SB3's
+        ``evaluate_policy`` asks before it reads that record)."""
+        return [
+            wrapper_class is Monitor or isinstance(self.venv.envs[i], wrapper_class)
+            for i in self._get_indices(indices)
+        ]
 
     @property
     def lagrange_lambdas(self) -> list[float] | None:

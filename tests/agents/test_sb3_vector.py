@@ -2,17 +2,20 @@
 
 from __future__ import annotations
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 from stable_baselines3 import PPO
+from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecCheckNan, VecEnv
 
 from agents.constrained import LagrangianCostWrapper
 from agents.sb3.config import AgentTrainConfig
-from agents.sb3.training import make_train_env
+from agents.sb3.training import make_eval_env, make_train_env
 from agents.sb3.vector import NativeVecEnv, make_native_vec_env, unbatch_info
 from fbg_env.envs.ureteroscope_vector import FBGUreteroscopeVectorEnv
 
@@ -57,7 +60,8 @@ def test_adapter_follows_sb3_vec_env_conventions(vec: NativeVecEnv) -> None:
     assert vec.get_attr("control_period_s") == [0.05, 0.05]
     vec.set_attr("control_period_s", 0.05, indices=[1])
     assert len(vec.env_method("anatomy_candidates", indices=0)) == 1
-    assert vec.env_is_wrapped(Monitor) == [False, False]
+    assert vec.env_is_wrapped(Monitor) == [True, True]  # the adapter records the episodes
+    assert vec.env_is_wrapped(LagrangianCostWrapper) == [False, False]
     checked = VecCheckNan(vec, raise_exception=True)
     checked.reset()
     checked.step(np.zeros((2, 3), dtype=np.float32))
@@ -114,6 +118,14 @@ def test_train_env_is_native_by_default_and_ppo_learns_on_it() -> None:
     model.learn(256)
     assert model.num_timesteps >= 256
     env.close()
+    evaluation = make_eval_env(config)  # of the training env's kind, so SB3 does not warn
+    assert isinstance(evaluation, NativeVecEnv) and evaluation.duals is None
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rewards, lengths = evaluate_policy(model, evaluation, n_eval_episodes=1,
+                                           return_episode_rewards=True)  # fmt: skip
+    assert len(lengths) == 1 and 1 <= lengths[0] <= 40 and np.isfinite(rewards[0])
+    evaluation.close()
     dummy = make_train_env(AgentTrainConfig(estimator="oracle", n_envs=1, vec_env="dummy"))
     assert isinstance(dummy, DummyVecEnv)
     dummy.close()
