@@ -2,8 +2,8 @@
 
 Each simulator keeps its own pybullet client (DIRECT). One world holding all N chains would
 need one ``stepSimulation`` per substep instead of N, but bullet's step grows faster than
-linearly with the multibodies in a world (16 chains in one world took 2-8x the time of 16
-one-chain worlds here, see ``benchmarks/bench_vector_env.py --one-world``), so the chains stay
+linearly with the multibodies in a world (16 chains in one world took 2.3-2.8x the time of 16
+one-chain worlds here, ``benchmarks/bench_vector_env.py --one-world``), so the chains stay
 apart and what is batched is everything around pybullet: per substep, the SDF contact
 (:func:`~fbg_env.sim.contact_kernels.wall_and_sheath_contact`), the insertion drive's axial
 resistance, the tendon's push-limited rest angles and the linearly implicit solve

@@ -88,6 +88,26 @@ def test_sub_env_i_reproduces_the_single_env_across_autoresets(estimator: str) -
                 assert not info.get("_is_success", np.zeros(n, dtype=bool))[i]
     assert resets == 2 * n  # every sub-env went through two autoresets
     assert touched > 0  # the equality covered steps in contact
+    if estimator != "raw":  # each sub-env's estimate is its row of the batch
+        for sub, single in zip(venv.envs, singles, strict=True):
+            expected = single.unwrapped.last_estimate
+            np.testing.assert_allclose(sub.last_estimate.tip_mm, expected.tip_mm, atol=1e-9)
+    venv.close()
+
+
+def test_a_physics_fault_truncates_that_sub_env_only(monkeypatch) -> None:
+    venv = _make_vec(2, estimator="oracle")
+    venv.reset(seed=0)
+    last, *_ = venv.step(np.zeros((2, 3)))
+    monkeypatch.setattr(venv.envs[1], "read_truth", lambda: None)  # a blow-up in sub-env 1
+    obs, rewards, terminated, truncated, info = venv.step(np.zeros((2, 3)))
+    assert truncated.tolist() == [False, True] and not terminated.any()
+    assert info["physics_fault"].tolist() == [False, True] and rewards[1] == 0.0
+    np.testing.assert_array_equal(obs[1], last[1])  # its last good observation
+    monkeypatch.undo()
+    _, _, _, truncated, info = venv.step(np.zeros((2, 3)))  # NEXT_STEP: sub-env 1 resets
+    assert not truncated.any() and not info["physics_fault"].any()
+    assert "is_success" in info and info["_is_success"].tolist() == [True, False]
     venv.close()
 
 
@@ -189,13 +209,17 @@ def test_stateful_estimators_get_one_instance_per_sub_env() -> None:
 
 # ---------------------------------------------------------------------------- batched physics
 def _kidney_sim() -> ScopeSimulator:
-    config = ScopeConfig()
+    # An insertion drive that slips at 20 µN: the axial resistance decides it.
+    config = ScopeConfig(max_insertion_force_n=2e-5)
     scene = KidneyScene([sample_kidney(np.random.default_rng(0), None, config)])
     return ScopeSimulator(config, scene)
 
 
-def _drive(sims, physics: BatchedPhysics | None, steps: int, seed: int) -> list[np.ndarray]:
+def _drive(sims, physics: BatchedPhysics | None, steps: int, seed: int):
+    """Joint states after ``steps`` seeded random control steps, and the largest axial
+    resistance (N) the first scope's insertion drive met."""
     rng = np.random.default_rng(seed)
+    resistance = 0.0
     for _ in range(steps):
         targets = []
         for sim in sims:
@@ -207,7 +231,8 @@ def _drive(sims, physics: BatchedPhysics | None, steps: int, seed: int) -> list[
                 sim.step(target, 0.05)
         else:
             physics.step(range(len(sims)), targets, 0.05)
-    return [np.concatenate(sim.joint_state_now) for sim in sims]
+        resistance = max(resistance, sims[0]._resistance_n)
+    return [np.concatenate(sim.joint_state_now) for sim in sims], resistance
 
 
 def test_batched_physics_is_the_single_simulator_bit_for_bit(monkeypatch) -> None:
@@ -217,18 +242,20 @@ def test_batched_physics_is_the_single_simulator_bit_for_bit(monkeypatch) -> Non
     monkeypatch.setattr(simulator_module, "_REFINE_JOINT_SPEED", 0.05)
 
     def sims():
-        return [_kidney_sim(), _kidney_sim(), ScopeSimulator(scene=Scene()),
-                ScopeSimulator(scene=ProbeScene())]  # fmt: skip
+        config = ScopeConfig(max_insertion_force_n=2e-5)
+        return [_kidney_sim(), _kidney_sim(), ScopeSimulator(config, Scene()),
+                ScopeSimulator(config, ProbeScene())]  # fmt: skip
 
     alone, together = sims(), sims()
     physics = BatchedPhysics(together)
     assert [batchable(s) for s in together] == [True, True, True, False]
-    expected = _drive(alone, None, 25, seed=5)
-    got = _drive(together, physics, 25, seed=5)
+    expected, resistance = _drive(alone, None, 25, seed=5)
+    got, _ = _drive(together, physics, 25, seed=5)
     for a, b in zip(expected, got, strict=True):
         np.testing.assert_array_equal(a, b)
     assert alone[0].refined_steps > 0
     assert [s.refined_steps for s in alone] == [s.refined_steps for s in together]
     assert alone[0].contact_state().in_contact  # the kidney scopes touch the wall
+    assert resistance > 2e-5  # and the insertion drive slipped
     with pytest.raises(ValueError, match="same ScopeConfig"):
         BatchedPhysics([alone[0], ScopeSimulator(ScopeConfig(tube_length_mm=128.0))])
