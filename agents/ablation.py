@@ -52,7 +52,7 @@ from agents.rollout import (
 )
 from agents.rollout import run_episode as run_rollout
 from agents.scripted import ForceAwareController
-from estimators.registry import available_estimators
+from estimators.registry import available_estimators, default_estimators
 from fbg_env.envs.ureteroscope_v0 import TARGET_GROUPS, check_target_group
 from fbg_env.estimation.registry import RAW
 from fbg_env.utils.atomic_files import atomic_write
@@ -347,7 +347,8 @@ def main_ablate(argv: Sequence[str] | None = None) -> int:
         "--estimators",
         nargs="+",
         default=None,
-        help=f"estimator names (default: all of {', '.join(valid)})",
+        help=f"estimator names (default: {', '.join(default_estimators())}; valid: "
+        f"{', '.join(valid)})",
     )
     parser.add_argument(
         "--episodes",
@@ -408,7 +409,7 @@ def main_ablate(argv: Sequence[str] | None = None) -> int:
             parser.error(str(error))
         print(result["table"], end="")
         return 0
-    estimators = args.estimators if args.estimators is not None else list(valid)
+    estimators = args.estimators if args.estimators is not None else list(default_estimators())
     bad = [e for e in estimators if e not in valid and e != RAW]
     if bad:
         parser.error(f"unknown estimator(s) {bad}; valid names: {', '.join(valid)} (and raw)")

@@ -45,6 +45,19 @@ LEARNED_KINDS = (
 )
 
 
+#: How each learned estimator is trained (``fbg train-estimator`` flags besides ``--out``).
+_TRAIN_FLAGS = {
+    "fc": "--kind fc",
+    "lstm": "--kind lstm",
+    "conv1d": "--kind conv1d",
+    "conv1d_components": "--kind conv1d --head components",
+    "conv1d_kidney": "--kind conv1d --head components --data data/kidney_train.npz",
+    "paper_fc": "--kind fc --data data/static_paper.npz",
+    "paper_lstm": "--kind lstm --data data/static_paper.npz",
+    "paper_conv1d": "--kind conv1d --data data/static_paper.npz",
+}
+
+
 def _oracle(num_nodes: int, **_: object) -> Estimator:
     return OracleEstimator(num_nodes)
 
@@ -71,7 +84,8 @@ def _learned(kind: str) -> Callable[..., Estimator]:
         if not path.is_file():
             raise ValueError(
                 f"{kind}: no checkpoint at {path}; train one with `fbg train-estimator "
-                f"--out {path} ...` (the README's accuracy section has the command)"
+                f"{_TRAIN_FLAGS[kind]} --out {path}` (the README's accuracy section has the "
+                "data sets)"
             )
         estimator = LearnedEstimator(path, expected_layout=layout)
         if estimator.num_nodes != num_nodes:
@@ -115,6 +129,28 @@ def available_estimators() -> tuple[str, ...]:
         name + KALMAN_SUFFIX for name in bases if name == "oracle" or residuals_path(name).exists()
     ]
     return tuple(bases + smoothed)
+
+
+#: The estimator to control with (``fbg train-agent``'s default): Conv1D with the curvature-vector
+#: head trained on kidney trajectories. In unseen kidneys it has the smallest tip error of every
+#: estimator (below ``model``'s) and force errors within 30 mN, and under it the scripted
+#: controller reaches more targets than under any other real estimator (README, "Which estimator
+#: to use"). The env's own default stays ``"oracle"``: the upper bound, needing no network.
+RECOMMENDED_ESTIMATOR = "conv1d_kidney"
+
+#: Networks of the paper's one-device protocol: reference rows for Tables I and II only (each
+#: env episode draws a new device), so left out of :func:`default_estimators`.
+ONE_DEVICE = ("paper_fc", "paper_lstm", "paper_conv1d")
+
+
+def default_estimators() -> tuple[str, ...]:
+    """The names sweeps run by default (``fbg ablate``, ``fbg evaluate-estimators``): every
+    available one but the one-device reference networks (:data:`ONE_DEVICE`)."""
+    return tuple(
+        name
+        for name in available_estimators()
+        if name.removesuffix(KALMAN_SUFFIX) not in ONE_DEVICE
+    )
 
 
 def make_estimator(name: str, num_nodes: int = 40, dt_s: float = 0.05, **kwargs: Any) -> Estimator:

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from agents.rollout import env_estimator_choices
+from estimators.registry import RECOMMENDED_ESTIMATOR
 from fbg_env.envs.ureteroscope_v0 import check_target_group
 
 ALGOS: tuple[str, ...] = ("ppo", "sac")
@@ -77,7 +78,7 @@ class AgentTrainConfig:
     """
 
     algo: str = "ppo"
-    estimator: str = "conv1d"
+    estimator: str = RECOMMENDED_ESTIMATOR
     total_timesteps: int = 100_000
     n_envs: int = 2
     vec_env: str = "native"

@@ -8,12 +8,13 @@ import numpy as np
 import torch
 
 from agents.rollout import deterministic, load_policy, make_env, run_episode
+from estimators.registry import RECOMMENDED_ESTIMATOR
 from fbg_env.utils.paths import PathArg
 
 
 def evaluate_policy_stats(
     model_path: PathArg,
-    estimator: str = "conv1d",
+    estimator: str = RECOMMENDED_ESTIMATOR,
     episodes: int = 10,
     seed: int = 0,
     max_episode_steps: int | None = None,

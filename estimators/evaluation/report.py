@@ -21,7 +21,12 @@ from estimators.data import StrainDataset
 from estimators.evaluation.metrics import METRICS, evaluate, format_table
 from estimators.evaluation.paper_tables import PAPER_TABLES, format_comparison
 from estimators.pretrained_files import SPLIT_SEED, VALIDATION_FRACTION
-from estimators.registry import KALMAN_SUFFIX, available_estimators, make_estimator
+from estimators.registry import (
+    KALMAN_SUFFIX,
+    available_estimators,
+    default_estimators,
+    make_estimator,
+)
 from fbg_env.utils.atomic_files import atomic_write
 
 _DISPLAY = {
@@ -163,7 +168,8 @@ def main_evaluate(argv: Sequence[str] | None = None) -> int:
         "--estimators",
         nargs="+",
         default=None,
-        help="names (default: every available one but the oracle)",
+        help="names (default: every available one but the oracle and the one-device "
+        "reference networks, paper_*)",
     )
     parser.add_argument(
         "--compare-paper",
@@ -174,7 +180,7 @@ def main_evaluate(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("results/estimators"))
     args = parser.parse_args(None if argv is None else list(argv))
     valid = available_estimators()
-    names = args.estimators or [n for n in valid if not n.startswith("oracle")]
+    names = args.estimators or [n for n in default_estimators() if not n.startswith("oracle")]
     unknown = [n for n in names if n not in valid]
     if unknown:
         parser.error(f"unknown estimator(s) {unknown}; valid names: {', '.join(valid)}")

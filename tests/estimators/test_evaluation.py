@@ -137,3 +137,20 @@ def test_paper_comparison_puts_the_papers_numbers_beside_ours(data) -> None:
     assert paper_row("model") == "Model" and paper_row("fc") == "FC" and paper_row("oracle") == ""
     with pytest.raises(ValueError, match="the paper has tables for"):
         format_comparison("kidney", ours, names)
+
+
+def test_evaluate_cli_writes_extra_sets_and_the_paper_comparison(data, tmp_path) -> None:
+    from estimators.evaluation.report import main_evaluate
+
+    path = data.save(tmp_path / "set.npz")
+    out = tmp_path / "out"
+    args = ["--static", str(path), "--estimators", "model", "--out", str(out)]
+    assert main_evaluate([*args, "--set", f"kidney={path}", "--compare-paper"]) == 0
+    kidney = (out / "estimators_kidney.md").read_text(encoding="utf-8")
+    assert kidney.startswith("## kidney (50 samples,") and "| Model |" in kidney
+    paper = (out / "paper_static.md").read_text(encoding="utf-8")
+    assert "beside the paper's Table I" in paper and "| Model |" in paper
+    assert not (out / "paper_kidney.md").exists()  # the paper has no kidney table
+    for bad in ("kidney", "=x.npz", "static=" + str(path), "2x=" + str(path), "k=missing.npz"):
+        with pytest.raises(SystemExit):
+            main_evaluate([*args, "--set", bad])

@@ -59,6 +59,9 @@ def test_a_missing_checkpoint_says_how_to_train_one(tmp_path: Path) -> None:
         make_estimator("conv1d", checkpoint=missing)
     with pytest.raises(ValueError, match=r"`fbg train-estimator --kind conv1d --out .*conv1d\.pt`"):
         make_estimator("conv1d", checkpoint=missing)
+    with pytest.raises(ValueError, match=r"--kind conv1d --head components --data data/kidney"):
+        make_estimator("conv1d_kidney", checkpoint=missing)
+    assert set(registry._TRAIN_FLAGS) == set(registry.LEARNED_KINDS)
 
 
 def test_kalman_names_wrap_the_base_with_its_residuals() -> None:
@@ -119,3 +122,14 @@ def test_register_estimator_adds_a_name(monkeypatch) -> None:
     monkeypatch.setattr(registry, "_FACTORIES", dict(registry._FACTORIES))
     register_estimator("mine", lambda num_nodes, **_: OracleEstimator(num_nodes))
     assert isinstance(make_estimator("mine"), OracleEstimator)
+
+
+def test_sweeps_leave_out_the_one_device_reference_networks() -> None:
+    from estimators.registry import ONE_DEVICE, default_estimators
+
+    defaults = default_estimators()
+    assert set(defaults) <= set(available_estimators())
+    for name in available_estimators():
+        base = name.removesuffix("+kalman")
+        assert (name in defaults) == (base not in ONE_DEVICE), name
+    assert "oracle" in defaults and "model" in defaults
