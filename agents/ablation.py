@@ -6,9 +6,13 @@ episode with seed ``s`` resets with ``reset(seed=s, options={"anatomy": a, "targ
 env's ``target_group`` allows (default ``"any"``, the env's: every calyx; ``"reachable"``: those
 with a free-space path,
 see :mod:`fbg_env.anatomy.reachability`), so every estimator (and controller) faces the same
-anatomy, target and sensor draw. Each finished cell is written atomically to
-``out_dir/cells/<controller>__<estimator>__seed<s>.json``; a rerun skips cells whose file exists
-(an interrupted sweep resumes), then aggregates.
+anatomy, target and sensor draw. Cells are tasks of :func:`fbg_env.utils.execution.map_unordered`
+(``backend="local"``: processes here; ``"ray"``: one Ray task per cell, on a local instance or a
+cluster). A task returns its record; the driver alone writes it, atomically, to
+``out_dir/cells/<controller>__<estimator>__seed<s>.json`` as it arrives; a rerun (on either
+backend) skips cells whose file exists (an interrupted sweep resumes), then aggregates. A failing
+cell is reported by its key; the others are kept and the sweep raises
+:class:`~fbg_env.utils.execution.TaskFailures` at the end.
 
 Per episode: success, time to target (s; NaN if not reached), mean and max true contact force
 (N), fraction of steps over the force limit (``info["cost"]``), mean estimation tip error (mm,
@@ -27,13 +31,15 @@ import argparse
 import json
 import math
 import os
+import sys
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
+from contextlib import closing
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from agents.ablation_report import (
     METRICS,
@@ -57,6 +63,14 @@ from fbg_env.envs.ureteroscope_v0 import TARGET_GROUPS, check_target_group
 from fbg_env.estimation.registry import RAW
 from fbg_env.utils.atomic_files import atomic_write
 from fbg_env.utils.cli_args import non_negative_int, positive_int
+from fbg_env.utils.execution import (
+    TaskFailures,
+    add_backend_arguments,
+    check_backend,
+    check_backend_arguments,
+    describe_error,
+    map_unordered,
+)
 from fbg_env.utils.paths import PathArg, as_path
 
 
@@ -156,11 +170,17 @@ def _write_json_atomic(path: Path, record: dict[str, Any]) -> None:
     atomic_write(path, lambda s: json.dump(record, s, allow_nan=True, indent=1), binary=False)
 
 
-def _run_and_store(cell: Cell, path: str) -> dict[str, Any]:
+def cell_record(cell: Cell) -> dict[str, Any]:
+    """The task of one cell, wherever it runs: its episode's record plus the cell itself (what
+    resume compares). Writes nothing; the driver stores it (:func:`_store_cell`)."""
     record = run_episode(cell)
     record["cell"] = asdict(cell)
-    _write_json_atomic(Path(path), record)
     return record
+
+
+def _store_cell(path: Path, record: dict[str, Any]) -> None:
+    """The driver's write of one finished cell (atomic: an interrupted sweep leaves whole files)."""
+    _write_json_atomic(path, record)
 
 
 # ---------------------------------------------------------------------------- the sweep
@@ -206,14 +226,22 @@ def run_ablation(
     seeds: Sequence[int] | None = None,
     episodes: int = 10,
     anatomies: int = 1,
-    workers: int = 1,
+    workers: int | None = 1,
     out_dir: PathArg = "ablation",
     quick: bool = False,
     max_steps: int | None = None,
     target_group: str = "any",
     anatomy_seed: int = 0,
+    backend: str = "local",
+    ray_address: str | None = None,
+    progress: bool = True,
 ) -> dict[str, Any]:
     """Run (or resume) the sweep and write its reports.
+
+    Every unfinished cell is one task of :func:`fbg_env.utils.execution.map_unordered`; this
+    process (the driver) alone writes each returned record to ``out_dir/cells/<key>.json``,
+    atomically, as it arrives, so an interrupted sweep (any backend) resumes with only the cells
+    that have no file, on any backend.
 
     Args:
         estimators: estimator names (``available_estimators()``, plus ``"raw"`` for policies).
@@ -222,7 +250,8 @@ def run_ablation(
         episodes: episodes per (controller, estimator) when ``seeds`` is None.
         anatomies: ``num_anatomies`` of the env; episode ``s`` draws its anatomy and target from
             ``default_rng(s)``.
-        workers: processes (1 runs in this process).
+        workers: tasks at once (1 with ``"local"`` runs in this process; see
+            :func:`~fbg_env.utils.execution.map_unordered` for None and for Ray).
         out_dir: where ``cells/`` and the reports go.
         quick: cap episodes at 100 steps (unless ``max_steps`` is given).
         max_steps: cap on steps per episode (None: the env's 400-step limit).
@@ -231,6 +260,13 @@ def run_ablation(
             :mod:`fbg_env.anatomy.reachability`).
         anatomy_seed: the env's ``anatomy_seed`` (anatomies ``anatomy_seed + i``); seeds other
             than 0 are anatomies the defaults never use.
+        backend: ``"local"`` (processes here) or ``"ray"`` (one Ray task per cell).
+        ray_address: the Ray cluster to join (``backend="ray"``; None starts a local instance).
+        progress: show a tqdm bar of finished cells.
+
+    Raises:
+        TaskFailures: after the sweep, if any cell raised (the other cells are stored; no
+            report is written).
 
     Returns:
         ``{"rows": aggregated rows, "records": per-episode records, "computed": keys run now,
@@ -238,8 +274,9 @@ def run_ablation(
     """
     if episodes < 0:
         raise ValueError(f"episodes must be >= 0, got {episodes}")
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
+    if workers is not None and workers < 1:
+        raise ValueError(f"workers must be >= 1 (or None), got {workers}")
+    check_backend(backend, ray_address)
     if anatomies < 1:
         raise ValueError(f"anatomies must be >= 1, got {anatomies}")
     if max_steps is not None and max_steps < 1:
@@ -273,18 +310,24 @@ def run_ablation(
             except (OSError, json.JSONDecodeError):
                 pass  # a corrupt or foreign cell file: recompute it
         todo.append(cell)
-    if todo:
-        if workers == 1:
-            for cell in todo:
-                records[cell.key] = _run_and_store(cell, str(cell_dir / f"{cell.key}.json"))
-        else:
-            with ProcessPoolExecutor(max_workers=workers) as pool:
-                futures = {
-                    cell.key: pool.submit(_run_and_store, cell, str(cell_dir / f"{cell.key}.json"))
-                    for cell in todo
-                }
-                for key, future in futures.items():
-                    records[key] = future.result()
+    failures: list[tuple[str, BaseException]] = []
+    tasks = map_unordered(
+        cell_record, todo, backend=backend, workers=workers, ray_address=ray_address
+    )
+    with (
+        closing(tasks),
+        tqdm(total=len(todo), unit="cell", desc="ablation", disable=not progress) as bar,
+    ):
+        for cell, outcome in tasks:
+            bar.update(1)
+            if isinstance(outcome, Exception):
+                failures.append((cell.key, outcome))
+                bar.write(f"cell {cell.key} failed: {describe_error(outcome)}", file=sys.stderr)
+                continue
+            _store_cell(cell_dir / f"{cell.key}.json", outcome)
+            records[cell.key] = outcome
+    if failures:
+        raise TaskFailures(failures, what="cell")
     ordered = [records[c.key] for c in cells]
     rows = aggregate(ordered)
     paths = write_reports(rows, out)
@@ -330,6 +373,9 @@ def report_existing(out_dir: PathArg) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------- CLI
+_DEFAULT_WORKERS = min(2, os.cpu_count() or 1)
+
+
 def main_ablate(argv: Sequence[str] | None = None) -> int:
     """``fbg ablate``: run the estimator ablation and print its table."""
     valid = available_estimators()
@@ -379,9 +425,12 @@ def main_ablate(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--workers",
         type=positive_int,
-        default=min(2, os.cpu_count() or 1),
-        help="worker processes",
+        default=None,
+        help=f"cells at once (default {_DEFAULT_WORKERS}; with --ray-address: no cap, the "
+        "cluster's CPUs decide)",
     )
+    add_backend_arguments(parser)
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument(
         "--max-steps", type=positive_int, default=None, help="cap on steps per episode"
     )
@@ -401,6 +450,7 @@ def main_ablate(argv: Sequence[str] | None = None) -> int:
         help="run nothing: tabulate every finished cell in --out (e.g. several sweeps)",
     )
     args = parser.parse_args(list(argv) if argv is not None else None)
+    check_backend_arguments(parser, args)
     if args.report_only:
         try:
             result = report_existing(args.out)
@@ -419,19 +469,33 @@ def main_ablate(argv: Sequence[str] | None = None) -> int:
     if not controllers:
         parser.error("no controller: drop --no-scripted or give --policy")
     episodes = args.episodes if args.episodes is not None else (3 if args.quick else 20)
-    result = run_ablation(
-        estimators,
-        controllers,
-        seeds=args.seeds,
-        episodes=episodes,
-        anatomies=args.anatomies,
-        workers=args.workers,
-        out_dir=args.out,
-        quick=args.quick,
-        max_steps=args.max_steps,
-        target_group=args.target_group,
-        anatomy_seed=args.anatomy_seed,
-    )
+    workers = args.workers
+    if workers is None and args.ray_address is None:
+        workers = _DEFAULT_WORKERS
+    try:
+        result = run_ablation(
+            estimators,
+            controllers,
+            seeds=args.seeds,
+            episodes=episodes,
+            anatomies=args.anatomies,
+            workers=workers,
+            out_dir=args.out,
+            quick=args.quick,
+            max_steps=args.max_steps,
+            target_group=args.target_group,
+            anatomy_seed=args.anatomy_seed,
+            backend=args.backend,
+            ray_address=args.ray_address,
+            progress=not args.no_progress,
+        )
+    except TaskFailures as error:
+        print(
+            f"fbg ablate: {error}\nthe other cells are stored in {args.out / 'cells'}; "
+            "a rerun computes only the missing ones",
+            file=sys.stderr,
+        )
+        return 1
     print(result["table"], end="")
     print(
         f"computed {len(result['computed'])} new cell(s); reports: "
@@ -451,6 +515,7 @@ __all__ = [
     "aggregate",
     "bootstrap_ci",
     "build_cells",
+    "cell_record",
     "controller_label",
     "episode_options",
     "main_ablate",
