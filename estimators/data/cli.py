@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -17,6 +18,11 @@ from estimators.data.generation import (
 )
 from fbg_env.sensing.sensor_noise import SensorNoiseConfig
 from fbg_env.utils.cli_args import non_negative_int, positive_int
+from fbg_env.utils.execution import (
+    TaskFailures,
+    add_backend_arguments,
+    check_backend_arguments,
+)
 
 # ---------------------------------------------------------------------- CLI
 _DEFAULT_COUNTS = {"static": 6224, "dynamic": 20, "kidney": 8}
@@ -45,7 +51,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="root seed; default " + ", ".join(f"{k} {v}" for k, v in _DEFAULT_SEEDS.items()),
     )
     parser.add_argument(
-        "--workers", type=positive_int, default=None, help="worker processes (default: all cores)"
+        "--workers",
+        type=positive_int,
+        default=None,
+        help="worker processes (default: all cores; with --ray-address: no cap)",
     )
     parser.add_argument(
         "--device-seed",
@@ -86,6 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="temperature offset spread, degC (default 1; any kind)",
     )
+    add_backend_arguments(parser)
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return parser
 
@@ -98,12 +108,15 @@ _GENERATORS: dict[str, Callable[..., StrainDataset]] = {
 
 
 def main_dataset(argv: Sequence[str] | None = None) -> int:
-    """``fbg dataset static|dynamic|kidney --out PATH [--samples N] [--seed S] [--workers W]``.
+    """``fbg dataset static|dynamic|kidney --out PATH [--samples N] [--seed S] [--workers W]
+    [--backend local|ray [--ray-address HOST:PORT]]``.
 
-    Generates, saves atomically, prints timing and statistics as JSON; returns 0.
+    Generates, saves atomically (the driver writes; workers return rows), prints timing and
+    statistics as JSON; returns 0 (1 if a task failed: then nothing is written).
     """
     parser = build_parser()
     args = parser.parse_args(None if argv is None else list(argv))
+    check_backend_arguments(parser, args)
     count = args.samples if args.samples is not None else _DEFAULT_COUNTS[args.kind]
     seed = args.seed if args.seed is not None else _DEFAULT_SEEDS[args.kind]
     options = {} if args.device_seed is None else {"device_seed": args.device_seed}
@@ -126,10 +139,19 @@ def main_dataset(argv: Sequence[str] | None = None) -> int:
         if args.temperature_std_c is not None:
             options["noise"] = SensorNoiseConfig(temperature_offset_std_c=args.temperature_std_c)
         dataset = _GENERATORS[args.kind](
-            count, seed=seed, workers=args.workers, progress=not args.no_progress, **options
+            count,
+            seed=seed,
+            workers=args.workers,
+            progress=not args.no_progress,
+            backend=args.backend,
+            ray_address=args.ray_address,
+            **options,
         )
     except ValueError as error:  # bad values: a one-line usage error, nothing written
         parser.error(str(error))
+    except TaskFailures as error:
+        print(f"fbg dataset: {error}\nnothing was written", file=sys.stderr)
+        return 1
     path = dataset.save(args.out)
     report = {
         "out": str(path),

@@ -19,7 +19,8 @@ carries, where it really is), never the commanded probe values; those are kept b
 
 Randomness: one ``np.random.SeedSequence(seed)`` spawns a child per sample (static) or trajectory
 (dynamic, kidney); each is processed by a simulator restored to its initial state, so the result
-does not depend on the number of worker processes.
+does not depend on the number of worker processes nor on the backend (``backend="local"`` or
+``"ray"``, every generator's last two arguments; see :mod:`estimators.data.pool`).
 
 Units: mm, N, rad, 1/m, rad/m, microstrain (µε), s.
 """
@@ -198,6 +199,8 @@ def generate_static(
     transfer_std_rel: float | None = None,
     angle_std_rad: float | None = None,
     device_seed: int | None = None,
+    backend: str = "local",
+    ray_address: str | None = None,
 ) -> StrainDataset:
     """The paper's static set (Sec. IV-B): one settled, noisy measurement per random setup.
 
@@ -228,6 +231,11 @@ def generate_static(
             paper's platform: one tube, calibrated once); None (default) draws a new device per
             sample.
 
+        backend: ``"local"`` (this process or worker processes) or ``"ray"`` (one Ray task per
+            chunk); the data set is the same, bitwise, on either
+            (:mod:`fbg_env.utils.execution`).
+        ray_address: the Ray cluster to join (``backend="ray"``; None: a local instance).
+
     With ``mp_context="spawn"`` (the default: safe with torch and a connected pybullet in the
     parent) a calling script needs the ``if __name__ == "__main__":`` guard.
 
@@ -255,7 +263,16 @@ def generate_static(
         device_seed=_check_device_seed(device_seed),
     )
     rows = generate_rows(
-        settings, num_samples, seed, workers, progress, chunk_size, mp_context, "sample"
+        settings,
+        num_samples,
+        seed,
+        workers,
+        progress,
+        chunk_size,
+        mp_context,
+        "sample",
+        backend=backend,
+        ray_address=ray_address,
     )
     return _assemble(*rows, settings, seed, {"num_samples": num_samples})
 
@@ -277,6 +294,8 @@ def generate_dynamic(
     contact_threshold_n: float = DEFAULT_CONTACT_THRESHOLD_N,
     mp_context: str = "spawn",
     device_seed: int | None = None,
+    backend: str = "local",
+    ray_address: str | None = None,
 ) -> StrainDataset:
     """The paper's dynamic tests (Sec. IV-C): bend sweeps against a fixture that holds still.
 
@@ -315,7 +334,16 @@ def generate_dynamic(
         device_seed=_check_device_seed(device_seed),
     )
     rows = generate_rows(
-        settings, num_trajectories, seed, workers, progress, 1, mp_context, "trajectory"
+        settings,
+        num_trajectories,
+        seed,
+        workers,
+        progress,
+        1,
+        mp_context,
+        "trajectory",
+        backend=backend,
+        ray_address=ray_address,
     )
     return _assemble(*rows, settings, seed, {"num_trajectories": num_trajectories})
 
@@ -341,6 +369,8 @@ def generate_kidney(
     num_waypoints: int = 8,
     transfer_std_rel: float | None = None,
     angle_std_rad: float | None = None,
+    backend: str = "local",
+    ray_address: str | None = None,
 ) -> StrainDataset:
     """Trajectories in procedural kidneys: insert, sweep the bend out and back with some roll.
 
@@ -416,6 +446,15 @@ def generate_kidney(
     for anatomy in tqdm(scene.anatomies, desc="distance grids", disable=not progress):
         scene.distance_grid(anatomy)
     rows = generate_rows(
-        settings, num_trajectories, seed, workers, progress, 1, mp_context, "trajectory"
+        settings,
+        num_trajectories,
+        seed,
+        workers,
+        progress,
+        1,
+        mp_context,
+        "trajectory",
+        backend=backend,
+        ray_address=ray_address,
     )
     return _assemble(*rows, settings, seed, {"num_trajectories": num_trajectories})

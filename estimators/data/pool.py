@@ -1,39 +1,59 @@
-"""The process pool of the generators: seeded tasks run in task order on worker processes, each
-holding one :class:`~estimators.data.protocols.SimulationProtocol` (the result does not depend
-on the number of workers)."""
+"""Where the generators' seeded tasks run: chunks of (index, seed) tasks are tasks of
+:func:`fbg_env.utils.execution.map_unordered` (this process, local worker processes or Ray), each
+worker process holding one :class:`~estimators.data.protocols.SimulationProtocol` that restores
+its world before every sample, so the result does not depend on the backend, the number of
+workers or the order in which chunks finish."""
 
 from __future__ import annotations
 
 import multiprocessing as mp
-import os
+import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import closing
 
 import numpy as np
 from tqdm.auto import tqdm
 
 from estimators.data.protocols import GeneratorSettings, SimulationProtocol
+from fbg_env.utils.execution import (
+    TaskFailures,
+    check_backend,
+    default_workers,
+    describe_error,
+    map_unordered,
+)
 
 # ---------------------------------------------------------------------- workers
-_WORKER: dict[str, SimulationProtocol] = {}
+# The generator of this process, reused by every chunk with the same settings (a worker process,
+# local or Ray, builds its simulator once).
+_WORKER: dict[str, object] = {}
 
 
-def _init_worker(settings: GeneratorSettings) -> None:
-    _WORKER["generator"] = SimulationProtocol(settings)
-
-
-def _run_tasks(
-    tasks: list[tuple[int, np.random.SeedSequence]],
-) -> list[tuple[int, list[dict], dict]]:
+def _generator(settings: GeneratorSettings) -> SimulationProtocol:
+    if _WORKER.get("settings") != settings:
+        _release_generator()
+        _WORKER["generator"] = SimulationProtocol(settings)
+        _WORKER["settings"] = settings
     generator = _WORKER["generator"]
+    assert isinstance(generator, SimulationProtocol)
+    return generator
+
+
+def _release_generator() -> None:
+    generator = _WORKER.pop("generator", None)
+    _WORKER.pop("settings", None)
+    if isinstance(generator, SimulationProtocol):
+        generator.close()
+
+
+Chunk = tuple[GeneratorSettings, list[tuple[int, np.random.SeedSequence]]]
+
+
+def _run_chunk(chunk: Chunk) -> list[tuple[int, list[dict], dict]]:
+    """One task: the rows and diagnostics of each (index, seed) of the chunk."""
+    settings, tasks = chunk
+    generator = _generator(settings)
     return [(index, *generator.run(index, seed)) for index, seed in tasks]
-
-
-def default_workers() -> int:
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
 
 
 def generate_rows(
@@ -45,46 +65,69 @@ def generate_rows(
     chunk_size: int,
     mp_context: str,
     unit: str,
+    backend: str = "local",
+    ray_address: str | None = None,
 ) -> tuple[list[dict], list[dict], dict]:
-    """Run ``count`` tasks (seeded from ``seed``) on ``workers`` processes, in task order."""
+    """Run ``count`` tasks (seeded from ``seed``) in chunks of ``chunk_size`` on ``backend``;
+    rows come back in task order.
+
+    ``workers``: local processes (None: every core; 1: this process) or, on Ray, see
+    :func:`~fbg_env.utils.execution.map_unordered`. ``mp_context`` is the local pool's start
+    method. Raises :class:`~fbg_env.utils.execution.TaskFailures` naming every failed chunk.
+    """
     if isinstance(count, bool) or not isinstance(count, int) or count < 1:
         raise ValueError(f"the number of {unit}s must be an int >= 1, got {count!r}")
-    workers = default_workers() if workers is None else int(workers)
-    if workers < 1:
+    if workers is not None and int(workers) < 1:
         raise ValueError(f"workers must be >= 1 (or None for all cores), got {workers}")
-    workers = min(workers, count)
+    check_backend(backend, ray_address)
+    if workers is None and not (backend == "ray" and ray_address is not None):
+        workers = default_workers()
+    if workers is not None:
+        workers = min(int(workers), count)
     seeds = np.random.SeedSequence(seed).spawn(count)
     tasks = list(enumerate(seeds))
-    chunks = [tasks[i : i + chunk_size] for i in range(0, count, chunk_size)]
+    chunks: list[Chunk] = [
+        (settings, tasks[i : i + chunk_size]) for i in range(0, count, chunk_size)
+    ]
     results: dict[int, tuple[list[dict], dict]] = {}
+    failures: list[tuple[str, BaseException]] = []
 
     start = time.perf_counter()
-    with tqdm(total=count, unit=unit, disable=not progress, desc=f"{settings.kind} data") as bar:
-        if workers == 1:
-            generator = SimulationProtocol(settings)
-            try:
-                for index, child in tasks:
-                    results[index] = generator.run(index, child)
-                    bar.update(1)
-            finally:
-                generator.close()
-        else:
-            with ProcessPoolExecutor(
-                max_workers=workers,
-                mp_context=mp.get_context(mp_context),
-                initializer=_init_worker,
-                initargs=(settings,),
-            ) as pool:
-                futures = [pool.submit(_run_tasks, chunk) for chunk in chunks]
-                for future in as_completed(futures):
-                    for index, rows, info in future.result():
+    outcomes = map_unordered(
+        _run_chunk,
+        chunks,
+        backend=backend,
+        workers=workers,
+        ray_address=ray_address,
+        mp_context=mp.get_context(mp_context),
+    )
+    in_process = backend == "local" and workers == 1
+    try:
+        with (
+            closing(outcomes),
+            tqdm(total=count, unit=unit, disable=not progress, desc=f"{settings.kind} data") as bar,
+        ):
+            for (_, chunk), outcome in outcomes:
+                if isinstance(outcome, Exception):
+                    first, last = chunk[0][0], chunk[-1][0]
+                    key = f"{unit}s {first}-{last}" if last > first else f"{unit} {first}"
+                    failures.append((key, outcome))
+                    bar.write(f"{key} failed: {describe_error(outcome)}", file=sys.stderr)
+                else:
+                    for index, rows, info in outcome:
                         results[index] = (rows, info)
-                    bar.update(len(future.result()))
+                bar.update(len(chunk))
+    finally:
+        if in_process:
+            _release_generator()
+    if failures:
+        raise TaskFailures(failures, what="chunk")
     wall = time.perf_counter() - start
     rows = [row for index in range(count) for row in results[index][0]]
     infos = [results[index][1] for index in range(count)]
     timing = {
         "wall_s": wall,
+        "backend": backend,
         "workers": workers,
         {"sample": "samples", "trajectory": "trajectories"}.get(unit, unit) + "_per_s": (
             count / wall if wall > 0 else float("inf")
