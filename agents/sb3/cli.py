@@ -5,14 +5,21 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 from agents.sb3.config import ALGOS, VEC_ENVS, AgentTrainConfig, valid_estimators
 from agents.sb3.evaluation import evaluate_policy_stats
+from agents.sb3.seeds import train_seeds
 from agents.sb3.training import train_agent
 from fbg_env.envs.ureteroscope_v0 import TARGET_GROUPS
 from fbg_env.utils.cli_args import non_negative_int, positive_int
+from fbg_env.utils.execution import (
+    TaskFailures,
+    add_backend_arguments,
+    check_backend_arguments,
+)
 
 
 def _non_negative_float(text: str) -> float:
@@ -51,7 +58,24 @@ def build_parser() -> argparse.ArgumentParser:
         help="native: the batched env, the scopes stepped together in one process (default); "
         "subproc: one process per env (SubprocVecEnv); dummy: envs one after another",
     )
-    p.add_argument("--seed", type=int, default=d.seed)
+    seeds = p.add_mutually_exclusive_group()
+    seeds.add_argument("--seed", type=int, default=d.seed, help="training seed (one run)")
+    seeds.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=None,
+        metavar="S",
+        help="one training per seed, each into --out/seed<S>/ (with --backend/--workers)",
+    )
+    p.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        help="with --seeds: trainings at once (default 1 locally; "
+        "Ray: every core of a local instance, no cap on a cluster)",
+    )
+    add_backend_arguments(p)
     p.add_argument("--out", type=Path, default=Path("agent"), help="output directory")
     p.add_argument("--net", type=positive_int, nargs="+", default=d.net_arch, help="layer sizes")
     p.add_argument("--lr", type=_positive_float, default=d.learning_rate, help="learning rate")
@@ -111,6 +135,11 @@ def main_train_agent(argv: Sequence[str]) -> int:
     """``fbg train-agent``: parse ``argv``, train, print where the model went."""
     parser = build_parser()
     args = parser.parse_args(list(argv))
+    check_backend_arguments(parser, args)
+    if args.seeds is None and (args.backend != "local" or args.workers is not None):
+        parser.error(
+            "--backend ray and --workers distribute one training per seed: give --seeds S1 S2 ..."
+        )
     valid = valid_estimators()
     if args.estimator not in valid:
         parser.error(f"unknown estimator {args.estimator!r}; valid names: {', '.join(valid)}")
@@ -146,6 +175,8 @@ def main_train_agent(argv: Sequence[str]) -> int:
         config.validate()
     except ValueError as error:
         parser.error(str(error))
+    if args.seeds is not None:
+        return _train_seeds(parser, args, config)
     path = train_agent(config, args.out, resume=not args.no_resume, progress=not args.no_progress)
     print(f"wrote {path}")
     if args.final_eval > 0:
@@ -159,4 +190,35 @@ def main_train_agent(argv: Sequence[str]) -> int:
             target_group=config.target_group,
         )
         print(json.dumps(stats, indent=1))
+    return 0
+
+
+def _train_seeds(
+    parser: argparse.ArgumentParser, args: argparse.Namespace, config: AgentTrainConfig
+) -> int:
+    """``fbg train-agent --seeds ...``: one training per seed (exit 1 if any failed)."""
+    if len(set(args.seeds)) != len(args.seeds):
+        parser.error(f"--seeds must be distinct, got {args.seeds}")
+    workers = args.workers
+    if workers is None and args.backend == "local":
+        workers = 1
+    try:
+        summaries = train_seeds(
+            config,
+            args.seeds,
+            args.out,
+            resume=not args.no_resume,
+            final_eval=args.final_eval,
+            backend=args.backend,
+            workers=workers,
+            ray_address=args.ray_address,
+            progress=not args.no_progress,
+        )
+    except TaskFailures as error:
+        print(f"fbg train-agent: {error}", file=sys.stderr)
+        return 1
+    for summary in summaries:
+        print(f"seed {summary['seed']}: wrote {summary['model']}")
+        if "final_eval" in summary:
+            print(json.dumps(summary["final_eval"], indent=1))
     return 0
