@@ -102,3 +102,33 @@ def test_compare_learning_curves_example_writes_a_png(tmp_path: Path) -> None:
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     missing = _run("examples/compare_learning_curves.py", str(tmp_path / "nope"))
     assert missing.returncode != 0 and "learning_curve.csv" in missing.stderr
+
+
+def test_cli_backend_flags_are_checked(capsys, monkeypatch, tmp_path) -> None:
+    from agents.ablation import main_ablate
+    from agents.sb3 import main_train_agent
+    from estimators.data import main_dataset
+
+    out = ["--out", str(tmp_path / "x")]
+    for entry, argv in (
+        (main_ablate, ["--ray-address", "10.0.0.5:6379", *out]),
+        (main_dataset, ["static", "--ray-address", "10.0.0.5:6379", *out]),
+        (main_train_agent, ["--seeds", "0", "--ray-address", "10.0.0.5:6379", *out]),
+    ):
+        with pytest.raises(SystemExit):
+            entry(argv)
+        assert "needs backend 'ray'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main_train_agent(["--backend", "ray", *out])
+    assert "give --seeds" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main_train_agent(["--seeds", "1", "1", "--timesteps", "64", *out])
+    assert "distinct" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main_train_agent(["--seed", "1", "--seeds", "2", *out])
+    assert "not allowed with" in capsys.readouterr().err
+    monkeypatch.setitem(sys.modules, "ray", None)
+    with pytest.raises(SystemExit):
+        main_ablate(["--backend", "ray", *out])
+    assert 'pip install -e ".[ray]"' in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()  # nothing ran
