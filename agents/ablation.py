@@ -496,6 +496,14 @@ def main_ablate(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 1
+    except KeyboardInterrupt:
+        stored = len(list((args.out / "cells").glob("*.json")))
+        print(
+            f"fbg ablate: interrupted; {stored} finished cell(s) are stored in "
+            f"{args.out / 'cells'}: rerun the same command (any --backend) to compute the rest",
+            file=sys.stderr,
+        )
+        return 130
     print(result["table"], end="")
     print(
         f"computed {len(result['computed'])} new cell(s); reports: "
