@@ -4,9 +4,10 @@
 Seed ``s`` trains ``dataclasses.replace(config, seed=s)`` into ``out_dir/seed<s>/`` (its
 ``model.zip``, checkpoints and learning curve, written by the training itself as it goes, which
 is what lets an interrupted run resume from its newest checkpoint on any backend; on a
-multi-node Ray cluster ``out_dir`` must therefore be on storage every node shares). A finished
-seed returns at once on a rerun. Each task returns its summary (model path, timesteps, the
-optional final evaluation); the driver alone writes them to ``out_dir/seeds.json``.
+multi-node Ray cluster ``out_dir`` must therefore be on storage every node shares). A rerun
+with ``resume`` sends out only the unfinished seeds (all of them if a final evaluation is asked
+for). Each task returns its summary (model path, the optional final evaluation); the driver
+alone writes them to ``out_dir/seeds.json``.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from stable_baselines3.common.save_util import load_from_zip_file
 from tqdm.auto import tqdm
 
 from agents.sb3.config import AgentTrainConfig
@@ -107,6 +109,12 @@ def train_seeds(
     check_backend(backend, ray_address)
     out = as_path(out_dir, "out_dir")
     in_process = backend == "local" and workers == 1
+    summaries: dict[int, dict[str, Any]] = {}
+    if resume and final_eval == 0:  # finished seeds are not sent out again
+        for s in seeds:
+            model = seed_dir(out, s) / "model.zip"
+            if _timesteps(model) >= config.total_timesteps:
+                summaries[s] = {"seed": s, "model": str(model)}
     tasks = [
         (
             replace(config, seed=s),
@@ -116,8 +124,8 @@ def train_seeds(
             final_eval,
         )
         for s in seeds
+        if s not in summaries
     ]
-    summaries: dict[int, dict[str, Any]] = {}
     failures: list[tuple[str, BaseException]] = []
     outcomes = map_unordered(
         _train_one,
@@ -130,7 +138,7 @@ def train_seeds(
     )
     with (
         closing(outcomes),
-        tqdm(total=len(seeds), unit="seed", desc="training", disable=not progress) as bar,
+        tqdm(total=len(tasks), unit="seed", desc="training", disable=not progress) as bar,
     ):
         for task, outcome in outcomes:
             seed = task[0].seed
@@ -146,6 +154,17 @@ def train_seeds(
     if failures:
         raise TaskFailures(failures, what="seed")
     return done
+
+
+def _timesteps(model: Path) -> int:
+    """The timesteps a saved model was trained for (-1: no model, or not readable)."""
+    if not model.exists():
+        return -1
+    try:
+        data, _, _ = load_from_zip_file(model, device="cpu")
+        return int(data["num_timesteps"])
+    except Exception:  # a corrupt file: the task's own load reports it
+        return -1
 
 
 def _write_summaries(path: Path, summaries: list[dict[str, Any]]) -> None:

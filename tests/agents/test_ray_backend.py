@@ -141,11 +141,13 @@ def test_data_generation_on_ray_is_bitwise_the_local_data_set() -> None:
     assert on_ray.metadata["timing"]["backend"] == "ray"
 
 
-def test_train_agent_seeds_on_ray_give_the_local_weights(tmp_path: Path, capsys) -> None:
+def test_train_agent_seeds_on_ray_give_the_local_weights(
+    tmp_path: Path, capsys, monkeypatch
+) -> None:
     import torch
     from stable_baselines3 import PPO
 
-    from agents.sb3 import AgentTrainConfig, main_train_agent, train_agent
+    from agents.sb3 import AgentTrainConfig, main_train_agent, seeds, train_agent, train_seeds
 
     tiny = ["--estimator", "oracle", "--envs", "1", "--timesteps", "64", "--net", "16"]
     tiny += ["--n-steps", "64", "--batch-size", "32"]
@@ -180,3 +182,11 @@ def test_train_agent_seeds_on_ray_give_the_local_weights(tmp_path: Path, capsys)
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
     other = PPO.load(tmp_path / "ray" / "seed0" / "model.zip", device="cpu").policy.state_dict()
     assert not all(torch.equal(weights[0][k], other[k]) for k in other)  # seeds do matter
+
+    # a rerun (here locally) sends out no finished seed: a task would fail this one
+    def no_training(task):
+        raise AssertionError(f"seed {task[0].seed} was trained again")
+
+    monkeypatch.setattr(seeds, "_train_one", no_training)
+    again = train_seeds(reference, [0, 1], tmp_path / "ray", progress=False)
+    assert [entry["seed"] for entry in again] == [0, 1]
