@@ -217,6 +217,8 @@ def _train_seeds(
     except TaskFailures as error:
         print(f"fbg train-agent: {error}", file=sys.stderr)
         return 1
+    except ValueError as error:  # e.g. more --envs than a Ray node has CPUs
+        parser.error(str(error))
     for summary in summaries:
         print(f"seed {summary['seed']}: wrote {summary['model']}")
         if "final_eval" in summary:

@@ -56,8 +56,9 @@ class TaskFailures(RuntimeError):
 
 def describe_error(error: BaseException) -> str:
     """``"<ExceptionType>: <message>"`` (the first line of the message)."""
-    text = str(error).strip().splitlines()
-    return f"{type(error).__name__}: {text[0] if text else ''}".rstrip(": ")
+    lines = str(error).strip().splitlines()
+    name = type(error).__name__
+    return f"{name}: {lines[0]}" if lines else name
 
 
 def default_workers() -> int:

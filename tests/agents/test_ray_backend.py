@@ -5,6 +5,7 @@ local Ray instance (2 CPUs, localhost only), started here and shut down after th
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 
@@ -123,6 +124,18 @@ def test_a_failing_cell_is_named_the_others_are_kept_and_the_exit_is_non_zero(
     assert [p.stem for p in (out / "cells").glob("*.json")] == ["scripted__oracle__seed0"]
     assert not (out / "ablation.csv").exists()  # no report from an incomplete sweep
     assert run_ablation(["oracle"], seeds=[0], max_steps=2, out_dir=out)["computed"] == []
+
+
+def test_a_task_no_node_can_hold_is_refused_not_left_waiting(capsys, tmp_path: Path) -> None:
+    from agents.sb3 import main_train_agent
+    from fbg_env.utils.execution import map_unordered
+
+    with pytest.raises(ValueError, match=r"needs 3 CPU.*largest Ray node has 2"):
+        list(map_unordered(math.sqrt, [1.0], backend="ray", cpus_per_task=3))
+    argv = ["--seeds", "0", "--envs", "3", "--backend", "ray", "--out", str(tmp_path)]
+    with pytest.raises(SystemExit):
+        main_train_agent(argv)
+    assert "largest Ray node has 2" in capsys.readouterr().err
 
 
 def test_data_generation_on_ray_is_bitwise_the_local_data_set() -> None:
