@@ -71,7 +71,8 @@ def _learned(kind: str) -> Callable[..., Estimator]:
         if not path.is_file():
             raise ValueError(
                 f"{kind}: no checkpoint at {path}; train one with `fbg train-estimator "
-                f"--out {path} ...` (the README's accuracy section has the command)"
+                f"--kind {kind} --out {path}` (plus its --data; the README's accuracy section "
+                "has the command)"
             )
         estimator = LearnedEstimator(path, expected_layout=layout)
         if estimator.num_nodes != num_nodes:

@@ -132,7 +132,8 @@ def test_a_task_no_node_can_hold_is_refused_not_left_waiting(capsys, tmp_path: P
 
     with pytest.raises(ValueError, match=r"needs 3 CPU.*largest Ray node has 2"):
         list(map_unordered(math.sqrt, [1.0], backend="ray", cpus_per_task=3))
-    argv = ["--seeds", "0", "--envs", "3", "--backend", "ray", "--out", str(tmp_path)]
+    argv = ["--seeds", "0", "--envs", "3", "--vec-env", "subproc", "--backend", "ray"]
+    argv += ["--out", str(tmp_path)]
     with pytest.raises(SystemExit):
         main_train_agent(argv)
     assert "largest Ray node has 2" in capsys.readouterr().err
