@@ -33,6 +33,11 @@ METRICS: dict[str, str] = {
 }
 
 
+#: Contacts the controller acts on: at least a fifth of the 0.5 N force limit, N. Below it a
+#: contact barely bends the tube (its location is poorly defined in the strains).
+STRONG_CONTACT_N = 0.1
+
+
 def _summary(values: np.ndarray) -> dict[str, float]:
     values = np.asarray(values, dtype=np.float64)
     if values.size == 0 or not np.all(np.isfinite(values)):
@@ -62,6 +67,7 @@ def sample_errors(
         "force_location_error_mm": location,
         "contact": contact,
         "estimated_contact": np.asarray(estimate.contact, dtype=bool),
+        "true_force_n": np.asarray(truth.force_n[rows], dtype=np.float64),
     }
 
 
@@ -82,6 +88,8 @@ def evaluate(
     Returns:
         ``{metric: {"mean", "std", "count"}}`` for the four :data:`METRICS`, plus
         ``"force_magnitude_error_contact_mN"`` (true-contact samples only),
+        ``"force_location_error_strong_mm"`` (true contacts of at least
+        :data:`STRONG_CONTACT_N`),
         ``"contact_accuracy"`` (fraction of samples whose contact flag is right, NaN without
         force), ``"num_samples"`` and ``"num_contact"``.
     """
@@ -111,12 +119,14 @@ def evaluate(
             parts.append(sample_errors(estimate, dataset, rows))
     errors = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
     contact = errors["contact"]
+    strong = contact & (errors["true_force_n"] >= STRONG_CONTACT_N)
     result: dict[str, Any] = {
         "tip_position_error_mm": _summary(errors["tip_position_error_mm"]),
         "shape_error_mm": _summary(errors["shape_error_mm"]),
         "force_magnitude_error_mN": _summary(errors["force_magnitude_error_mN"]),
         "force_location_error_mm": _summary(errors["force_location_error_mm"][contact]),
         "force_magnitude_error_contact_mN": _summary(errors["force_magnitude_error_mN"][contact]),
+        "force_location_error_strong_mm": _summary(errors["force_location_error_mm"][strong]),
         "contact_accuracy": float(np.mean(errors["estimated_contact"] == contact))
         if has_force
         else math.nan,
@@ -124,7 +134,11 @@ def evaluate(
         "num_contact": int(contact.sum()),
     }
     if not has_force:
-        for key in ("force_magnitude_error_mN", "force_location_error_mm"):
+        for key in (
+            "force_magnitude_error_mN",
+            "force_location_error_mm",
+            "force_location_error_strong_mm",
+        ):
             result[key] = {"mean": math.nan, "std": math.nan, "count": result[key]["count"]}
         result["force_magnitude_error_contact_mN"] = {
             "mean": math.nan,
@@ -143,19 +157,28 @@ def _cell(metric: Any, digits: int) -> str:
     return f"{mean:.{digits}f} ± {std:.{digits}f}"
 
 
-def format_table(rows: Mapping[str, Mapping[str, Any]], digits: int = 2) -> str:
+def format_table(
+    rows: Mapping[str, Mapping[str, Any]], digits: int = 2, strong_contacts: bool = False
+) -> str:
     """A Markdown table like the paper's: one row per estimator name, "mean ± std" cells.
 
     ``rows`` maps a name (e.g. "Conv1D") to an :func:`evaluate` result; missing or non-finite
-    metrics (estimators without force) print as "NA".
+    metrics (estimators without force) print as "NA". ``strong_contacts`` adds a column beyond
+    the paper's: the force location error over true contacts of at least
+    :data:`STRONG_CONTACT_N`.
     """
-    header = "| | " + " | ".join(METRICS.values()) + " |"
-    rule = "|---|" + "---|" * len(METRICS)
+    columns = dict(METRICS)
+    if strong_contacts:
+        columns["force_location_error_strong_mm"] = (
+            f"Force location error, contacts >= {STRONG_CONTACT_N:g} N (mm)"
+        )
+    header = "| | " + " | ".join(columns.values()) + " |"
+    rule = "|---|" + "---|" * len(columns)
     lines = [header, rule]
     for name, metrics in rows.items():
-        cells = [_cell(metrics.get(key), digits) for key in METRICS]
+        cells = [_cell(metrics.get(key), digits) for key in columns]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-__all__ = ["METRICS", "evaluate", "format_table", "sample_errors"]
+__all__ = ["METRICS", "STRONG_CONTACT_N", "evaluate", "format_table", "sample_errors"]

@@ -35,7 +35,7 @@ _DISPLAY = {
     "lstm": "LSTM",
     "conv1d": "Conv1D",
     "conv1d_components": "Conv1D (kappa cos/sin head)",
-    "conv1d_kidney": "Conv1D kidney (static + kidney data)",
+    "conv1d_kidney": "Conv1D kidney (components head, kidney data)",
     "paper_fc": "FC (one device)",
     "paper_lstm": "LSTM (one device)",
     "paper_conv1d": "Conv1D (one device)",
@@ -73,6 +73,9 @@ def _csv_rows(set_name: str, results: dict[str, dict[str, Any]]) -> list[dict[st
         for key in METRICS:
             row[f"{key}_mean"] = metrics[key]["mean"]
             row[f"{key}_std"] = metrics[key]["std"]
+        strong = metrics["force_location_error_strong_mm"]
+        row["force_location_error_strong_mm_mean"] = strong["mean"]
+        row["force_location_error_strong_mm_std"] = strong["std"]
         row["contact_accuracy"] = metrics["contact_accuracy"]
         row["num_samples"] = metrics["num_samples"]
         rows.append(row)
@@ -204,7 +207,10 @@ def main_evaluate(argv: Sequence[str] | None = None) -> int:
     csv_rows: list[dict[str, Any]] = []
     for set_name, dataset in sets.items():
         results = evaluate_all(names, dataset)
-        table = format_table({display_name(n): r for n, r in results.items()})
+        table = format_table(
+            {display_name(n): r for n, r in results.items()},
+            strong_contacts=set_name not in PAPER_TABLES,  # beyond the paper's sets: one more
+        )
         title = f"{set_name} ({len(dataset)} samples, {int(dataset.contact.sum())} with contact)"
         print(f"\n## {title}\n\n{table}")
         atomic_write(

@@ -154,3 +154,16 @@ def test_evaluate_cli_writes_extra_sets_and_the_paper_comparison(data, tmp_path)
     for bad in ("kidney", "=x.npz", "static=" + str(path), "2x=" + str(path), "k=missing.npz"):
         with pytest.raises(SystemExit):
             main_evaluate([*args, "--set", bad])
+
+
+def test_location_error_over_strong_contacts_leaves_out_the_light_ones(data) -> None:
+    from estimators.evaluation.metrics import STRONG_CONTACT_N
+
+    result = evaluate(LookupEstimator(data, location_offset=3.0), data)
+    strong = data.contact & (data.force_n >= STRONG_CONTACT_N)
+    assert 0 < strong.sum() < data.contact.sum()  # the synthetic set has light contacts too
+    assert result["force_location_error_strong_mm"]["count"] == strong.sum()
+    assert result["force_location_error_strong_mm"]["mean"] == pytest.approx(3.0)
+    header = format_table({"x": result}, strong_contacts=True).splitlines()[0]
+    assert header.endswith("| Force location error, contacts >= 0.1 N (mm) |")
+    assert "contacts >=" not in format_table({"x": result}).splitlines()[0]
