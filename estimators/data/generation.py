@@ -178,6 +178,32 @@ def _settings(
     )
 
 
+def _trajectories(
+    settings: GeneratorSettings,
+    num_trajectories: int,
+    seed: int,
+    workers: int | None,
+    progress: bool,
+    mp_context: str,
+    backend: str,
+    ray_address: str | None,
+) -> StrainDataset:
+    """Run ``num_trajectories`` trajectories (one task each) and assemble the data set."""
+    rows = generate_rows(
+        settings,
+        num_trajectories,
+        seed,
+        workers,
+        progress,
+        1,
+        mp_context,
+        "trajectory",
+        backend=backend,
+        ray_address=ray_address,
+    )
+    return _assemble(*rows, settings, seed, {"num_trajectories": num_trajectories})
+
+
 # ---------------------------------------------------------------------- public generators
 def generate_static(
     num_samples: int = 6224,
@@ -333,19 +359,9 @@ def generate_dynamic(
         min_force_n=float(min_force_n),
         device_seed=_check_device_seed(device_seed),
     )
-    rows = generate_rows(
-        settings,
-        num_trajectories,
-        seed,
-        workers,
-        progress,
-        1,
-        mp_context,
-        "trajectory",
-        backend=backend,
-        ray_address=ray_address,
+    return _trajectories(
+        settings, num_trajectories, seed, workers, progress, mp_context, backend, ray_address
     )
-    return _assemble(*rows, settings, seed, {"num_trajectories": num_trajectories})
 
 
 def generate_kidney(
@@ -445,16 +461,6 @@ def generate_kidney(
     )
     for anatomy in tqdm(scene.anatomies, desc="distance grids", disable=not progress):
         scene.distance_grid(anatomy)
-    rows = generate_rows(
-        settings,
-        num_trajectories,
-        seed,
-        workers,
-        progress,
-        1,
-        mp_context,
-        "trajectory",
-        backend=backend,
-        ray_address=ray_address,
+    return _trajectories(
+        settings, num_trajectories, seed, workers, progress, mp_context, backend, ray_address
     )
-    return _assemble(*rows, settings, seed, {"num_trajectories": num_trajectories})

@@ -143,6 +143,12 @@ def plot_examples(
     return atomic_write(out, lambda stream: stream.write(buffer.getvalue()))
 
 
+def _print_and_write(path: Path, heading: str, table: str) -> None:
+    """Print a Markdown section and write it (atomically) to ``path``."""
+    print(f"\n## {heading}\n\n{table}")
+    atomic_write(path, lambda stream: stream.write(f"## {heading}\n\n{table}\n"), binary=False)
+
+
 def main_evaluate(argv: Sequence[str] | None = None) -> int:
     """``fbg evaluate-estimators --static S.npz [--dynamic D.npz] [--robust R.npz]
     [--set NAME=PATH ...] [--compare-paper] ...``"""
@@ -212,24 +218,14 @@ def main_evaluate(argv: Sequence[str] | None = None) -> int:
             strong_contacts=set_name not in PAPER_TABLES,  # beyond the paper's sets: one more
         )
         title = f"{set_name} ({len(dataset)} samples, {int(dataset.contact.sum())} with contact)"
-        print(f"\n## {title}\n\n{table}")
-        atomic_write(
-            args.out / f"estimators_{set_name}.md",
-            lambda s, t=table, h=title: s.write(f"## {h}\n\n{t}\n"),
-            binary=False,
-        )
+        _print_and_write(args.out / f"estimators_{set_name}.md", title, table)
         csv_rows += _csv_rows(set_name, results)
         if args.compare_paper and set_name in PAPER_TABLES:
             labelled = {display_name(n): r for n, r in results.items()}
             rows = {display_name(n): paper_row(n) for n in results}
             comparison = format_comparison(set_name, labelled, rows)
             heading = f"{title}, beside the paper's Table {'I' if set_name == 'static' else 'II'}"
-            print(f"\n## {heading}\n\n{comparison}")
-            atomic_write(
-                args.out / f"paper_{set_name}.md",
-                lambda s, t=comparison, h=heading: s.write(f"## {h}\n\n{t}\n"),
-                binary=False,
-            )
+            _print_and_write(args.out / f"paper_{set_name}.md", heading, comparison)
 
     def write_csv(stream) -> None:
         writer = csv.DictWriter(stream, fieldnames=list(csv_rows[0]))
