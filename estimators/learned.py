@@ -40,6 +40,24 @@ from fbg_env.sensing.fiber_layout import FiberLayout
 from fbg_env.sim.ground_truth import GroundTruth
 
 
+def flush_denormal_weights(network: torch.nn.Module) -> int:
+    """Zero the weights below float32's normal range (|w| < 1.2e-38; weight decay leaves
+    thousands of them) in place; returns how many.
+
+    A denormal operand makes a CPU multiply-add take ~100x its time: the batch-1024 forward of a
+    shipped Conv1D ran 1.5-2.9x faster without them (``benchmarks/bench_estimators.py``). A
+    product of such a weight with an activation is below every sum's rounding unit, so no output
+    changes (tested). Applied to loaded checkpoints only, never to a network in training.
+    """
+    count = 0
+    with torch.no_grad():
+        for parameter in network.parameters():
+            tiny = (parameter.abs() < torch.finfo(torch.float32).tiny) & (parameter != 0)
+            count += int(tiny.sum())
+            parameter[tiny] = 0.0
+    return count
+
+
 class LearnedEstimator(Estimator):
     """A trained :class:`~estimators.networks.ShapeForceNet` behind the Estimator interface.
 
@@ -76,6 +94,7 @@ class LearnedEstimator(Estimator):
                 spec["kind"], int(spec["num_nodes"]), spec["head"], **spec["hyperparameters"]
             )
             network.load_state_dict(content["model_state"], strict=True)
+            flush_denormal_weights(network)
             normalization = Normalization.from_dict(content["normalization"])
         except (RuntimeError, ValueError, KeyError, TypeError) as error:
             raise ValueError(

@@ -130,3 +130,25 @@ def test_registry_factory_loads_a_checkpoint(tmp_path: Path, norm: Normalization
         make_estimator("fc", num_nodes=30, checkpoint=path)
     with pytest.raises(ValueError, match="no checkpoint at"):
         make_estimator("fc", num_nodes=M, checkpoint=tmp_path / "none.pt")
+
+
+def test_denormal_weights_are_zeroed_at_load_without_changing_any_output() -> None:
+    from estimators.learned import flush_denormal_weights
+    from estimators.pretrained_files import checkpoint_path
+
+    content = torch.load(checkpoint_path("conv1d_kidney"), weights_only=False, map_location="cpu")
+    spec = content["network"]
+    raw = build_network(spec["kind"], spec["num_nodes"], spec["head"], **spec["hyperparameters"])
+    raw.load_state_dict(content["model_state"])
+    tiny = torch.finfo(torch.float32).tiny
+    denormal = sum(int(((p.abs() < tiny) & (p != 0)).sum()) for p in raw.parameters())
+    assert denormal > 100  # weight decay leaves thousands in the shipped network
+    loaded = make_estimator("conv1d_kidney")
+    assert not any(((p.abs() < tiny) & (p != 0)).any() for p in loaded.network.parameters())
+    reference = LearnedEstimator.from_parts(raw, loaded.normalization, loaded.layout).freeze()
+    strains = make_dataset(200, seed=3).strains_ue
+    for rows in (slice(0, 1), slice(0, 200)):  # the compiled batch-1 path and torch's
+        a, b = loaded.estimate(strains[rows]), reference.estimate(strains[rows])
+        np.testing.assert_array_equal(a.tip_mm, b.tip_mm)
+        np.testing.assert_array_equal(a.force_distribution_n, b.force_distribution_n)
+    assert flush_denormal_weights(raw) == denormal and flush_denormal_weights(raw) == 0
