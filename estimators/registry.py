@@ -134,8 +134,9 @@ def available_estimators() -> tuple[str, ...]:
 #: The estimator to control with (``fbg train-agent``'s default): Conv1D with the curvature-vector
 #: head trained on kidney trajectories. In unseen kidneys it has the smallest tip error of every
 #: estimator (below ``model``'s) and force errors within 30 mN, and under it the scripted
-#: controller reaches more targets than under any other real estimator (README, "Which estimator
-#: to use"). The env's own default stays ``"oracle"``: the upper bound, needing no network.
+#: controller reaches as many targets as under any other real estimator with the fewest steps
+#: over the force limit (README, "Which estimator to use"). The env's own default stays
+#: ``"oracle"``: the upper bound, needing no network.
 RECOMMENDED_ESTIMATOR = "conv1d_kidney"
 
 #: Networks of the paper's one-device protocol: reference rows for Tables I and II only (each
