@@ -30,32 +30,22 @@ from fbg_env.sensing.fiber_layout import FiberLayout
 ENTRY_POINT = "estimators.registry:make_estimator"
 
 KALMAN_SUFFIX = "+kalman"
-#: Learned estimators (each usable when ``estimators/pretrained/<name>.pt`` ships): the paper's
-#: networks trained on the multi-device static set, the ``paper_*`` ones trained on one device
-#: (the paper's protocol, for Tables I and II), and ``conv1d_kidney``, trained on kidney data.
-LEARNED_KINDS = (
-    "fc",
-    "lstm",
-    "conv1d",
-    "conv1d_components",
-    "conv1d_kidney",
-    "paper_fc",
-    "paper_lstm",
-    "paper_conv1d",
-)
-
-
 #: How each learned estimator is trained (``fbg train-estimator`` flags besides ``--out``).
 _TRAIN_FLAGS = {
     "fc": "--kind fc",
     "lstm": "--kind lstm",
     "conv1d": "--kind conv1d",
     "conv1d_components": "--kind conv1d --head components",
-    "conv1d_kidney": "--kind conv1d --head components --data data/kidney_train.npz",
+    "conv1d_kidney": "--kind conv1d --head components --data data/kidney_train_mixed.npz",
     "paper_fc": "--kind fc --data data/static_paper.npz",
     "paper_lstm": "--kind lstm --data data/static_paper.npz",
     "paper_conv1d": "--kind conv1d --data data/static_paper.npz",
 }
+
+#: Learned estimators (each usable when ``estimators/pretrained/<name>.pt`` ships): the paper's
+#: networks trained on the multi-device static set, the ``paper_*`` ones trained on one device
+#: (the paper's protocol, for Tables I and II), and ``conv1d_kidney``, trained on kidney data.
+LEARNED_KINDS = tuple(_TRAIN_FLAGS)
 
 
 def _oracle(num_nodes: int, **_: object) -> Estimator:

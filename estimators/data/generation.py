@@ -178,30 +178,34 @@ def _settings(
     )
 
 
-def _trajectories(
+def _generate(
     settings: GeneratorSettings,
-    num_trajectories: int,
+    count: int,
     seed: int,
     workers: int | None,
     progress: bool,
+    chunk_size: int,
     mp_context: str,
+    unit: str,
     backend: str,
     ray_address: str | None,
 ) -> StrainDataset:
-    """Run ``num_trajectories`` trajectories (one task each) and assemble the data set."""
+    """Run ``count`` samples or trajectories (``unit``) in tasks of ``chunk_size`` and assemble
+    the data set."""
     rows = generate_rows(
         settings,
-        num_trajectories,
+        count,
         seed,
         workers,
         progress,
-        1,
+        chunk_size,
         mp_context,
-        "trajectory",
+        unit,
         backend=backend,
         ray_address=ray_address,
     )
-    return _assemble(*rows, settings, seed, {"num_trajectories": num_trajectories})
+    key = {"sample": "num_samples", "trajectory": "num_trajectories"}[unit]
+    return _assemble(*rows, settings, seed, {key: count})
 
 
 # ---------------------------------------------------------------------- public generators
@@ -256,7 +260,6 @@ def generate_static(
         device_seed: one device for every sample, the calibration drawn from this seed (the
             paper's platform: one tube, calibrated once); None (default) draws a new device per
             sample.
-
         backend: ``"local"`` (this process or worker processes) or ``"ray"`` (one Ray task per
             chunk); the data set is the same, bitwise, on either
             (:mod:`fbg_env.utils.execution`).
@@ -288,7 +291,7 @@ def generate_static(
         angle_std_rad=angle_std_rad,
         device_seed=_check_device_seed(device_seed),
     )
-    rows = generate_rows(
+    return _generate(
         settings,
         num_samples,
         seed,
@@ -297,10 +300,9 @@ def generate_static(
         chunk_size,
         mp_context,
         "sample",
-        backend=backend,
-        ray_address=ray_address,
+        backend,
+        ray_address,
     )
-    return _assemble(*rows, settings, seed, {"num_samples": num_samples})
 
 
 def generate_dynamic(
@@ -359,8 +361,17 @@ def generate_dynamic(
         min_force_n=float(min_force_n),
         device_seed=_check_device_seed(device_seed),
     )
-    return _trajectories(
-        settings, num_trajectories, seed, workers, progress, mp_context, backend, ray_address
+    return _generate(
+        settings,
+        num_trajectories,
+        seed,
+        workers,
+        progress,
+        1,
+        mp_context,
+        "trajectory",
+        backend,
+        ray_address,
     )
 
 
@@ -461,6 +472,15 @@ def generate_kidney(
     )
     for anatomy in tqdm(scene.anatomies, desc="distance grids", disable=not progress):
         scene.distance_grid(anatomy)
-    return _trajectories(
-        settings, num_trajectories, seed, workers, progress, mp_context, backend, ray_address
+    return _generate(
+        settings,
+        num_trajectories,
+        seed,
+        workers,
+        progress,
+        1,
+        mp_context,
+        "trajectory",
+        backend,
+        ray_address,
     )

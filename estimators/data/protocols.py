@@ -102,6 +102,8 @@ class SimulationProtocol:
             return self._static(index, rng)
         if kind == "dynamic":
             return self._dynamic(index, rng)
+        if self.settings.motion == "waypoints":
+            return self._kidney_waypoints(index, rng)
         return self._kidney(index, rng)
 
     # ------------------------------------------------------------------ helpers
@@ -232,24 +234,26 @@ class SimulationProtocol:
             dropped = 1
         return rows, {"settle_s": settle, "retries": 0, "dropped_steps": dropped}
 
-    def _kidney(self, index: int, rng: np.random.Generator) -> tuple[list[dict], dict]:
-
-        if self.settings.motion == "waypoints":
-            return self._kidney_waypoints(index, rng)
-        s = self.settings
+    def _kidney_start(self, index: int, rng: np.random.Generator) -> dict | None:
+        """Anatomy ``index % count``, the scope in the ureter, a new device: the first row
+        (None after a physics fault)."""
         scene = self.sim.scene
         scene.select(index % len(scene.anatomies), 0)
+        self._start(ActuatorState(insertion_mm=self.sim.config.insertion_range_mm[0]))
+        self.sensor.reset(rng)
+        return self._record(rng, 0.0, index, 0, 0.0, 0.0)
+
+    def _kidney(self, index: int, rng: np.random.Generator) -> tuple[list[dict], dict]:
+
+        s = self.settings
         insertion = float(rng.uniform(*s.insertion_range_mm))
         roll = float(rng.uniform(-s.max_roll_rad, s.max_roll_rad))
         sign = 1.0 if rng.random() < 0.5 else -1.0
         config = self.sim.config
-        self._start(ActuatorState(insertion_mm=config.insertion_range_mm[0]))
-        self.sensor.reset(rng)
-        rows: list[dict] = []
-        row = self._record(rng, 0.0, index, 0, 0.0, 0.0)
+        row = self._kidney_start(index, rng)
         if row is None:
-            return rows, {"settle_s": 0.0, "retries": 0, "dropped_steps": 1}
-        rows.append(row)
+            return [], {"settle_s": 0.0, "retries": 0, "dropped_steps": 1}
+        rows = [row]
         dt = s.control_period_s
         # the scope's rate limits, roll and bend slowed to bend_speed_fraction
         slow = config.max_rates * np.array([1.0, s.bend_speed_fraction, s.bend_speed_fraction])
@@ -289,10 +293,7 @@ class SimulationProtocol:
         ``turn_back_force_n``."""
         s = self.settings
         sim, config = self.sim, self.sim.config
-        sim.scene.select(index % len(sim.scene.anatomies), 0)
-        self._start(ActuatorState(insertion_mm=config.insertion_range_mm[0]))
-        self.sensor.reset(rng)
-        row = self._record(rng, 0.0, index, 0, 0.0, 0.0)
+        row = self._kidney_start(index, rng)
         if row is None:
             return [], {"settle_s": 0.0, "retries": 0, "dropped_steps": 1}
         rows = [row]

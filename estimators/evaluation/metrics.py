@@ -148,7 +148,8 @@ def evaluate(
     return result
 
 
-def _cell(metric: Any, digits: int) -> str:
+def format_cell(metric: Any, digits: int = 2) -> str:
+    """``"mean ± std"`` of a metric summary; "NA" if it is missing or not finite."""
     if not isinstance(metric, Mapping):
         return "NA"
     mean, std = metric.get("mean"), metric.get("std")
@@ -176,9 +177,16 @@ def format_table(
     rule = "|---|" + "---|" * len(columns)
     lines = [header, rule]
     for name, metrics in rows.items():
-        cells = [_cell(metrics.get(key), digits) for key in columns]
+        cells = [format_cell(metrics.get(key), digits) for key in columns]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-__all__ = ["METRICS", "STRONG_CONTACT_N", "evaluate", "format_table", "sample_errors"]
+__all__ = [
+    "METRICS",
+    "STRONG_CONTACT_N",
+    "evaluate",
+    "format_cell",
+    "format_table",
+    "sample_errors",
+]

@@ -11,7 +11,7 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from estimators.evaluation.metrics import METRICS
+from estimators.evaluation.metrics import METRICS, format_cell
 
 _KEYS = tuple(METRICS)
 _NA = (math.nan, math.nan)
@@ -34,15 +34,6 @@ PAPER_TABLES: dict[str, dict[str, dict[str, dict[str, float]]]] = {
         "Conv1D": _row((1.05, 0.59), (0.48, 0.14), (27.81, 19.54), (3.79, 3.25)),
     },
 }
-
-
-def _cell(metric: Mapping[str, Any] | None, digits: int) -> str:
-    if metric is None:
-        return "–"
-    mean, std = metric.get("mean", math.nan), metric.get("std", math.nan)
-    if not (math.isfinite(mean) and math.isfinite(std)):
-        return "NA"
-    return f"{mean:.{digits}f} ± {std:.{digits}f}"
 
 
 def format_comparison(
@@ -69,8 +60,8 @@ def format_comparison(
         reference = paper.get(paper_names.get(label, ""))
         cells = []
         for key in METRICS:
-            cells.append(_cell(metrics.get(key), digits))
-            cells.append(_cell(None if reference is None else reference[key], digits))
+            cells.append(format_cell(metrics.get(key), digits))
+            cells.append("–" if reference is None else format_cell(reference[key], digits))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -213,15 +213,15 @@ def main_evaluate(argv: Sequence[str] | None = None) -> int:
     csv_rows: list[dict[str, Any]] = []
     for set_name, dataset in sets.items():
         results = evaluate_all(names, dataset)
+        labelled = {display_name(n): r for n, r in results.items()}
         table = format_table(
-            {display_name(n): r for n, r in results.items()},
-            strong_contacts=set_name not in PAPER_TABLES,  # beyond the paper's sets: one more
+            labelled,
+            strong_contacts=set_name not in PAPER_TABLES,  # beyond the paper's sets
         )
         title = f"{set_name} ({len(dataset)} samples, {int(dataset.contact.sum())} with contact)"
         _print_and_write(args.out / f"estimators_{set_name}.md", title, table)
         csv_rows += _csv_rows(set_name, results)
         if args.compare_paper and set_name in PAPER_TABLES:
-            labelled = {display_name(n): r for n, r in results.items()}
             rows = {display_name(n): paper_row(n) for n in results}
             comparison = format_comparison(set_name, labelled, rows)
             heading = f"{title}, beside the paper's Table {'I' if set_name == 'static' else 'II'}"
