@@ -49,6 +49,7 @@ from agents.ablation_report import (
     markdown_table,
     write_reports,
 )
+from agents.pretrained import pretrained_policies, resolve_policy
 from agents.rollout import (
     base_env,
     deterministic,
@@ -94,6 +95,10 @@ class Cell:
         group = "" if self.target_group == "any" else f"__{self.target_group}"
         anatomy = "" if self.anatomy_seed == 0 else f"__anatomy{self.anatomy_seed}"
         return f"{name}__{safe}{group}{anatomy}__seed{self.seed}"
+
+
+def _shipped_labels() -> list[str]:
+    return [f"{name} under {p.estimator}" for name, p in pretrained_policies().items()]
 
 
 def controller_label(controller: str) -> str:
@@ -200,9 +205,18 @@ def build_cells(
     max_steps: int | None = None,
     target_group: str = "any",
     anatomy_seed: int = 0,
+    pinned: Sequence[tuple[str, str]] = (),
 ) -> list[Cell]:
-    """Every (controller, estimator, seed); ``scripted`` × ``raw`` is skipped (the scripted
-    controller needs an estimated tip, see :mod:`agents.scripted`)."""
+    """Every (controller, estimator, seed), then every (policy, its estimator, seed) of
+    ``pinned``; ``scripted`` × ``raw`` is skipped (the scripted controller needs an estimated
+    tip, see :mod:`agents.scripted`)."""
+    pairs = [
+        (controller, estimator)
+        for controller in controllers
+        for estimator in estimators
+        if not (controller == SCRIPTED and estimator == RAW)
+    ]
+    pairs += [pair for pair in pinned if pair not in pairs]
     return [
         Cell(
             controller,
@@ -213,9 +227,7 @@ def build_cells(
             target_group,
             int(anatomy_seed),
         )
-        for controller in controllers
-        for estimator in estimators
-        if not (controller == SCRIPTED and estimator == RAW)
+        for controller, estimator in pairs
         for seed in seeds
     ]
 
@@ -235,6 +247,7 @@ def run_ablation(
     backend: str = "local",
     ray_address: str | None = None,
     progress: bool = True,
+    pinned: Sequence[tuple[str, str]] = (),
 ) -> dict[str, Any]:
     """Run (or resume) the sweep and write its reports.
 
@@ -263,6 +276,9 @@ def run_ablation(
         backend: ``"local"`` (processes here) or ``"ray"`` (one Ray task per cell).
         ray_address: the Ray cluster to join (``backend="ray"``; None starts a local instance).
         progress: show a tqdm bar of finished cells.
+        pinned: extra ``(policy path, estimator)`` pairs, each run under that estimator only
+            (a policy trained on one estimator's observations, e.g. the shipped ones of
+            :mod:`agents.pretrained`), on the same seeds.
 
     Raises:
         TaskFailures: after the sweep, if any cell raised (the other cells are stored; no
@@ -285,7 +301,9 @@ def run_ablation(
         raise ValueError(f"anatomy_seed must be an int >= 0, got {anatomy_seed!r}")
     check_target_group(target_group)
     estimators = _check_estimators(estimators)
-    for controller in controllers:
+    pinned = [(str(path), estimator) for path, estimator in pinned]
+    _check_estimators([estimator for _, estimator in pinned])
+    for controller in [*controllers, *(path for path, _ in pinned)]:
         if controller != SCRIPTED and not Path(controller).exists():
             raise ValueError(f"policy file {controller!r} does not exist")
     if quick and max_steps is None:
@@ -295,7 +313,7 @@ def run_ablation(
     cell_dir = out / "cells"
     cell_dir.mkdir(parents=True, exist_ok=True)
     cells = build_cells(
-        estimators, controllers, seeds, anatomies, max_steps, target_group, anatomy_seed
+        estimators, controllers, seeds, anatomies, max_steps, target_group, anatomy_seed, pinned
     )
     records: dict[str, dict[str, Any]] = {}
     todo: list[Cell] = []
@@ -442,9 +460,16 @@ def main_ablate(argv: Sequence[str] | None = None) -> int:
         "--policy",
         action="append",
         default=[],
-        help="SB3 PPO/SAC zip to evaluate as an extra controller (repeatable)",
+        help="SB3 PPO/SAC zip (or a shipped policy's name) to evaluate as an extra controller "
+        "under every --estimators entry (repeatable)",
     )
-    parser.add_argument("--no-scripted", action="store_true", help="only the --policy controllers")
+    parser.add_argument("--no-scripted", action="store_true", help="no scripted-controller cells")
+    parser.add_argument(
+        "--no-shipped-policies",
+        action="store_true",
+        help="leave out the shipped policies (agents/pretrained/, each run under the estimator "
+        f"it was trained on: {', '.join(_shipped_labels()) or 'none ship'})",
+    )
     parser.add_argument(
         "--report-only",
         action="store_true",
@@ -463,11 +488,17 @@ def main_ablate(argv: Sequence[str] | None = None) -> int:
     bad = [e for e in estimators if e not in valid and e != RAW]
     if bad:
         parser.error(f"unknown estimator(s) {bad}; valid names: {', '.join(valid)} (and raw)")
-    for policy in args.policy:
-        if not Path(policy).exists():
-            parser.error(f"--policy {policy}: no such file")
-    controllers = ([] if args.no_scripted else [SCRIPTED]) + list(args.policy)
-    if not controllers:
+    try:
+        policies = [str(resolve_policy(policy)) for policy in args.policy]
+    except ValueError as error:
+        parser.error(f"--policy: {error}")
+    controllers = ([] if args.no_scripted else [SCRIPTED]) + policies
+    pinned = (
+        []
+        if args.no_shipped_policies
+        else [(str(p.path), p.estimator) for p in pretrained_policies().values()]
+    )
+    if not controllers and not pinned:
         parser.error("no controller: drop --no-scripted or give --policy")
     episodes = args.episodes if args.episodes is not None else (3 if args.quick else 20)
     workers = args.workers
@@ -489,6 +520,7 @@ def main_ablate(argv: Sequence[str] | None = None) -> int:
             backend=args.backend,
             ray_address=args.ray_address,
             progress=not args.no_progress,
+            pinned=pinned,
         )
     except TaskFailures as error:
         print(

@@ -64,11 +64,34 @@ def load_policy(path: str | os.PathLike[str]) -> Any:
     raise ValueError(f"could not load policy {str(path)!r} as PPO or SAC: {'; '.join(errors)}")
 
 
+#: The model attribute holding the observation statistics a policy was trained with (set by
+#: ``fbg train-agent --normalize-obs``; saved inside the model zip, so no extra file travels
+#: with it): ``{"mean": [...], "var": [...], "count": n, "epsilon": e, "clip_obs": c}``.
+OBS_NORMALIZATION_ATTR = "fbg_obs_normalization"
+
+
+def normalize_observation(model: Any, obs: np.ndarray) -> np.ndarray:
+    """``obs`` as the policy saw it in training: SB3 ``VecNormalize``'s
+    ``clip((obs - mean) / sqrt(var + epsilon), -clip_obs, clip_obs)`` with the statistics stored
+    in the model (:data:`OBS_NORMALIZATION_ATTR`), or ``obs`` unchanged if it has none."""
+    stats = getattr(model, OBS_NORMALIZATION_ATTR, None)
+    if stats is None:
+        return obs
+    mean = np.asarray(stats["mean"], dtype=np.float64)
+    scale = np.sqrt(np.asarray(stats["var"], dtype=np.float64) + float(stats["epsilon"]))
+    clip = float(stats["clip_obs"])
+    return np.clip((np.asarray(obs, dtype=np.float64) - mean) / scale, -clip, clip).astype(
+        np.float32
+    )
+
+
 def deterministic(model: Any) -> Policy:
-    """``obs -> action`` of a stable-baselines3 model acting deterministically."""
+    """``obs -> action`` of a stable-baselines3 model acting deterministically (on normalised
+    observations if it was trained on them, see :func:`normalize_observation`)."""
 
     def act(obs: np.ndarray) -> np.ndarray:
-        return np.asarray(model.predict(obs, deterministic=True)[0], dtype=np.float64)
+        action = model.predict(normalize_observation(model, obs), deterministic=True)[0]
+        return np.asarray(action, dtype=np.float64)
 
     return act
 
@@ -189,6 +212,7 @@ def _track(base: FBGUreteroscopeEnv, episode: Episode) -> None:
 
 __all__ = [
     "ENV_ID",
+    "OBS_NORMALIZATION_ATTR",
     "Episode",
     "Policy",
     "base_env",
@@ -196,5 +220,6 @@ __all__ = [
     "env_estimator_choices",
     "load_policy",
     "make_env",
+    "normalize_observation",
     "run_episode",
 ]

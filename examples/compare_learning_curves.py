@@ -1,63 +1,43 @@
-"""Overlay the learning curves of several ``fbg train-agent`` runs (eval rows) in one figure.
+"""Overlay the learning curves of several methods, each one or more ``fbg train-agent`` runs
+(seeds): median over seeds and their range, against env steps and against training wall time.
 
-Run: ``python examples/compare_learning_curves.py results/ppo_a results/ppo_b --out curves.png``
-(each argument is a run's ``--out`` directory holding ``learning_curve.csv``; a ``label=dir``
-argument names its curve).
+Run: ``python examples/compare_learning_curves.py PPO=results/ppo/seed0,results/ppo/seed1
+SAC=results/sac/seed0 --out curves.png`` (each argument is ``label=dir[,dir...]``, the
+directories being runs' ``--out`` holding ``learning_curve.csv``; a bare directory is its own
+label; ``--source train`` plots the training-episode rows instead of the evaluations).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
-import math
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
-
-from fbg_env.utils.atomic_files import atomic_write
-
-PANELS = (
-    ("mean_return", "mean episode return"),
-    ("success_rate", "success rate"),
-    ("cost_rate", "fraction of steps over the force limit"),
-)
+from agents.sb3.curve import plot_seed_curves
 
 
-def read_curve(run_dir: Path, source: str = "eval") -> dict[str, list[float]]:
-    """Columns of the ``source`` rows of ``run_dir/learning_curve.csv`` as float lists."""
-    path = run_dir / "learning_curve.csv"
-    if not path.exists():
-        raise ValueError(f"{path} does not exist: pass a `fbg train-agent --out` directory")
-    with path.open(newline="") as handle:
-        rows = [r for r in csv.DictReader(handle) if r["source"] == source]
-    keys = ("timesteps", *(k for k, _ in PANELS))
-    return {k: [float(r[k]) if r[k] else math.nan for r in rows] for k in keys}
+def parse_groups(specs: list[str]) -> dict[str, list[Path]]:
+    """``label=dir[,dir...]`` (or a bare ``dir``) arguments as label -> run directories."""
+    groups: dict[str, list[Path]] = {}
+    for spec in specs:
+        label, _, dirs = spec.rpartition("=")
+        runs = [Path(d) for d in dirs.split(",") if d]
+        if not runs:
+            raise SystemExit(f"no run directory in {spec!r}")
+        groups.setdefault(label or runs[0].name, []).extend(runs)
+    return groups
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", nargs="+", help="run directories, optionally label=dir")
+    parser.add_argument("runs", nargs="+", help="label=dir[,dir...] (one dir per seed)")
     parser.add_argument("--source", choices=("eval", "train"), default="eval")
     parser.add_argument("--out", type=Path, default=Path("learning_curves.png"))
     args = parser.parse_args()
-    fig, axes = plt.subplots(1, len(PANELS), figsize=(13, 3.6))
-    for spec in args.runs:
-        label, _, directory = spec.rpartition("=")
-        run = Path(directory)
-        curve = read_curve(run, args.source)
-        for ax, (key, title) in zip(axes, PANELS, strict=True):
-            ax.plot(curve["timesteps"], curve[key], "o-", label=label or run.name)
-            ax.set_xlabel("timesteps")
-            ax.set_ylabel(title)
-    handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False)
-    fig.suptitle(f"{args.source} rows of learning_curve.csv")
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
-    atomic_write(args.out, lambda stream: fig.savefig(stream, format="png", dpi=100))
-    print(f"wrote {args.out}")
+    try:
+        path = plot_seed_curves(parse_groups(args.runs), args.out, args.source)
+    except ValueError as error:
+        parser.error(str(error))
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":

@@ -1,25 +1,45 @@
-# rl-baselines3-zoo (rl_zoo3) hyperparameters for PPO on FBGUreteroscope-v0.
+# PPO-Lagrangian on FBGUreteroscope-v0, from scratch (no behaviour cloning), in
+# rl-baselines3-zoo (rl_zoo3) format. `fbg train-agent --tuned` reads this file (flags given on
+# its command line win); the README's learning curves come from it.
 #
 #   python -m rl_zoo3.train --algo ppo --env FBGUreteroscope-v0 --gym-packages fbg_env \
-#       --conf-file agents/hyperparams/ppo.yml --vec-env subproc \
-#       --env-kwargs estimator:"'conv1d'" num_anatomies:3
+#       --conf-file agents/hyperparams/ppo.yml --vec-env subproc
 #
-# The estimator is an env constructor argument, so it goes on the command line (--env-kwargs):
-# rl_zoo3's ExperimentManager passes every key it does not consume (n_envs, n_timesteps, policy
-# strings, normalize, env_wrapper, callback, frame_stack, monitor_kwargs, ...) to the PPO
-# constructor, so an `env_kwargs:` key here would fail with "unexpected keyword argument".
-# These values match `fbg train-agent` (agents/sb3/config.py AgentTrainConfig defaults).
+# (rl_zoo3 runs one process per env; `fbg train-agent` steps the 16 scopes together in one
+# process, agents/sb3/vector.py, which is what the README's wall times are for.)
+#
+# The cost constraint: the env's fixed force penalty is switched off (task_config) and the
+# Lagrangian wrapper subtracts lambda * cost, lambda rising by dual ascent while more than
+# cost_limit of the steps exceed the force limit (agents/constrained.py). Observations are
+# normalised (their statistics are saved inside the model by `fbg train-agent`; rl_zoo3 writes
+# its own vecnormalize.pkl).
 FBGUreteroscope-v0:
-  n_envs: 2
-  n_timesteps: !!float 2e5
+  n_envs: 16
+  n_timesteps: !!float 5e5
   policy: 'MlpPolicy'
-  n_steps: 512
-  batch_size: 64
+  n_steps: 256
+  batch_size: 512
   n_epochs: 10
   learning_rate: !!float 3e-4
-  gamma: 0.99
+  gamma: 0.995
   gae_lambda: 0.95
-  ent_coef: 0.0
   clip_range: 0.2
-  policy_kwargs: "dict(net_arch=[64, 64])"
-  monitor_kwargs: "dict(info_keywords=('is_success',))"
+  ent_coef: 0.0
+  policy_kwargs:
+    net_arch: [128, 128]
+    log_std_init: -1.0
+  normalize:
+    norm_obs: true
+    norm_reward: true
+  env_wrapper:
+    - agents.constrained.LagrangianCostWrapper:
+        cost_limit: 0.01
+        lambda_init: 0.1
+        lambda_lr: 0.05
+  env_kwargs:
+    estimator: conv1d_kidney
+    num_anatomies: 3
+    task_config:
+      force_penalty_per_n: 0.0
+  monitor_kwargs:
+    info_keywords: ['is_success']

@@ -9,10 +9,51 @@ from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.vec_env import VecNormalize
 from tqdm.auto import tqdm
 
+from agents.rollout import OBS_NORMALIZATION_ATTR
 from agents.sb3.config import CHECKPOINT_PREFIX, AgentTrainConfig
 from agents.sb3.curve import LearningCurve
+
+
+def store_obs_statistics(model: Any) -> None:
+    """Copy the training env's ``VecNormalize`` observation statistics into the model
+    (:data:`agents.rollout.OBS_NORMALIZATION_ATTR`), so every zip saved next carries them."""
+    vec_normalize = model.get_vec_normalize_env()
+    if vec_normalize is None or not vec_normalize.norm_obs:
+        return
+    rms = vec_normalize.obs_rms
+    setattr(
+        model,
+        OBS_NORMALIZATION_ATTR,
+        {
+            "mean": [float(x) for x in rms.mean],
+            "var": [float(x) for x in rms.var],
+            "count": float(rms.count),
+            "epsilon": float(vec_normalize.epsilon),
+            "clip_obs": float(vec_normalize.clip_obs),
+        },
+    )
+
+
+def restore_obs_statistics(model: Any, env: Any) -> None:
+    """Seed ``env``'s ``VecNormalize`` with the statistics stored in a resumed ``model``."""
+    stats = getattr(model, OBS_NORMALIZATION_ATTR, None)
+    if stats is None or not isinstance(env, VecNormalize) or not env.norm_obs:
+        return
+    env.obs_rms.mean = np.asarray(stats["mean"], dtype=np.float64)
+    env.obs_rms.var = np.asarray(stats["var"], dtype=np.float64)
+    env.obs_rms.count = float(stats["count"])
+
+
+class ObsStatisticsCallback(BaseCallback):
+    """Keep the model's copy of the observation statistics current (before checkpoints and the
+    evaluation's best-model save, which come after it in the callback list)."""
+
+    def _on_step(self) -> bool:
+        store_obs_statistics(self.model)
+        return True
 
 
 class TrainCurveCallback(BaseCallback):
@@ -143,6 +184,8 @@ def make_callbacks(
     per_env = max(1, config.n_envs)
     eval_every = config.eval_every if config.eval_every > 0 else config.total_timesteps
     callbacks: list[Any] = [TrainCurveCallback(eval_every, curve, config.curve_window)]
+    if config.normalize_obs:
+        callbacks.insert(0, ObsStatisticsCallback())
     if config.checkpoint_every > 0:
         callbacks.append(
             CheckpointCallback(

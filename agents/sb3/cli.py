@@ -7,10 +7,16 @@ import json
 import math
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 
-from agents.sb3.config import ALGOS, VEC_ENVS, AgentTrainConfig, valid_estimators
+from agents.sb3.config import ALGOS, VEC_ENVS, AgentTrainConfig
 from agents.sb3.evaluation import evaluate_policy_stats
+from agents.sb3.hyperparams import (
+    config_from_hyperparams,
+    read_hyperparams,
+    tuned_hyperparams_path,
+)
 from agents.sb3.seeds import train_seeds
 from agents.sb3.training import train_agent
 from fbg_env.envs.ureteroscope_v0 import TARGET_GROUPS
@@ -39,6 +45,83 @@ def _positive_float(text: str) -> float:
     return value
 
 
+#: ``fbg train-agent`` flags that override the (tuned) recipe: argparse dest -> config field.
+_OVERRIDES = {
+    "timesteps": "total_timesteps",
+    "envs": "n_envs",
+    "net": "net_arch",
+    "lr": "learning_rate",
+    "n_steps": "n_steps",
+    "batch_size": "batch_size",
+    "n_epochs": "n_epochs",
+    "gamma": "gamma",
+    "gae_lambda": "gae_lambda",
+    "ent_coef": "ent_coef",
+    "log_std_init": "log_std_init",
+    "learning_starts": "learning_starts",
+    "train_freq": "train_freq",
+    "gradient_steps": "gradient_steps",
+    "normalize_obs": "normalize_obs",
+    "normalize_reward": "normalize_reward",
+    "estimator": "estimator",
+    "anatomies": "num_anatomies",
+    "target_group": "target_group",
+    "max_episode_steps": "max_episode_steps",
+    "force_penalty": "force_penalty_per_n",
+    "cost_penalty": "cost_penalty",
+    "lagrangian": "lagrangian",
+    "cost_limit": "cost_limit",
+    "lambda_lr": "lambda_lr",
+}
+
+
+def _tunable(
+    p: argparse.ArgumentParser, flag: str, kind, default, text: str, nargs: str | None = None
+) -> None:
+    """A flag that overrides the recipe: parsed as None when absent, so ``--tuned`` values
+    survive (the help shows the untuned default)."""
+    p.add_argument(
+        flag,
+        type=kind,
+        nargs=nargs,
+        default=None,
+        help=f"{text} (default {default}; --tuned: from the file)",
+    )
+
+
+def config_from_arguments(args: argparse.Namespace) -> AgentTrainConfig:
+    """The run's config: the defaults, or the rl_zoo3 recipe of ``--tuned`` / ``--hyperparams``,
+    then every flag given on the command line (``ValueError`` on a bad value or file)."""
+    config = AgentTrainConfig(algo=args.algo)
+    if args.tuned and args.hyperparams is not None:
+        raise ValueError("give --tuned or --hyperparams FILE, not both")
+    recipe = tuned_hyperparams_path(args.algo) if args.tuned else args.hyperparams
+    if recipe is not None:
+        config = config_from_hyperparams(read_hyperparams(recipe), config)
+    overrides = {
+        field: getattr(args, dest)
+        for dest, field in _OVERRIDES.items()
+        if getattr(args, dest) is not None
+    }
+    if "net_arch" in overrides:
+        overrides["net_arch"] = list(overrides["net_arch"])
+    return replace(
+        config,
+        **overrides,
+        vec_env=args.vec_env,
+        seed=args.seed,
+        eval_every=args.eval_every,
+        eval_episodes=args.eval_episodes,
+        checkpoint_every=args.checkpoint_every,
+        bc_episodes=args.bc_episodes,
+        bc_epochs=args.bc_epochs,
+        bc_dagger_iterations=args.bc_dagger_iterations,
+        bc_dagger_episodes=args.bc_dagger_episodes,
+        bc_log_std=args.bc_log_std,
+        tensorboard_dir=args.tensorboard,
+    ).validate()
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``fbg train-agent`` argument parser."""
     d = AgentTrainConfig()
@@ -48,9 +131,22 @@ def build_parser() -> argparse.ArgumentParser:
         "model.zip, checkpoints, learning_curve.csv/png into --out).",
     )
     p.add_argument("--algo", choices=ALGOS, default=d.algo)
-    p.add_argument("--estimator", default=d.estimator, help="estimator name, or 'raw' (strains)")
-    p.add_argument("--timesteps", type=positive_int, default=d.total_timesteps, help="env steps")
-    p.add_argument("--envs", type=positive_int, default=d.n_envs, help="parallel envs")
+    _tunable(p, "--estimator", str, d.estimator, "estimator name, or 'raw' (strains)")
+    p.add_argument(
+        "--tuned",
+        action="store_true",
+        help="start from the tuned rl_zoo3 recipe of --algo (agents/hyperparams/<algo>.yml); "
+        "flags given here win",
+    )
+    p.add_argument(
+        "--hyperparams",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="start from another rl_zoo3 YAML file (its FBGUreteroscope-v0 entry)",
+    )
+    _tunable(p, "--timesteps", positive_int, d.total_timesteps, "env steps")
+    _tunable(p, "--envs", positive_int, d.n_envs, "parallel envs")
     p.add_argument(
         "--vec-env",
         choices=VEC_ENVS,
@@ -77,15 +173,30 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_backend_arguments(p)
     p.add_argument("--out", type=Path, default=Path("agent"), help="output directory")
-    p.add_argument("--net", type=positive_int, nargs="+", default=d.net_arch, help="layer sizes")
-    p.add_argument("--lr", type=_positive_float, default=d.learning_rate, help="learning rate")
-    p.add_argument("--n-steps", type=positive_int, default=d.n_steps, help="PPO rollout per env")
-    p.add_argument("--batch-size", type=positive_int, default=d.batch_size)
+    _tunable(p, "--net", positive_int, d.net_arch, "layer sizes", nargs="+")
+    _tunable(p, "--lr", _positive_float, d.learning_rate, "learning rate")
+    _tunable(p, "--n-steps", positive_int, d.n_steps, "PPO rollout per env")
+    _tunable(p, "--batch-size", positive_int, d.batch_size, "minibatch size")
+    _tunable(p, "--n-epochs", positive_int, d.n_epochs, "PPO epochs per rollout")
+    _tunable(p, "--gamma", _positive_float, d.gamma, "discount per step")
+    _tunable(p, "--gae-lambda", _positive_float, d.gae_lambda, "PPO GAE lambda")
+    _tunable(p, "--ent-coef", _non_negative_float, d.ent_coef, "PPO entropy coefficient")
+    _tunable(p, "--log-std-init", float, d.log_std_init, "PPO initial log std of the policy")
+    _tunable(p, "--learning-starts", non_negative_int, d.learning_starts, "SAC warm-up steps")
+    _tunable(p, "--train-freq", positive_int, d.train_freq, "SAC vector steps per update")
+    _tunable(p, "--gradient-steps", positive_int, d.gradient_steps, "SAC steps per update")
+    for flag, what in (("--normalize-obs", "observations"), ("--normalize-reward", "reward")):
+        p.add_argument(
+            flag,
+            action=argparse.BooleanOptionalAction,
+            default=None,
+            help=f"VecNormalize the {what} (default off; --tuned: from the file)",
+        )
     p.add_argument("--eval-every", type=non_negative_int, default=d.eval_every, help="timesteps")
     p.add_argument("--eval-episodes", type=positive_int, default=d.eval_episodes)
     p.add_argument("--checkpoint-every", type=non_negative_int, default=d.checkpoint_every)
     p.add_argument("--max-episode-steps", type=positive_int, default=None)
-    p.add_argument("--anatomies", type=positive_int, default=d.num_anatomies)
+    _tunable(p, "--anatomies", positive_int, d.num_anatomies, "procedural anatomies per env")
     p.add_argument(
         "--bc-episodes",
         type=non_negative_int,
@@ -99,11 +210,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--target-group",
         choices=TARGET_GROUPS,
-        default=d.target_group,
+        default=None,
         help=(
             "calyces targets are drawn from (default: any, the env's default task; see "
             "fbg_env.anatomy.reachability for 'reachable')"
         ),
+    )
+    p.add_argument(
+        "--force-penalty",
+        type=_non_negative_float,
+        default=None,
+        help="the env's reward penalty per N above the force limit (default: the env's 2; "
+        "--tuned PPO-Lagrangian: 0, the limit enters through the cost only)",
     )
     p.add_argument(
         "--cost-penalty",
@@ -111,14 +229,16 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="reward subtracted per step over the force limit (initial lambda)",
     )
-    p.add_argument("--lagrangian", action="store_true", help="dual-ascent update of lambda")
     p.add_argument(
-        "--cost-limit",
-        type=_non_negative_float,
-        default=d.cost_limit,
-        help="per-step cost budget of the dual ascent",
+        "--lagrangian",
+        action="store_true",
+        default=None,
+        help="dual-ascent update of lambda",
     )
-    p.add_argument("--lambda-lr", type=_non_negative_float, default=d.lambda_lr)
+    _tunable(
+        p, "--cost-limit", _non_negative_float, d.cost_limit, "per-step cost budget of the dual"
+    )
+    _tunable(p, "--lambda-lr", _non_negative_float, d.lambda_lr, "dual ascent step per episode")
     p.add_argument("--tensorboard", default=None, help="TensorBoard log dir (if installed)")
     p.add_argument("--no-resume", action="store_true", help="ignore checkpoints in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -140,39 +260,8 @@ def main_train_agent(argv: Sequence[str]) -> int:
         parser.error(
             "--backend ray and --workers distribute one training per seed: give --seeds S1 S2 ..."
         )
-    valid = valid_estimators()
-    if args.estimator not in valid:
-        parser.error(f"unknown estimator {args.estimator!r}; valid names: {', '.join(valid)}")
-    config = AgentTrainConfig(
-        algo=args.algo,
-        estimator=args.estimator,
-        total_timesteps=args.timesteps,
-        n_envs=args.envs,
-        vec_env=args.vec_env,
-        seed=args.seed,
-        net_arch=list(args.net),
-        learning_rate=args.lr,
-        n_steps=args.n_steps,
-        batch_size=args.batch_size,
-        eval_every=args.eval_every,
-        eval_episodes=args.eval_episodes,
-        checkpoint_every=args.checkpoint_every,
-        max_episode_steps=args.max_episode_steps,
-        num_anatomies=args.anatomies,
-        target_group=args.target_group,
-        bc_episodes=args.bc_episodes,
-        bc_epochs=args.bc_epochs,
-        bc_dagger_iterations=args.bc_dagger_iterations,
-        bc_dagger_episodes=args.bc_dagger_episodes,
-        bc_log_std=args.bc_log_std,
-        tensorboard_dir=args.tensorboard,
-        cost_penalty=args.cost_penalty,
-        lagrangian=args.lagrangian,
-        cost_limit=args.cost_limit,
-        lambda_lr=args.lambda_lr,
-    )
     try:
-        config.validate()
+        config = config_from_arguments(args)
     except ValueError as error:
         parser.error(str(error))
     if args.seeds is not None:

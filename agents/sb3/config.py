@@ -28,6 +28,7 @@ CURVE_COLUMNS: tuple[str, ...] = (
     "success_rate",
     "cost_rate",
     "lagrange_lambda",
+    "wall_time_s",
 )
 
 
@@ -52,9 +53,25 @@ class AgentTrainConfig:
         batch_size: minibatch size (samples).
         n_epochs: PPO epochs per rollout.
         gamma: discount factor per step.
+        gae_lambda: PPO's GAE lambda (bias-variance trade-off of the advantage).
+        clip_range: PPO's policy-ratio clip.
         ent_coef: PPO entropy coefficient.
+        log_std_init: PPO's initial log standard deviation of the Gaussian policy (actions are
+            in [-1, 1], so 0 explores with a standard deviation of one full range).
         buffer_size: SAC replay buffer size (transitions).
         learning_starts: SAC steps before the first update.
+        train_freq: SAC: vector-env steps between updates (each step adds ``n_envs``
+            transitions).
+        gradient_steps: SAC: gradient steps per update.
+        tau: SAC's target-network soft-update coefficient.
+        normalize_obs: wrap the training env in SB3's ``VecNormalize`` normalising the
+            observations by their running mean and standard deviation. The statistics are
+            stored inside every saved model (:data:`agents.rollout.OBS_NORMALIZATION_ATTR`) and
+            applied by :func:`agents.rollout.deterministic`: the observation blocks are scaled
+            into [-1, 1] by physical scales, so the target (about 40 mm of a 150 mm scale, 3 mm
+            to succeed) spans a few hundredths of the unit without it.
+        normalize_reward: ``VecNormalize`` scaling of the reward by the running standard
+            deviation of the discounted return (training only: a policy never sees rewards).
         eval_every: timesteps between evaluations (0: no evaluation).
         eval_episodes: episodes per evaluation.
         checkpoint_every: timesteps between checkpoints (0: none).
@@ -62,6 +79,10 @@ class AgentTrainConfig:
         num_anatomies: procedural anatomies in each env.
         target_group: the env's ``target_group`` (``"any"``, a calyx group or ``"reachable"``).
         tensorboard_dir: TensorBoard log directory (used only if ``tensorboard`` is installed).
+        force_penalty_per_n: the env's reward penalty per N of force above the limit (None:
+            the env's default, :class:`fbg_env.envs.task.TaskConfig`'s). Constrained training
+            (``lagrangian``) sets it to 0, so the force limit enters only through the cost and
+            its multiplier, not twice.
         cost_penalty: initial Lagrange multiplier: reward units subtracted per step over the force
             limit (None: no penalty unless ``lagrangian``).
         lagrangian: update the multiplier by dual ascent (see :mod:`agents.constrained`).
@@ -89,9 +110,17 @@ class AgentTrainConfig:
     batch_size: int = 64
     n_epochs: int = 10
     gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
     ent_coef: float = 0.0
+    log_std_init: float = 0.0
     buffer_size: int = 100_000
     learning_starts: int = 1000
+    train_freq: int = 1
+    gradient_steps: int = 1
+    tau: float = 0.005
+    normalize_obs: bool = False
+    normalize_reward: bool = False
     eval_every: int = 10_000
     eval_episodes: int = 5
     checkpoint_every: int = 10_000
@@ -99,6 +128,7 @@ class AgentTrainConfig:
     num_anatomies: int = 1
     target_group: str = "any"
     tensorboard_dir: str | None = None
+    force_penalty_per_n: float | None = None
     cost_penalty: float | None = None
     lagrangian: bool = False
     cost_limit: float = 0.0
@@ -121,7 +151,15 @@ class AgentTrainConfig:
             raise ValueError(
                 f"unknown estimator {self.estimator!r}; valid names: {', '.join(valid)}"
             )
-        for name in ("total_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs"):
+        for name in (
+            "total_timesteps",
+            "n_envs",
+            "n_steps",
+            "batch_size",
+            "n_epochs",
+            "train_freq",
+            "gradient_steps",
+        ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("eval_every", "checkpoint_every", "learning_starts"):
@@ -151,10 +189,22 @@ class AgentTrainConfig:
             raise ValueError(f"net_arch must be non-empty positive sizes, got {self.net_arch}")
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
             raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
-        if not 0 < self.gamma <= 1:
-            raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
+        for name in ("gamma", "gae_lambda", "tau"):
+            value = getattr(self, name)
+            if not 0 < value <= 1:
+                raise ValueError(f"{name} must be in (0, 1], got {value}")
+        if not (math.isfinite(self.clip_range) and self.clip_range > 0):
+            raise ValueError(f"clip_range must be > 0, got {self.clip_range}")
+        if not (math.isfinite(self.ent_coef) and self.ent_coef >= 0):
+            raise ValueError(f"ent_coef must be >= 0, got {self.ent_coef}")
+        if not math.isfinite(self.log_std_init):
+            raise ValueError(f"log_std_init must be finite, got {self.log_std_init}")
         if self.max_episode_steps is not None and self.max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
+        if self.force_penalty_per_n is not None and not (
+            math.isfinite(self.force_penalty_per_n) and self.force_penalty_per_n >= 0
+        ):
+            raise ValueError(f"force_penalty_per_n must be >= 0, got {self.force_penalty_per_n}")
         if self.cost_penalty is not None and not (
             math.isfinite(self.cost_penalty) and self.cost_penalty >= 0
         ):
@@ -183,4 +233,6 @@ def env_kwargs(config: AgentTrainConfig) -> dict[str, Any]:
     }
     if config.max_episode_steps is not None:
         kwargs["max_episode_steps"] = config.max_episode_steps
+    if config.force_penalty_per_n is not None:
+        kwargs["task_config"] = {"force_penalty_per_n": config.force_penalty_per_n}
     return kwargs

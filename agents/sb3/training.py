@@ -31,12 +31,12 @@ import torch
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
 from agents.constrained import LagrangianCostWrapper
 from agents.demonstrations import behaviour_clone
 from agents.rollout import ENV_ID
-from agents.sb3.callbacks import make_callbacks
+from agents.sb3.callbacks import make_callbacks, restore_obs_statistics, store_obs_statistics
 from agents.sb3.config import CHECKPOINT_PREFIX, AgentTrainConfig, env_kwargs
 from agents.sb3.curve import LearningCurve, plot_learning_curve
 from agents.sb3.vector import make_native_vec_env
@@ -73,33 +73,50 @@ def make_train_env(
             "lambda_lr": config.lambda_lr if config.lagrangian else 0.0,
         }
     if config.vec_env == "native":
-        return make_native_vec_env(
+        env = make_native_vec_env(
             config.n_envs, config.seed + seed_offset, env_kwargs(config), lagrangian
         )
-    subproc = config.vec_env == "subproc" and config.n_envs > 1
-    return make_vec_env(
-        ENV_ID,
-        n_envs=config.n_envs,
-        seed=config.seed + seed_offset,
-        vec_env_cls=SubprocVecEnv if subproc else DummyVecEnv,
-        env_kwargs=env_kwargs(config),
-        wrapper_class=partial(_wrap_env, lagrangian=lagrangian),
-    )
+    else:
+        subproc = config.vec_env == "subproc" and config.n_envs > 1
+        env = make_vec_env(
+            ENV_ID,
+            n_envs=config.n_envs,
+            seed=config.seed + seed_offset,
+            vec_env_cls=SubprocVecEnv if subproc else DummyVecEnv,
+            env_kwargs=env_kwargs(config),
+            wrapper_class=partial(_wrap_env, lagrangian=lagrangian),
+        )
+    if config.normalize_obs or config.normalize_reward:
+        env = VecNormalize(
+            env,
+            norm_obs=config.normalize_obs,
+            norm_reward=config.normalize_reward,
+            gamma=config.gamma,
+        )
+    return env
 
 
 def make_eval_env(config: AgentTrainConfig):
-    """A one-env vectorised env for evaluation, of the training env's kind (the native one, or
-    a ``DummyVecEnv``): unpenalised reward, its own seed."""
+    """The vectorised env of the evaluations, of the training env's kind: the native one with
+    one scope per evaluation episode (up to 16, stepped together), or a one-env
+    ``DummyVecEnv``; unpenalised reward, its own seed."""
     if config.vec_env == "native":
-        return make_native_vec_env(1, config.seed + 10_000, env_kwargs(config))
-    return make_vec_env(
-        ENV_ID,
-        n_envs=1,
-        seed=config.seed + 10_000,
-        vec_env_cls=DummyVecEnv,
-        env_kwargs=env_kwargs(config),
-        wrapper_class=partial(_wrap_env, lagrangian=None),
-    )
+        scopes = min(config.eval_episodes, 16)
+        env = make_native_vec_env(scopes, config.seed + 10_000, env_kwargs(config))
+    else:
+        env = make_vec_env(
+            ENV_ID,
+            n_envs=1,
+            seed=config.seed + 10_000,
+            vec_env_cls=DummyVecEnv,
+            env_kwargs=env_kwargs(config),
+            wrapper_class=partial(_wrap_env, lagrangian=None),
+        )
+    if config.normalize_obs:
+        # frozen statistics, copied from the training env before every evaluation (SB3's
+        # EvalCallback syncs VecNormalize wrappers)
+        env = VecNormalize(env, training=False, norm_obs=True, norm_reward=False)
+    return env
 
 
 # ---------------------------------------------------------------------------- training
@@ -134,10 +151,23 @@ def _new_model(config: AgentTrainConfig, env, tensorboard_log: str | None):
         "tensorboard_log": tensorboard_log,
     }
     if config.algo == "ppo":
+        common["policy_kwargs"]["log_std_init"] = config.log_std_init
         return cls(
-            **common, n_steps=config.n_steps, n_epochs=config.n_epochs, ent_coef=config.ent_coef
+            **common,
+            n_steps=config.n_steps,
+            n_epochs=config.n_epochs,
+            gae_lambda=config.gae_lambda,
+            clip_range=config.clip_range,
+            ent_coef=config.ent_coef,
         )
-    return cls(**common, buffer_size=config.buffer_size, learning_starts=config.learning_starts)
+    return cls(
+        **common,
+        buffer_size=config.buffer_size,
+        learning_starts=config.learning_starts,
+        train_freq=config.train_freq,
+        gradient_steps=config.gradient_steps,
+        tau=config.tau,
+    )
 
 
 def _tensorboard_log(config: AgentTrainConfig) -> str | None:
@@ -200,6 +230,7 @@ def train_agent(
             ).with_suffix(".pkl")
             if config.algo == "sac" and buffer.exists():
                 model.load_replay_buffer(buffer)
+            restore_obs_statistics(model, env)
             reset = False
             if progress:
                 print(f"resuming from {checkpoint} at {model.num_timesteps} timesteps")
@@ -218,6 +249,7 @@ def train_agent(
                 reset_num_timesteps=reset,
                 tb_log_name=f"{config.algo}_{config.estimator}",
             )
+        store_obs_statistics(model)
         partial_path = out / "model.partial.zip"
         model.save(partial_path)
         os.replace(partial_path, final)

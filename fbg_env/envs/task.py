@@ -6,6 +6,7 @@ Reward and cost come from the ground truth (the agent only ever observes estimat
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -41,6 +42,18 @@ class TaskConfig:
         for name in ("force_limit_n", "success_radius_mm"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"TaskConfig.{name} must be > 0")
+
+
+def task_config_from(value: object) -> object:
+    """A mapping of :class:`TaskConfig` fields as a ``TaskConfig`` (``ValueError`` naming an
+    unknown field); anything else unchanged (the caller type-checks it)."""
+    if not isinstance(value, Mapping):
+        return value
+    known = {f.name for f in fields(TaskConfig)}
+    unknown = sorted(set(value) - known)
+    if unknown:
+        raise ValueError(f"task_config: unknown field(s) {unknown}; TaskConfig has {sorted(known)}")
+    return TaskConfig(**value)
 
 
 @dataclass(frozen=True)

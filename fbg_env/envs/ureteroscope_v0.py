@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from numbers import Integral
 from typing import Any, ClassVar
 
@@ -11,7 +12,7 @@ import numpy as np
 from fbg_env.anatomy.clinical_kidney import KidneyConfig, sample_kidney
 from fbg_env.anatomy.reachability import DEFAULT_TOLERANCE_MM, ReachGrid, reachable_targets
 from fbg_env.envs.observation import ObservationScales, ObservationType, make_observation
-from fbg_env.envs.task import ReachTargetTask, TaskConfig
+from fbg_env.envs.task import ReachTargetTask, TaskConfig, task_config_from
 from fbg_env.estimation import registry as estimator_registry
 from fbg_env.estimation.interface import Estimate, Estimator
 from fbg_env.rendering.renderer import SceneRenderer
@@ -107,7 +108,7 @@ class FBGUreteroscopeEnv(gym.Env):
         success_radius_mm: float | None = None,
         scope_config: ScopeConfig | None = None,
         kidney_config: KidneyConfig | None = None,
-        task_config: TaskConfig | None = None,
+        task_config: TaskConfig | Mapping[str, float] | None = None,
         voxel_mm: float = 0.75,
         reachable_tolerance_mm: float = DEFAULT_TOLERANCE_MM,
     ) -> None:
@@ -134,8 +135,10 @@ class FBGUreteroscopeEnv(gym.Env):
             scope_config: the scope chain's configuration.
             kidney_config: the clinical distributions anatomies are drawn from
                 (:class:`~fbg_env.clinical_kidney.KidneyConfig`).
-            task_config: reward weights (its force limit and radius are overridden by the two
-                arguments above).
+            task_config: reward weights, a :class:`~fbg_env.envs.task.TaskConfig` or a mapping
+                of its fields (e.g. ``{"force_penalty_per_n": 0.0}`` from a YAML or JSON
+                config such as rl_zoo3's ``env_kwargs``); its force limit and radius are
+                overridden by the two arguments above.
             voxel_mm: wall mesh resolution, mm.
             reachable_tolerance_mm: wall intrusion allowed on the way to a ``"reachable"``
                 target, mm.
@@ -146,6 +149,7 @@ class FBGUreteroscopeEnv(gym.Env):
                 f"got {render_mode!r}"
             )
         check_target_group(target_group)
+        task_config = task_config_from(task_config)
         for name, value, kind in (
             ("scope_config", scope_config, ScopeConfig),
             ("kidney_config", kidney_config, KidneyConfig),

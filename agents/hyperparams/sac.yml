@@ -1,0 +1,36 @@
+# SAC-Lagrangian on FBGUreteroscope-v0, from scratch, in rl-baselines3-zoo (rl_zoo3) format.
+# `fbg train-agent --algo sac --tuned` reads this file (flags given on its command line win).
+#
+#   python -m rl_zoo3.train --algo sac --env FBGUreteroscope-v0 --gym-packages fbg_env \
+#       --conf-file agents/hyperparams/sac.yml --vec-env subproc
+#
+# The cost constraint and the observation normalisation are as in ppo.yml.
+FBGUreteroscope-v0:
+  n_envs: 16
+  n_timesteps: !!float 4e5
+  policy: 'MlpPolicy'
+  learning_rate: !!float 3e-4
+  batch_size: 256
+  buffer_size: 1000000
+  learning_starts: 5000
+  train_freq: 1
+  gradient_steps: 1
+  tau: 0.005
+  gamma: 0.99
+  policy_kwargs:
+    net_arch: [256, 256]
+  normalize:
+    norm_obs: true
+    norm_reward: false
+  env_wrapper:
+    - agents.constrained.LagrangianCostWrapper:
+        cost_limit: 0.01
+        lambda_init: 0.1
+        lambda_lr: 0.05
+  env_kwargs:
+    estimator: conv1d_kidney
+    num_anatomies: 3
+    task_config:
+      force_penalty_per_n: 0.0
+  monitor_kwargs:
+    info_keywords: ['is_success']
