@@ -35,6 +35,7 @@ from dataclasses import dataclass, fields
 from numbers import Integral, Real
 from typing import ClassVar
 
+import numba
 import numpy as np
 from gymnasium import spaces
 
@@ -210,9 +211,14 @@ class ObservationType(ABC):
         }
 
     def _bounded(self, vector: np.ndarray) -> np.ndarray:
-        """``vector`` (float64) as float32, NaN as 0, clipped into the space."""
-        np.nan_to_num(vector, copy=False, nan=0.0, posinf=1.0, neginf=-1.0)
-        np.clip(vector, self._low64, self._high64, out=vector)
+        """``vector`` (float64, changed in place) as float32, NaN as 0, clipped into the space.
+
+        Clipping first and zeroing NaN after gives the values of ``nan_to_num`` (NaN 0, +-inf
+        +-1) followed by the clip, since every bound is -1, 0 or 1: an infinity ends on its
+        bound either way and 0 lies inside every block (at a fifth of ``nan_to_num``'s time).
+        """
+        vector.clip(self._low64, self._high64, out=vector)
+        vector[np.isnan(vector)] = 0.0
         return vector.astype(np.float32)
 
 
@@ -234,6 +240,11 @@ class EstimatedObservation(ObservationType):
         for row, nodes in enumerate(self._bins):
             if len(nodes):
                 self._bin_mean[row, nodes] = 1.0 / len(nodes)
+        s = self.scales
+        #: What the blocks are divided by: tube length, curvature, force, target scales.
+        self._divisors = np.array(
+            [scope.tube_length_mm, s.curvature_scale_per_m, s.force_scale_n, s.target_scale_mm]
+        )
 
     def _blocks(self) -> dict[str, int]:
         return {
@@ -264,29 +275,20 @@ class EstimatedObservation(ObservationType):
         ``target_base_mm`` is the target in the tube base frame (mm); ``actuators`` the output
         of :meth:`actuator_block`.
         """
-        s = self.scales
-        length = self.scope.tube_length_mm
         tip = estimate.tip_mm[index]
-        direction = tip - estimate.node_positions_mm[index, -1]
-        norm = math.sqrt(float(direction @ direction))
-        direction = direction / norm if norm > 1e-9 else _AXIAL
+        offset = tip - estimate.node_positions_mm[index, -1]
+        norm = math.sqrt(float(offset @ offset))
         kappa = estimate.curvature_per_m[index]
         phi = estimate.bend_direction_rad[index]
-        # bin by bin: the (c_x, c_y) means, interleaved
-        profile = np.empty(2 * self.scales.curvature_bins)
-        profile[0::2] = self._bin_mean @ (kappa * np.cos(phi))
-        profile[1::2] = self._bin_mean @ (kappa * np.sin(phi))
-        out = np.empty(self.size)
-        k2 = profile.shape[0]
-        out[0:3] = tip / length
-        out[3:6] = direction
-        out[6 : 6 + k2] = profile / s.curvature_scale_per_m
-        out[6 + k2] = _finite_or_zero(estimate.force_n[index]) / s.force_scale_n
-        out[7 + k2] = _finite_or_zero(estimate.force_location_mm[index]) / length
-        out[8 + k2] = float(estimate.contact[index])
-        out[9 + k2 : 12 + k2] = (target_base_mm - tip) / s.target_scale_mm
-        out[12 + k2 :] = actuators
-        return self._bounded(out)
+        # The products stay numpy's (its BLAS sums in its own order, its sin/cos are its own);
+        # the compiled kernel only divides, places and clips.
+        return _estimate_vector(
+            tip, offset, norm, self._bin_mean @ (kappa * np.cos(phi)),
+            self._bin_mean @ (kappa * np.sin(phi)), float(estimate.force_n[index]),
+            float(estimate.force_location_mm[index]), float(estimate.contact[index]),
+            np.asarray(target_base_mm, dtype=np.float64), actuators, self._divisors,
+            self._low64, self._high64,
+        )  # fmt: skip
 
     def decode(self, observation: np.ndarray) -> DecodedObservation:
         o = self._as_vector(observation)
@@ -368,12 +370,57 @@ def ObservationBuilder(
     return make_observation(kind, num_nodes, scope, scales)
 
 
-#: The tube axis in its base frame: the tip direction when the estimate gives none.
-_AXIAL = np.array([0.0, 0.0, 1.0])
-_AXIAL.setflags(write=False)
+@numba.njit(cache=True)
+def _bounded_value(value: float, low: float, high: float) -> float:
+    """``value`` clipped into [``low``, ``high``] as ``np.clip`` does (NaN stays NaN; ``x > low``
+    and ``x < high`` pick, so -0 against a bound of 0 gives the bound), then NaN as 0."""
+    if np.isnan(value):
+        return 0.0
+    value = value if value > low else low
+    return value if value < high else high
 
 
-def _finite_or_zero(value: float) -> float:
-    """``value`` as a float, 0 where it is NaN or infinite (an estimator without force)."""
-    number = float(value)
-    return number if math.isfinite(number) else 0.0
+@numba.njit(cache=True)
+def _estimate_vector(
+    tip: np.ndarray,
+    offset: np.ndarray,
+    norm: float,
+    mean_cx: np.ndarray,
+    mean_cy: np.ndarray,
+    force: float,
+    location: float,
+    contact: float,
+    target_base: np.ndarray,
+    actuators: np.ndarray,
+    divisors: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+) -> np.ndarray:
+    """The float32 ``"estimate"`` observation (see the module table) of a tip (3,) mm, the
+    offset (3,) mm from the last node to it and that offset's ``norm`` (mm), the bins' mean
+    curvature components (K,) 1/m, force (N), location (mm) and contact (1 or 0), the target
+    in the base frame (3,) mm and the actuator block (3,); ``divisors`` are the tube length
+    (mm), curvature (1/m), force (N) and target (mm) scales, ``low``/``high`` the space's
+    bounds. Element by element the numpy steps it replaces: the same divisions, the tube axis
+    (0, 0, 1) as the direction of an offset of norm <= 1e-9, a non-finite force or location
+    read as 0 (an estimator without force), the clip of :meth:`ObservationType._bounded`."""
+    length, curvature_scale, force_scale, target_scale = (
+        divisors[0], divisors[1], divisors[2], divisors[3],
+    )  # fmt: skip
+    k = mean_cx.shape[0]
+    out = np.empty(low.shape[0])
+    for i in range(3):
+        out[i] = tip[i] / length
+        out[3 + i] = offset[i] / norm if norm > 1e-9 else (1.0 if i == 2 else 0.0)
+        out[9 + 2 * k + i] = (target_base[i] - tip[i]) / target_scale
+        out[12 + 2 * k + i] = actuators[i]
+    for b in range(k):
+        out[6 + 2 * b] = mean_cx[b] / curvature_scale
+        out[7 + 2 * b] = mean_cy[b] / curvature_scale
+    out[6 + 2 * k] = (force if np.isfinite(force) else 0.0) / force_scale
+    out[7 + 2 * k] = (location if np.isfinite(location) else 0.0) / length
+    out[8 + 2 * k] = contact
+    vector = np.empty(out.shape[0], dtype=np.float32)
+    for i in range(out.shape[0]):
+        vector[i] = _bounded_value(out[i], low[i], high[i])
+    return vector

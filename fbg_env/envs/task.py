@@ -13,6 +13,13 @@ import numpy as np
 from fbg_env.sim.ground_truth import GroundTruth
 
 
+def point_distance_mm(a: np.ndarray, b: np.ndarray) -> float:
+    """Euclidean distance between points ``a`` and ``b`` (3,), mm: the value of
+    ``np.linalg.norm(a - b)`` (the square root of the dot product) without its checks."""
+    d = a - b
+    return math.sqrt(d.dot(d))
+
+
 @dataclass(frozen=True)
 class TaskConfig:
     """Reward shaping and limits of the reach task.
@@ -70,7 +77,8 @@ class ReachTargetTask:
         return self._previous_distance_mm
 
     def distance_mm(self, truth: GroundTruth) -> float:
-        return float(np.linalg.norm(truth.tip_position_world_mm - self.target_mm))
+        """Distance from the true tip to the target, mm."""
+        return point_distance_mm(truth.tip_position_world_mm, self.target_mm)
 
     def evaluate(self, truth: GroundTruth) -> TaskStep:
         c = self.config

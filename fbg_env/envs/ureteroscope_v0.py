@@ -11,7 +11,7 @@ import numpy as np
 from fbg_env.anatomy.clinical_kidney import KidneyConfig, sample_kidney
 from fbg_env.anatomy.reachability import DEFAULT_TOLERANCE_MM, ReachGrid, reachable_targets
 from fbg_env.envs.observation import ObservationScales, ObservationType, make_observation
-from fbg_env.envs.task import ReachTargetTask, TaskConfig
+from fbg_env.envs.task import ReachTargetTask, TaskConfig, point_distance_mm
 from fbg_env.estimation import registry as estimator_registry
 from fbg_env.estimation.interface import Estimate, Estimator
 from fbg_env.rendering.renderer import SceneRenderer
@@ -294,7 +294,9 @@ class FBGUreteroscopeEnv(gym.Env):
         """Observation (from row ``row`` of ``estimate``), reward, flags and info of a step."""
         obs = self._encode(estimate, row)
         verdict = self.task.evaluate(truth)
-        info = self._info(truth, verdict.reward_terms, verdict.cost, False, clipped)
+        info = self._info(
+            truth, verdict.reward_terms, verdict.cost, False, clipped, verdict.distance_mm
+        )
         info["is_success"] = verdict.success
         return obs, verdict.reward, verdict.success, False, info
 
@@ -366,11 +368,11 @@ class FBGUreteroscopeEnv(gym.Env):
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (3,):
             raise ValueError(f"action must have shape (3,), got {a.shape}")
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             raise ValueError(f"action must be finite, got {a}")
-        clipped = int(np.sum(np.abs(a) > 1.0))
+        clipped = int(np.count_nonzero(np.abs(a) > 1.0))
         self._clipped_total += clipped
-        return np.clip(a, -1.0, 1.0), clipped
+        return a.clip(-1.0, 1.0), clipped
 
     def _target_in_base_frame(self) -> np.ndarray:
         position, rotation = self.sim.base_pose(self.sim.actuators)
@@ -400,8 +402,16 @@ class FBGUreteroscopeEnv(gym.Env):
         return obs, 0.0, False, True, info
 
     def _info(
-        self, truth: GroundTruth | None, reward_terms, cost: float, fault: bool, clipped: int
+        self,
+        truth: GroundTruth | None,
+        reward_terms,
+        cost: float,
+        fault: bool,
+        clipped: int,
+        distance_mm: float | None = None,
     ) -> dict[str, Any]:
+        """The step's ``info``; ``distance_mm`` is the tip's distance to the target when the
+        task has just measured it (the same value; else measured here)."""
         info: dict[str, Any] = {
             "reward_terms": dict(reward_terms) if reward_terms is not None else {},
             "cost": float(cost),
@@ -418,8 +428,10 @@ class FBGUreteroscopeEnv(gym.Env):
             info.update(
                 tip_mm=truth.tip_position_world_mm.copy(),
                 node_positions_mm=truth.node_positions_world_mm.copy(),
-                distance_mm=float(
-                    np.linalg.norm(truth.tip_position_world_mm - self.scene.target_mm)
+                distance_mm=(
+                    distance_mm
+                    if distance_mm is not None
+                    else point_distance_mm(truth.tip_position_world_mm, self.scene.target_mm)
                 ),
                 contact_force_n=truth.max_contact_force_n,
                 contact_location_mm=dominant.arc_mm if dominant else 0.0,

@@ -110,6 +110,7 @@ class FBGSensor:
         self.photoelastic = float(photoelastic)
         self._temperature = TemperatureDrift.from_config(noise)
         self._dead = np.zeros(layout.num_samples, dtype=bool)
+        self._any_dead = False
         self._apparent_ue_per_c = noise.apparent_strain_ue_per_c
         self._was_reset = False
 
@@ -194,6 +195,7 @@ class FBGSensor:
             self._dead = rng.random(self.num_samples) < p
         else:
             self._dead = np.zeros(self.num_samples, dtype=bool)
+        self._any_dead = bool(self._dead.any())
         self._was_reset = True
 
     def ideal(self, profile: CurvatureProfile) -> np.ndarray:
@@ -227,7 +229,7 @@ class FBGSensor:
         if noise.white_noise_ue > 0.0 or noise.curvature_noise_ue_per_inv_m > 0.0:
             std = np.hypot(noise.white_noise_ue, noise.curvature_noise_ue_per_inv_m * kappa)
             strains += std * rng.standard_normal(self.num_samples)
-        if noise.dropout_probability > 0.0:
+        if noise.dropout_probability > 0.0 and self._any_dead:
             strains[self._dead] = np.nan
         return strains
 

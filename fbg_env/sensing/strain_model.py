@@ -145,7 +145,8 @@ class HelixStrainModel:
         self._weights = layout.gauge_weights(gauge_points)
         self._cal: Calibration | None = None
         self._cal_terms: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
-        self._batch_key: tuple[Calibration, np.ndarray] | None = None
+        # (calibration, a copy of the knots, the knots themselves if they were read-only)
+        self._batch_key: tuple[Calibration, np.ndarray, np.ndarray | None] | None = None
         self._batch_ops: tuple[np.ndarray, ...] | None = None
 
     @property
@@ -208,8 +209,11 @@ class HelixStrainModel:
             key is not None
             and self._batch_ops is not None
             and key[0] is calibration
-            and key[1].shape == arc_mm.shape
-            and np.array_equal(key[1], arc_mm)
+            and (
+                # the same frozen knots as last time (a simulator's, every step)
+                (key[2] is arc_mm and not arc_mm.flags.writeable)
+                or (key[1].shape == arc_mm.shape and np.array_equal(key[1], arc_mm))
+            )
         ):
             return self._batch_ops
         cos_t, sin_t, eta_ue, (k_axial, k_bend, k_twist) = self._terms(calibration)
@@ -231,7 +235,8 @@ class HelixStrainModel:
             np.ascontiguousarray(op_curv),
             np.ascontiguousarray(mean_op.T),  # (J, M): the gauge average of a knot field
         )
-        self._batch_key = (calibration, arc_mm.copy())
+        frozen = arc_mm if not arc_mm.flags.writeable else None
+        self._batch_key = (calibration, arc_mm.copy(), frozen)
         return self._batch_ops
 
     def strains_batch(

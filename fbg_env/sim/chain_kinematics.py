@@ -121,11 +121,18 @@ class ChainKinematics:
                 f"{values.shape}"
             )
         twice = np.repeat(values, 2, axis=0)
+        return self.profile_of_knots(
+            np.ascontiguousarray(twice[:, :2]), np.ascontiguousarray(twice[:, 2])
+        )
+
+    def profile_of_knots(
+        self, curvature_per_m: np.ndarray, twist_rad_per_m: np.ndarray
+    ) -> CurvatureProfile:
+        """The profile of knot values a producer has made valid: finite, contiguous float64
+        curvature (2N, 2) 1/m and twist (2N,) rad/m, each piece's value twice (the arrays are
+        frozen, not copied; :meth:`profile_of` checks and builds them)."""
         return CurvatureProfile.trusted(
-            self._knots,
-            np.ascontiguousarray(twice[:, :2]),
-            np.ascontiguousarray(twice[:, 2]),
-            self._zero_axial,
+            self._knots, curvature_per_m, twist_rad_per_m, self._zero_axial
         )
 
     @property

@@ -102,27 +102,32 @@ class ContactState:
         and run of elements no more than ``merge_gap_mm`` apart along the tube."""
         if not self.in_contact:
             return ()
-        order = np.lexsort((self.arc_mm, self.body))
-        sums = merge_runs(
-            order, self.body, self.arc_mm, self.segment, self.normal_force_n,
-            self.point_world_mm, self.normal_world, self.force_world_n, merge_gap_mm,
+        values, indices = merged_contacts(
+            self.body, self.arc_mm, self.segment, self.normal_force_n, self.point_world_mm,
+            self.normal_world, self.force_world_n, merge_gap_mm,
         )  # fmt: skip
-        total, point, normal, arc, main, body, force = sums
-        contacts = [
-            Contact(
-                force_n=float(total[k]),
-                point_world_mm=point[k],
-                normal_world=normal[k],
-                arc_mm=float(arc[k]),
-                link_index=int(main[k]),
-                body=self.body_names[int(body[k])],
-                force_world_n=force[k],
-            )
-            for k in range(total.shape[0])
-            if total[k] > 0.0
-        ]
-        contacts.sort(key=lambda c: -c.force_n)
-        return tuple(contacts)
+        return contacts_from_rows(self.body_names, values, indices)
+
+
+def contacts_from_rows(
+    body_names: tuple[str, ...], values: np.ndarray, indices: np.ndarray
+) -> tuple[Contact, ...]:
+    """The :class:`Contact` records of the rows :func:`merged_contacts` returns (bodies named
+    from ``body_names``), in their order; the arrays are views of ``values``."""
+    return tuple(
+        Contact(
+            force_n=total,
+            point_world_mm=row[2:5],
+            normal_world=row[5:8],
+            arc_mm=arc,
+            link_index=link,
+            body=body_names[body],
+            force_world_n=row[8:11],
+        )
+        for row, total, arc, (link, body) in zip(
+            values, values[:, 0].tolist(), values[:, 1].tolist(), indices.tolist(), strict=True
+        )
+    )
 
 
 @numba.njit(cache=True)
@@ -180,6 +185,44 @@ def merge_runs(
             for i in range(3):
                 mean_normal[r, i] /= norm
     return total, mean_point, mean_normal, mean_arc, main, run_body, run_force
+
+
+@numba.njit(cache=True)
+def merged_contacts(
+    body: np.ndarray,
+    arc: np.ndarray,
+    segment: np.ndarray,
+    force: np.ndarray,
+    point: np.ndarray,
+    normal: np.ndarray,
+    force_world: np.ndarray,
+    gap: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The contacts of :meth:`ContactState.contacts` in one call: the elements ordered by body,
+    then arc (stable, as ``np.lexsort((arc, body))``), merged by :func:`merge_runs`, the runs
+    with a positive force kept, largest first (stable). Returns per contact (C, 11) float64
+    rows (force N, arc mm, point (3,) mm, unit normal (3,), world force (3,) N) and (C, 2)
+    int64 rows (segment of the largest element, body)."""
+    by_arc = np.argsort(arc, kind="mergesort")
+    order = by_arc[np.argsort(body[by_arc], kind="mergesort")]
+    total, mean_point, mean_normal, mean_arc, main, run_body, run_force = merge_runs(
+        order, body, arc, segment, force, point, normal, force_world, gap
+    )
+    kept = np.flatnonzero(total > 0.0)
+    kept = kept[np.argsort(-total[kept], kind="mergesort")]
+    values = np.empty((kept.shape[0], 11))
+    indices = np.empty((kept.shape[0], 2), dtype=np.int64)
+    for c in range(kept.shape[0]):
+        r = kept[c]
+        values[c, 0] = total[r]
+        values[c, 1] = mean_arc[r]
+        for i in range(3):
+            values[c, 2 + i] = mean_point[r, i]
+            values[c, 5 + i] = mean_normal[r, i]
+            values[c, 8 + i] = run_force[r, i]
+        indices[c, 0] = main[r]
+        indices[c, 1] = run_body[r]
+    return values, indices
 
 
 @numba.njit(cache=True)

@@ -239,10 +239,10 @@ class GroundTruth:
         """A record from float64 arrays its producer made (the simulator's, every step): frozen
         in place, not copied."""
         truth = object.__new__(cls)
-        for name, value in fields.items():
+        for value in fields.values():
             if isinstance(value, np.ndarray):
                 value.setflags(write=False)
-            object.__setattr__(truth, name, value)
+        truth.__dict__.update(fields)  # what the frozen __setattr__ would store, field by field
         return truth
 
     @property
@@ -265,5 +265,6 @@ class GroundTruth:
     def is_finite(self) -> bool:
         """True when every array and every contact force is finite."""
         arrays = [v.ravel() for v in vars(self).values() if isinstance(v, np.ndarray)]
-        arrays += [np.append(c.point_world_mm, c.force_n) for c in self.contacts]
+        arrays += [c.point_world_mm for c in self.contacts]
+        arrays.append(np.array([c.force_n for c in self.contacts]))
         return bool(np.isfinite(np.concatenate(arrays)).all())

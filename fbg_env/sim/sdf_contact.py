@@ -38,6 +38,7 @@ from fbg_env.sim.contact_kernels import (
     wall_and_sheath_depths,
 )
 from fbg_env.sim.contact_state import ContactState
+from fbg_env.sim.readout_kernels import merged_wall_and_sheath_contacts
 from fbg_env.sim.scope_config import ScopeConfig
 from fbg_env.sim.tissue import WALL_LAW, ContactLaw
 from fbg_env.utils.rotations import rot_z
@@ -225,26 +226,63 @@ class SdfContact:
             stiffness, damping,
         )  # fmt: skip
 
+    def _kernel_arguments(
+        self, plan, q, qd, base_position, base_rotation, base_speed, lookahead_s, matrices
+    ) -> tuple:
+        """The arguments of :func:`~fbg_env.sim.contact_kernels.wall_and_sheath_contact`."""
+        wall, sheath = plan.kernel_wall, plan.kernel_sheath
+        grid = wall.grid
+        gap = SPECULATIVE_GAP_MM if lookahead_s > 0.0 else 0.0
+        return (
+            np.asarray(q, dtype=np.float64), np.asarray(qd, dtype=np.float64),
+            self.kinematics.joint_offsets_mm, self._segment, self._along,
+            self.element_arc_mm, self.element_weight_mm, base_position, base_rotation,
+            float(base_speed[0]), float(base_speed[1]), float(lookahead_s), gap,
+            self.config.tube_radius_mm,
+            plan.wall is not None, grid.values, grid.origin_mm, 1.0 / grid.spacing_mm,
+            wall.offset_mm, wall.entry_mm, wall.axis, wall.min_depth_mm,
+            plan.sheath is not None, sheath.entry_mm, sheath.axis, sheath.radius_mm,
+            sheath.end_depth_mm, plan.kernel_laws, matrices,
+        )  # fmt: skip
+
+    def merged_contacts(
+        self,
+        fields: Sequence,
+        q: np.ndarray,
+        qd: np.ndarray,
+        base_position: np.ndarray,
+        base_rotation: np.ndarray,
+        base_speed: tuple[float, float],
+        merge_gap_mm: float,
+    ) -> tuple[tuple[str, ...], np.ndarray, np.ndarray] | None:
+        """``evaluate(..., matrices=False).contacts(merge_gap_mm)`` in one compiled call
+        (:func:`~fbg_env.sim.readout_kernels.merged_wall_and_sheath_contacts`), as the rows
+        :func:`~fbg_env.sim.contact_state.merged_contacts` returns with the body names; None
+        where :meth:`evaluate` would not use the single compiled kernel (then call it)."""
+        if not fields:
+            return None
+        plan = self._plan(fields)
+        if not (plan.compiled and not plan.points):
+            return None
+        arguments = self._kernel_arguments(
+            plan, q, qd, base_position, base_rotation, base_speed, 0.0, False
+        )
+        values, indices = merged_wall_and_sheath_contacts(
+            plan.field_of, float(merge_gap_mm), *arguments
+        )
+        return plan.names, values, indices
+
     def _evaluate_compiled(
         self, plan, q, qd, base_position, base_rotation, base_speed, lookahead_s, matrices
     ) -> ContactState:
         """:meth:`evaluate` for one wall and one sheath in a single compiled call."""
-        wall, sheath = plan.kernel_wall, plan.kernel_sheath
-        grid = wall.grid
-        gap = SPECULATIVE_GAP_MM if lookahead_s > 0.0 else 0.0
         which, index, surface, normal, depth, f_n, force, torque, stiffness, damping = (
             wall_and_sheath_contact(
-                np.asarray(q, dtype=np.float64), np.asarray(qd, dtype=np.float64),
-                self.kinematics.joint_offsets_mm, self._segment, self._along,
-                self.element_arc_mm, self.element_weight_mm, base_position, base_rotation,
-                float(base_speed[0]), float(base_speed[1]), float(lookahead_s), gap,
-                self.config.tube_radius_mm,
-                plan.wall is not None, grid.values, grid.origin_mm, 1.0 / grid.spacing_mm,
-                wall.offset_mm, wall.entry_mm, wall.axis, wall.min_depth_mm,
-                plan.sheath is not None, sheath.entry_mm, sheath.axis, sheath.radius_mm,
-                sheath.end_depth_mm, plan.kernel_laws, matrices,
+                *self._kernel_arguments(
+                    plan, q, qd, base_position, base_rotation, base_speed, lookahead_s, matrices
+                )
             )
-        )  # fmt: skip
+        )
         if index.shape[0] == 0:
             return ContactState.empty(self._dof, plan.names)
         if not matrices:

@@ -11,19 +11,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from fbg_env.sim.chain_kinematics import ChainKinematics
-from fbg_env.sim.contact_kernels import element_centres
-from fbg_env.sim.contact_state import ContactState
-from fbg_env.sim.ground_truth import Contact, GroundTruth
+from fbg_env.sim.contact_state import ContactState, contacts_from_rows
+from fbg_env.sim.ground_truth import Contact, CurvatureProfile, GroundTruth
 from fbg_env.sim.mesh_contact import MeshContact
 from fbg_env.sim.physics_client import PhysicsClient
+from fbg_env.sim.readout_kernels import chain_readout
 from fbg_env.sim.scenes import ProbeScene, Scene
 from fbg_env.sim.scope import ScopeChain
 from fbg_env.sim.scope_config import ScopeConfig
 from fbg_env.sim.sdf_contact import SdfContact
 from fbg_env.utils.rotations import matrix_to_quaternion, rot_z
-
-_ORIGIN = np.zeros(3)
-_IDENTITY = np.eye(3)
 
 #: Contact models: tissue from signed distance fields (default) or pybullet's mesh contact.
 CONTACT_MODELS = ("sdf", "mesh")
@@ -461,13 +458,8 @@ class ScopeSimulator:
     # ------------------------------------------------------------------ read-out
     def ground_truth(self) -> GroundTruth:
         """The scope's true state now, sampled at the sensing nodes."""
-        q, _ = self._state
-        positions, rotations = self.kinematics.joint_frames(q)
-        seg, along, arcs = self._point_layout
-        points = element_centres(positions, rotations, seg, along, arcs, _ORIGIN, _IDENTITY)
+        points, last_frame, strains, profile = self._chain_readout()
         node_points, tip_point = points[:-1], points[-1:]
-        strains = self.kinematics.piece_strains(q)
-        profile = self.kinematics.profile_of(strains)
         means = self._node_average @ strains  # exact cell means of the piecewise profile
         curvature, twist, axial = means[:, :2], means[:, 2], np.zeros(len(means))
         base_position, base_rotation = self.base_pose(self.actuators)
@@ -483,13 +475,31 @@ class ScopeSimulator:
             axial_strain=axial,
             tip_position_world_mm=world[-1],
             tip_position_base_mm=tip_point[0],
-            tip_orientation_world=matrix_to_quaternion(base_rotation @ rotations[-1]),
+            tip_orientation_world=matrix_to_quaternion(base_rotation @ last_frame),
             base_position_world_mm=base_position,
             base_orientation_world=self._base_quaternion(base_rotation),
             contacts=self.contacts(),
             profile=profile,
             time_s=self.time_s,
         )
+
+    def _chain_readout(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, CurvatureProfile]:
+        """The kinematics of the ground truth in one compiled call
+        (:func:`~fbg_env.sim.readout_kernels.chain_readout`): the node and tip points (M + 1, 3)
+        mm and the last segment's frame (3, 3), tube base frame; the piece strains (N, 3) 1/m,
+        rad/m and their profile (ValueError, as :meth:`ChainKinematics.profile_of` raises it,
+        if they are not finite)."""
+        k = self.kinematics
+        q = self._state[0]
+        if q.shape != (2 * k.num_joints,):
+            raise ValueError(f"q: expected shape ({2 * k.num_joints},), got {q.shape}")
+        seg, along, arcs = self._point_layout
+        points, last_frame, strains, knot_curvature, knot_twist, finite = chain_readout(
+            q, k.joint_offsets_mm, k.piece_length_mm, seg, along, arcs
+        )
+        if not finite:
+            k.profile_of(strains)  # raises its ValueError
+        return points, last_frame, strains, k.profile_of_knots(knot_curvature, knot_twist)
 
     def _base_quaternion(self, rotation: np.ndarray) -> np.ndarray:
         """Quaternion (x, y, z, w) of the base rotation, kept with it (it changes with roll)."""
@@ -500,4 +510,14 @@ class ScopeSimulator:
     def contacts(self) -> tuple[Contact, ...]:
         """Contacts on the tube now, merged per touching body and run along the tube (elements
         closer than one tube diameter are one contact), largest first."""
-        return self.contact_state().contacts(2 * self.config.tube_radius_mm)
+        gap = 2 * self.config.tube_radius_mm
+        if self._contact is None and isinstance(self.contact_model, SdfContact):
+            # Not evaluated yet at this state: the merged contacts in one compiled call.
+            q, qd = self._state
+            position, rotation = self.base_pose(self.actuators)
+            rows = self.contact_model.merged_contacts(
+                self.scene.contact_fields(), q, qd, position, rotation, self._base_speed, gap
+            )
+            if rows is not None:
+                return contacts_from_rows(*rows)
+        return self.contact_state().contacts(gap)

@@ -57,8 +57,9 @@ def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
     else:
         s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
         q = [(m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s]
-    norm = math.sqrt(sum(v * v for v in q))
-    return np.array([v / norm for v in q])
+    x, y, z, w = q
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    return np.array([x / norm, y / norm, z / norm, w / norm])
 
 
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:

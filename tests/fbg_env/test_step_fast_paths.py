@@ -1,0 +1,282 @@
+"""The env step's fused and trimmed paths against the slower steps they replace, bit for bit."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fbg_env.anatomy.clinical_kidney import sample_kidney
+from fbg_env.envs.observation import ObservationScales, make_observation
+from fbg_env.envs.task import point_distance_mm
+from fbg_env.estimation.interface import Estimate
+from fbg_env.sim.chain_kinematics import ChainKinematics
+from fbg_env.sim.contact_kernels import element_centres
+from fbg_env.sim.contact_state import ContactState, merge_runs
+from fbg_env.sim.ground_truth import Contact
+from fbg_env.sim.readout_kernels import chain_readout
+from fbg_env.sim.scenes import KidneyScene
+from fbg_env.sim.scope_config import ScopeConfig
+from fbg_env.sim.simulator import ActuatorState, ScopeSimulator
+from fbg_env.utils.rotations import matrix_to_quaternion, rot_x, rot_z
+
+
+def same(a: np.ndarray, b: np.ndarray) -> bool:
+    """Same dtype, shape and bytes (so -0.0 and NaN payloads count)."""
+    a, b = np.asarray(a), np.asarray(b)
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+# ---------------------------------------------------------------- ground-truth kinematics
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_chain_readout_is_the_separate_kernels(seed: int) -> None:
+    kin = ChainKinematics(ScopeConfig())
+    q = np.random.default_rng(seed).normal(0.0, 0.2, 2 * kin.num_joints)
+    q[:4] = [0.0, -0.0, 0.0, 0.0]  # signed zeros on the straight part
+    arcs = np.linspace(0.0, kin.config.tube_length_mm, 41)
+    segment, along = kin.locate(arcs)
+    points, last, strains, knot_curv, knot_twist, finite = chain_readout(
+        q, kin.joint_offsets_mm, kin.piece_length_mm, segment, along, arcs
+    )
+    positions, rotations = kin.joint_frames(q)
+    expected_points = element_centres(
+        positions, rotations, segment, along, arcs, np.zeros(3), np.eye(3)
+    )
+    expected_strains = kin.piece_strains(q)
+    profile = kin.profile_of(expected_strains)
+    assert finite
+    assert same(points, expected_points) and same(last, rotations[-1])
+    assert same(strains, expected_strains)
+    assert same(knot_curv, profile.curvature_vector_per_m)
+    assert same(knot_twist, profile.twist_rate_rad_per_m)
+
+
+def test_chain_readout_flags_non_finite_strains_and_ground_truth_raises() -> None:
+    kin = ChainKinematics(ScopeConfig())
+    q = np.zeros(2 * kin.num_joints)
+    q[5] = np.nan
+    arcs = np.array([10.0, 120.0])
+    segment, along = kin.locate(arcs)
+    assert not chain_readout(q, kin.joint_offsets_mm, kin.piece_length_mm, segment, along, arcs)[5]
+    sim = ScopeSimulator()
+    try:
+        sim._state = (q, np.zeros_like(q))
+        with pytest.raises(ValueError, match="finite"):
+            sim.ground_truth()
+    finally:
+        sim.close()
+
+
+# ---------------------------------------------------------------- contacts
+def _reference_contacts(state: ContactState, gap: float) -> tuple[Contact, ...]:
+    """ContactState.contacts before the fused kernel: lexsort, merge, filter, sort."""
+    order = np.lexsort((state.arc_mm, state.body))
+    total, point, normal, arc, main, body, force = merge_runs(
+        order, state.body, state.arc_mm, state.segment, state.normal_force_n,
+        state.point_world_mm, state.normal_world, state.force_world_n, gap,
+    )  # fmt: skip
+    contacts = [
+        Contact(float(total[k]), point[k], normal[k], float(arc[k]), int(main[k]),
+                state.body_names[int(body[k])], force[k])
+        for k in range(total.shape[0])
+        if total[k] > 0.0
+    ]  # fmt: skip
+    contacts.sort(key=lambda c: -c.force_n)
+    return tuple(contacts)
+
+
+def _assert_same_contacts(got: tuple[Contact, ...], expected: tuple[Contact, ...]) -> None:
+    assert len(got) == len(expected)
+    for a, b in zip(got, expected, strict=True):
+        assert type(a.force_n) is float and type(a.arc_mm) is float
+        assert type(a.link_index) is int
+        assert (a.force_n, a.arc_mm, a.link_index, a.body) == (
+            b.force_n, b.arc_mm, b.link_index, b.body,
+        )  # fmt: skip
+        for name in ("point_world_mm", "normal_world", "force_world_n"):
+            assert same(getattr(a, name), getattr(b, name)), name
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_merged_contacts_are_the_reference_merge(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    count = 30
+    arc = np.round(rng.uniform(0.0, 120.0, count), 0)  # repeated arcs: ties in the sort
+    force = rng.uniform(0.0, 0.2, count)
+    force[rng.random(count) < 0.3] = 0.0  # runs without force are dropped
+    force[3] = force[7]  # equal totals keep their order
+    normal = rng.normal(size=(count, 3))
+    state = ContactState(
+        body_names=("sheath", "wall", "probe"),
+        body=rng.integers(0, 3, count),
+        segment=rng.integers(-1, 20, count),
+        arc_mm=arc,
+        point_world_mm=rng.normal(size=(count, 3)),
+        normal_world=normal / np.linalg.norm(normal, axis=1, keepdims=True),
+        depth_mm=rng.uniform(0.0, 1.0, count),
+        normal_force_n=force,
+        force_world_n=rng.normal(size=(count, 3)),
+        torque=np.zeros(4),
+    )
+    for gap in (0.5, 4.0):
+        _assert_same_contacts(state.contacts(gap), _reference_contacts(state, gap))
+
+
+def test_simulator_contacts_in_one_call_are_the_contact_states() -> None:
+    sim = ScopeSimulator(scene=KidneyScene(sample_kidney(np.random.default_rng(0))))
+    try:
+        sim.reset(ActuatorState(insertion_mm=sim.config.insertion_range_mm[0]))
+        seen = 0
+        for step in range(60):
+            a = sim.actuators
+            target = ActuatorState(a.insertion_mm + 0.5, a.roll_rad + 0.02, 0.6 * np.sin(step))
+            sim.step(target, 0.05)
+            fused = sim.contacts()  # the fused read-out (no contact state cached yet)
+            assert sim._contact is None
+            gap = 2 * sim.config.tube_radius_mm
+            _assert_same_contacts(fused, sim.contact_state().contacts(gap))
+            seen += len(fused)
+        assert seen > 0
+    finally:
+        sim.close()
+
+
+# ---------------------------------------------------------------- observation and task
+def _reference_from_estimate(observer, estimate, index, target, actuators) -> np.ndarray:
+    """EstimatedObservation.from_estimate before the compiled kernel, with its clip."""
+    s, length = observer.scales, observer.scope.tube_length_mm
+    tip = estimate.tip_mm[index]
+    direction = tip - estimate.node_positions_mm[index, -1]
+    norm = math.sqrt(float(direction @ direction))
+    direction = direction / norm if norm > 1e-9 else np.array([0.0, 0.0, 1.0])
+    kappa, phi = estimate.curvature_per_m[index], estimate.bend_direction_rad[index]
+    profile = np.empty(2 * s.curvature_bins)
+    profile[0::2] = observer._bin_mean @ (kappa * np.cos(phi))
+    profile[1::2] = observer._bin_mean @ (kappa * np.sin(phi))
+    k2 = profile.shape[0]
+
+    def finite(value) -> float:
+        return float(value) if math.isfinite(float(value)) else 0.0
+
+    out = np.empty(observer.size)
+    out[0:3] = tip / length
+    out[3:6] = direction
+    out[6 : 6 + k2] = profile / s.curvature_scale_per_m
+    out[6 + k2] = finite(estimate.force_n[index]) / s.force_scale_n
+    out[7 + k2] = finite(estimate.force_location_mm[index]) / length
+    out[8 + k2] = float(estimate.contact[index])
+    out[9 + k2 : 12 + k2] = (target - tip) / s.target_scale_mm
+    out[12 + k2 :] = actuators
+    np.nan_to_num(out, copy=False, nan=0.0, posinf=1.0, neginf=-1.0)
+    np.clip(out, observer.space.low.astype(np.float64), observer.space.high, out=out)
+    return out.astype(np.float32)
+
+
+def _random_estimate(rng: np.random.Generator, batch: int, m: int) -> Estimate:
+    nodes = rng.normal(0.0, 80.0, (batch, m, 3))
+    tip = nodes[:, -1] + rng.normal(0.0, 3.0, (batch, 3))
+    tip[1] = nodes[1, -1]  # no direction: the tube axis
+    tip[2, 0] = -0.0
+    force = rng.uniform(-0.5, 3.0, batch)
+    force[3], force[4] = np.nan, np.inf
+    location = rng.uniform(-10.0, 200.0, batch)
+    location[5] = np.nan
+    kappa = rng.uniform(0.0, 400.0, (batch, m))
+    kappa[6, :3] = [np.nan, np.inf, -0.0]
+    return Estimate(
+        curvature_per_m=kappa,
+        bend_direction_rad=rng.uniform(-4.0, 4.0, (batch, m)),
+        twist_rate_rad_per_m=np.zeros((batch, m)),
+        node_positions_mm=nodes,
+        tip_mm=tip,
+        force_distribution_n=np.zeros((batch, m)),
+        force_n=force,
+        force_location_mm=location,
+        contact=rng.random(batch) < 0.5,
+        dead_gratings=np.zeros((batch, m), dtype=bool),
+    )
+
+
+@pytest.mark.parametrize("bins", [8, 3])
+def test_estimate_observation_is_the_numpy_reference(bins: int) -> None:
+    rng = np.random.default_rng(bins)
+    scales = ObservationScales(curvature_bins=bins)
+    observer = make_observation("estimate", 40, ScopeConfig(), scales)
+    estimate = _random_estimate(rng, 8, 40)
+    for index in range(8):
+        target = rng.normal(0.0, 200.0, 3)
+        actuators = rng.uniform(-1.5, 1.5, 3)
+        actuators[0] = -0.0
+        got = observer.from_estimate(estimate, index, target, actuators)
+        expected = _reference_from_estimate(observer, estimate, index, target, actuators)
+        assert same(got, expected), index
+
+
+def test_raw_observation_bounds_like_nan_to_num_then_clip() -> None:
+    observer = make_observation("raw", 40, ScopeConfig())
+    strains = np.random.default_rng(3).normal(0.0, 9000.0, 40)
+    strains[:4] = [np.inf, -np.inf, -0.0, 0.0]
+    target = np.array([np.nan, -np.inf, 400.0])
+    actuators = np.array([-0.0, np.inf, 0.2])
+    got = observer.from_strains(strains, target, actuators)
+    vector = np.concatenate(
+        [np.nan_to_num(strains, nan=0.0) / observer.scales.strain_scale_ue,
+         target / observer.scales.target_scale_mm, actuators]
+    )  # fmt: skip
+    np.nan_to_num(vector, copy=False, nan=0.0, posinf=1.0, neginf=-1.0)
+    np.clip(vector, observer.space.low.astype(np.float64), observer.space.high, out=vector)
+    assert same(got, vector.astype(np.float32))
+
+
+def test_point_distance_is_numpy_norm() -> None:
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        a, b = rng.normal(0.0, 100.0, 3), rng.normal(0.0, 100.0, 3)
+        assert point_distance_mm(a, b) == float(np.linalg.norm(a - b))
+
+
+def _reference_quaternion(r: np.ndarray) -> np.ndarray:
+    """matrix_to_quaternion before the inlined norm."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(r, dtype=np.float64).tolist()
+    trace = m00 + m11 + m22
+    if trace > 0:
+        s = 2.0 * math.sqrt(trace + 1.0)
+        q = [(m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s]
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = [0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s]
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = [(m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = [(m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s]
+    norm = math.sqrt(sum(v * v for v in q))
+    return np.array([v / norm for v in q])
+
+
+def test_matrix_to_quaternion_is_the_reference_in_every_branch() -> None:
+    rng = np.random.default_rng(5)
+    for a, b in rng.uniform(-np.pi, np.pi, (300, 2)):
+        r = rot_z(a) @ rot_x(b)
+        assert same(matrix_to_quaternion(r), _reference_quaternion(r))
+    for r in (np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
+              np.diag([-1.0, -1.0, 1.0])):  # fmt: skip
+        assert same(matrix_to_quaternion(r), _reference_quaternion(r))
+
+
+def test_ground_truth_is_finite_sees_contact_points_and_forces() -> None:
+    sim = ScopeSimulator(scene=KidneyScene(sample_kidney(np.random.default_rng(0))))
+    try:
+        sim.reset()
+        truth = sim.ground_truth()
+        assert truth.is_finite()
+        contact = Contact(0.1, np.array([0.0, np.nan, 0.0]), np.zeros(3), 1.0, 0, "wall",
+                          np.zeros(3))  # fmt: skip
+        for bad in (contact, Contact(np.inf, np.zeros(3), np.zeros(3), 1.0, 0, "wall",
+                                     np.zeros(3))):  # fmt: skip
+            fields = {**vars(truth), "contacts": (bad,)}
+            assert not type(truth).trusted(**fields).is_finite()
+    finally:
+        sim.close()
