@@ -20,8 +20,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from estimators.interface import Estimate
 from estimators.networks import Conv1DEncoder, FCEncoder, ShapeForceNet
 from estimators.normalization import Normalization
+from estimators.shape_integration import integrate_nodes
 
 #: Batches up to this size use the compiled path (larger ones are faster in torch's kernels).
 MAX_COMPILED_BATCH = 64
@@ -145,6 +147,37 @@ def _predict(
     return kappa, phi, distribution, force, location, contact, dead
 
 
+@numba.njit(cache=True)
+def _estimate(
+    strains: np.ndarray,
+    mean_ue: np.ndarray,
+    std_ue: np.ndarray,
+    encoder: int,
+    weights: tuple,
+    biases: tuple,
+    kernel_size: int,
+    feature_size: int,
+    head_weight: np.ndarray,
+    head_bias: np.ndarray,
+    head: int,
+    scales: np.ndarray,
+    node_arc_mm: np.ndarray,
+    contact_threshold_n: float,
+    cell_lengths_mm: np.ndarray,
+):
+    """:func:`_predict` and the shape integrated from its curvature without twist
+    (:func:`~estimators.shape_integration.integrate_nodes` over the cell halves
+    ``cell_lengths_mm``), in one call: the fields of an
+    :class:`~estimators.interface.Estimate`, in its order."""
+    kappa, phi, distribution, force, location, contact, dead = _predict(
+        strains, mean_ue, std_ue, encoder, weights, biases, kernel_size, feature_size,
+        head_weight, head_bias, head, scales, node_arc_mm, contact_threshold_n,
+    )  # fmt: skip
+    twist = np.zeros_like(kappa)
+    nodes, tip = integrate_nodes(kappa, phi, twist, cell_lengths_mm)
+    return kappa, phi, twist, nodes, tip, distribution, force, location, contact, dead
+
+
 def _flushed_float32(values: np.ndarray) -> np.ndarray:
     """C-contiguous float32 copy with subnormal values set to 0. Trained weights hold some
     (weight decay drives unused ones toward 0), and subnormal operands halved the BLAS speed here;
@@ -216,13 +249,23 @@ class CompiledNetwork:
     def predict(self, strains_ue: np.ndarray) -> dict[str, np.ndarray]:
         """The keys of :meth:`~estimators.learned.LearnedEstimator.predict` for (B, M) float64
         strains (µε, NaN for dead gratings; the caller has checked shape and infinities)."""
-        return prediction(
-            *_predict(
-                np.ascontiguousarray(strains_ue, dtype=np.float64), self._mean, self._std,
-                self._encoder, self._weights, self._biases, self._kernel_size,
-                self._feature_size, self._head_weight, self._head_bias, self._head,
-                self._scales, self._node_arc_mm, self._threshold,
-            )
+        return prediction(*_predict(*self._arguments(strains_ue)))
+
+    def estimate(self, strains_ue: np.ndarray, cell_lengths_mm: np.ndarray) -> Estimate:
+        """The :class:`~estimators.interface.Estimate` of
+        :meth:`~estimators.learned.LearnedEstimator.estimate` (the prediction, no twist, the
+        shape integrated over the cell halves ``cell_lengths_mm`` (2M,) mm of
+        :class:`~estimators.shape_integration.ShapeIntegrator`) in one compiled call; strains as
+        for :meth:`predict`."""
+        return Estimate(*_estimate(*self._arguments(strains_ue), cell_lengths_mm))
+
+    def _arguments(self, strains_ue: np.ndarray) -> tuple:
+        """The arguments of :func:`_predict` for (B, M) strains, µε."""
+        return (
+            np.ascontiguousarray(strains_ue, dtype=np.float64), self._mean, self._std,
+            self._encoder, self._weights, self._biases, self._kernel_size, self._feature_size,
+            self._head_weight, self._head_bias, self._head, self._scales, self._node_arc_mm,
+            self._threshold,
         )  # fmt: skip
 
 

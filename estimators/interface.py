@@ -7,6 +7,8 @@ Units: mm, N, 1/m, rad, rad/m, microstrain.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from fbg_env.estimation.interface import CONTACT_THRESHOLD_N, Estimate, Estimator
@@ -22,9 +24,22 @@ def gaussian_force_distribution(
     ``sigma_nodes`` is sigma_f in node spacings (the paper's 3). Returns (B, M) N; zero where the
     force is zero or NaN.
     """
-    force = np.nan_to_num(np.asarray(force_n, dtype=np.float64))
-    location = np.nan_to_num(np.asarray(location_mm, dtype=np.float64))
-    spacing = float(np.mean(np.diff(node_arc_mm)))
-    sigma = sigma_nodes * spacing
+    force = _nan_to_num(force_n)
+    location = _nan_to_num(location_mm)
+    sigma = sigma_nodes * _mean_spacing_mm(np.asarray(node_arc_mm, dtype=np.float64).tobytes())
     offset = node_arc_mm[None, :] - location[:, None]
     return force[:, None] * np.exp(-(offset**2) / (2.0 * sigma**2))
+
+
+def _nan_to_num(values: np.ndarray) -> np.ndarray:
+    """``np.nan_to_num`` of ``values`` as float64: the array itself when every value is finite
+    (the common case, at a fifth of ``nan_to_num``'s time)."""
+    array = np.asarray(values, dtype=np.float64)
+    return array if np.isfinite(array).all() else np.nan_to_num(array)
+
+
+@functools.lru_cache(maxsize=16)
+def _mean_spacing_mm(node_arc_bytes: bytes) -> float:
+    """Mean spacing (mm) of the float64 node arcs (mm) whose bytes are ``node_arc_bytes`` (a
+    layout's arcs are the same every call: computed once)."""
+    return float(np.mean(np.diff(np.frombuffer(node_arc_bytes, dtype=np.float64))))

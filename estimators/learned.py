@@ -191,6 +191,10 @@ class LearnedEstimator(Estimator):
         self, strains_ue: np.ndarray, truth: Sequence[GroundTruth] | None = None
     ) -> Estimate:
         """Shape and force of (B, M) or (M,) strains in µε; ``truth`` is ignored."""
+        if self._compiled is not None:
+            strains = self.checked_strains(strains_ue)
+            if strains.shape[0] <= MAX_COMPILED_BATCH:
+                return self._compiled.estimate(strains, self._shape.cell_lengths_mm)
         p = self.predict(strains_ue)
         kappa, phi = p["curvature_per_m"], p["bend_direction_rad"]
         twist = np.zeros_like(kappa)

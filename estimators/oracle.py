@@ -35,14 +35,19 @@ class OracleEstimator(Estimator):
             [t.dominant_contact.arc_mm if t.dominant_contact else 0.0 for t in truth]
         )
         return Estimate(
-            curvature_per_m=np.stack([t.curvature_per_m for t in truth]),
-            bend_direction_rad=np.stack([t.bend_direction_rad for t in truth]),
-            twist_rate_rad_per_m=np.stack([t.twist_rate_rad_per_m for t in truth]),
-            node_positions_mm=np.stack([t.node_positions_base_mm for t in truth]),
-            tip_mm=np.stack([t.tip_position_base_mm for t in truth]),
+            curvature_per_m=_stacked([t.curvature_per_m for t in truth]),
+            bend_direction_rad=_stacked([t.bend_direction_rad for t in truth]),
+            twist_rate_rad_per_m=_stacked([t.twist_rate_rad_per_m for t in truth]),
+            node_positions_mm=_stacked([t.node_positions_base_mm for t in truth]),
+            tip_mm=_stacked([t.tip_position_base_mm for t in truth]),
             force_distribution_n=gaussian_force_distribution(force, location, arcs),
             force_n=force,
             force_location_mm=location,
             contact=force > CONTACT_THRESHOLD_N,
             dead_gratings=dead,
         )
+
+
+def _stacked(arrays: list[np.ndarray]) -> np.ndarray:
+    """``np.stack(arrays)``: a new (B, ...) array (a batch of one without ``stack``'s checks)."""
+    return arrays[0][None].copy() if len(arrays) == 1 else np.stack(arrays)

@@ -73,7 +73,7 @@ def _integrate(u: np.ndarray, lengths: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _integrate_nodes(
+def integrate_nodes(
     kappa: np.ndarray, phi: np.ndarray, tau: np.ndarray, lengths: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Node positions (B, M, 3) and tip (B, 3) mm of node values (B, M) (1/m, rad, rad/m) over
@@ -118,6 +118,12 @@ class ShapeIntegrator:
         self.num_nodes = int(arcs.shape[0])
         self._lengths = np.ascontiguousarray(np.column_stack([before, after]).ravel())
 
+    @property
+    def cell_lengths_mm(self) -> np.ndarray:
+        """(2M,) lengths of the cell halves, mm: node i's values hold over halves 2i, 2i + 1
+        (what :func:`integrate_nodes` integrates over)."""
+        return self._lengths
+
     def __call__(
         self,
         curvature_per_m: np.ndarray,
@@ -135,7 +141,7 @@ class ShapeIntegrator:
                 f"len(node_arc_mm); got {kappa.shape}, {phi.shape}, {tau.shape}, "
                 f"({self.num_nodes},)"
             )
-        return _integrate_nodes(
+        return integrate_nodes(
             np.ascontiguousarray(kappa), np.ascontiguousarray(phi), np.ascontiguousarray(tau),
             self._lengths,
         )  # fmt: skip

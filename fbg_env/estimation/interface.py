@@ -102,6 +102,12 @@ class Estimator(ABC):
 
         Raises ValueError for the wrong shape or infinite values.
         """
+        strains = self.checked_strains(strains_ue)
+        return strains, np.isnan(strains)
+
+    def checked_strains(self, strains_ue: np.ndarray) -> np.ndarray:
+        """:meth:`check_strains` without the dead-grating mask (for a caller that finds the
+        NaN itself): the strains as a float64 (B, M) array."""
         strains = np.asarray(strains_ue, dtype=np.float64)
         if strains.ndim == 1:
             strains = strains[None, :]
@@ -110,6 +116,6 @@ class Estimator(ABC):
                 f"{self.name}: strains must have shape (B, {self.num_nodes}) or "
                 f"({self.num_nodes},), got {np.shape(strains_ue)}"
             )
-        if np.any(np.isinf(strains)):
+        if np.isinf(strains).any():
             raise ValueError(f"{self.name}: strains must not be infinite")
-        return strains, np.isnan(strains)
+        return strains

@@ -118,3 +118,40 @@ def test_freeze_snapshots_the_weights(data, norm) -> None:
 def test_lstm_does_not_compile(norm) -> None:
     net = build_network("lstm", M, hidden_size=4, num_layers=1)
     assert compile_network(net, norm, ARCS, CONTACT_THRESHOLD_N) is None
+
+
+@pytest.mark.parametrize(("kind", "head", "sizes"), CASES)
+def test_fused_estimate_is_the_prediction_and_its_integrated_shape(
+    data, norm, kind, head, sizes
+) -> None:
+    """The one-call estimate (prediction + shape) equals the two steps it fuses, bitwise."""
+    net = random_net(kind, head, seed=7, norm=norm, data=data, **sizes)
+    estimator = LearnedEstimator.from_parts(net, norm, LAYOUT, kind).freeze()
+    strains = data.strains_ue[:9].copy()
+    strains[4, 3] = np.nan
+    fused = estimator.estimate(strains)
+    p = estimator.predict(strains)
+    kappa, phi = p["curvature_per_m"], p["bend_direction_rad"]
+    nodes, tip = estimator._shape(kappa, phi, np.zeros_like(kappa))
+    expected = {
+        "curvature_per_m": kappa, "bend_direction_rad": phi,
+        "twist_rate_rad_per_m": np.zeros_like(kappa), "node_positions_mm": nodes, "tip_mm": tip,
+        "force_distribution_n": p["force_distribution_n"], "force_n": p["force_n"],
+        "force_location_mm": p["force_location_mm"], "contact": p["contact"],
+        "dead_gratings": p["dead_gratings"],
+    }  # fmt: skip
+    for field, value in expected.items():
+        got = getattr(fused, field)
+        assert got.dtype == value.dtype and got.shape == value.shape, field
+        assert got.tobytes() == value.tobytes(), field
+
+
+def test_fused_estimate_checks_its_input(data, norm) -> None:
+    net = random_net("fc", "paper", seed=8, norm=norm, data=data, hidden_sizes=[8])
+    estimator = LearnedEstimator.from_parts(net, norm, LAYOUT).freeze()
+    bad = data.strains_ue[:2].copy()
+    bad[1, 2] = np.inf
+    with pytest.raises(ValueError, match="infinite"):
+        estimator.estimate(bad)
+    with pytest.raises(ValueError, match="shape"):
+        estimator.estimate(data.strains_ue[:2, :-1])
