@@ -5,7 +5,10 @@ scripted force-aware controller, which presses on the walls, and uniform random 
 alternated in one process, so both see the same machine load; the ratios are what to read. Only
 the envs' ``step`` calls are timed (not the agent choosing the action, nor resets).
 Inside our steps it also times the physics (``ScopeSimulator.step``: pybullet, contact and the
-implicit solve) and the estimator, and counts steps in contact and refined redos.
+implicit solve) and the estimator, and counts steps in contact and refined redos. Issue 10's
+targets read off the table: ``step/physics`` (a whole env step over its physics) at most 1.5x,
+``estimator adds`` (the estimator's time over the rest of the step) at most 25 %, and
+``x Panda`` at least 1.0x (aim 2x); ``estimator %`` is its share of the whole step.
 
 Run: ``pip install -e ".[bench]"`` then ``python benchmarks/bench_env.py`` (``--steps``,
 ``--blocks``, ``--estimators``). One run on a shared machine: read the ratios.
@@ -95,7 +98,7 @@ def main() -> None:
     print(f"PandaReach-v3 (random actions): {panda_tally.per_second:.0f} steps/s")
     header = (
         f"{'estimator':<18}{'actions':<10}{'steps/s':>9}{'x Panda':>9}{'in contact':>12}"
-        f"{'step/physics':>14}{'estimator %':>13}{'refined %':>11}"
+        f"{'step/physics':>14}{'estimator %':>13}{'estimator adds':>16}{'refined %':>11}"
     )
     print(header)
     for (name, policy), load in workloads.items():
@@ -108,6 +111,7 @@ def main() -> None:
             f"{100 * t.in_contact / t.steps:>11.0f}%"
             f"{t.seconds / t.physics_s:>13.2f}x"
             f"{100 * t.estimator_s / t.seconds:>12.1f}%"
+            f"{100 * t.estimator_s / (t.seconds - t.estimator_s):>15.1f}%"
             f"{100 * refined / total_steps:>10.2f}%"
         )
 
