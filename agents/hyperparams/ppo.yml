@@ -15,7 +15,7 @@
 # its own vecnormalize.pkl).
 FBGUreteroscope-v0:
   n_envs: 16
-  n_timesteps: !!float 5e5
+  n_timesteps: !!float 1e6
   policy: 'MlpPolicy'
   n_steps: 256
   batch_size: 512
@@ -41,5 +41,5 @@ FBGUreteroscope-v0:
     num_anatomies: 3
     task_config:
       force_penalty_per_n: 0.0
-  monitor_kwargs:
-    info_keywords: ['is_success']
+  # a string rl_zoo3 evaluates (Monitor needs a tuple); fbg train-agent ignores it
+  monitor_kwargs: "dict(info_keywords=('is_success',))"

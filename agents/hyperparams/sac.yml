@@ -4,24 +4,25 @@
 #   python -m rl_zoo3.train --algo sac --env FBGUreteroscope-v0 --gym-packages fbg_env \
 #       --conf-file agents/hyperparams/sac.yml --vec-env subproc
 #
-# The cost constraint and the observation normalisation are as in ppo.yml.
+# The cost constraint and the normalisation are as in ppo.yml. Four gradient steps per vector
+# step of 16 envs: an update-to-data ratio of 1/4 (SB3's 1 per vector step would be 1/16).
 FBGUreteroscope-v0:
   n_envs: 16
-  n_timesteps: !!float 4e5
+  n_timesteps: !!float 2e5
   policy: 'MlpPolicy'
   learning_rate: !!float 3e-4
   batch_size: 256
   buffer_size: 1000000
-  learning_starts: 5000
+  learning_starts: 10000
   train_freq: 1
-  gradient_steps: 1
+  gradient_steps: 4
   tau: 0.005
   gamma: 0.99
   policy_kwargs:
     net_arch: [256, 256]
   normalize:
     norm_obs: true
-    norm_reward: false
+    norm_reward: true
   env_wrapper:
     - agents.constrained.LagrangianCostWrapper:
         cost_limit: 0.01
@@ -32,5 +33,5 @@ FBGUreteroscope-v0:
     num_anatomies: 3
     task_config:
       force_penalty_per_n: 0.0
-  monitor_kwargs:
-    info_keywords: ['is_success']
+  # a string rl_zoo3 evaluates (Monitor needs a tuple); fbg train-agent ignores it
+  monitor_kwargs: "dict(info_keywords=('is_success',))"
