@@ -24,12 +24,11 @@ import numba
 import numpy as np
 from numba.typed import List as TypedList
 
-from fbg_env.sim.contact_kernels import wall_and_sheath_contact
-from fbg_env.sim.contact_state import axial_resistance
 from fbg_env.sim.scenes import Scene
-from fbg_env.sim.scope import LOCK_STIFFNESS_FACTOR, implicit_torques
+from fbg_env.sim.scope import LOCK_STIFFNESS_FACTOR
 from fbg_env.sim.sdf_contact import SPECULATIVE_GAP_MM, SdfContact
 from fbg_env.sim.simulator import ActuatorState, ScopeSimulator, StepPlan
+from fbg_env.sim.substep_kernel import substep_torques
 
 
 def batchable(sim: ScopeSimulator) -> bool:
@@ -253,31 +252,15 @@ def batched_substep_torques(
     count, dof = q.shape
     torques = np.zeros((count, dof))
     resistance = np.zeros(count)
-    load = np.zeros(dof)
-    none = np.zeros((dof, dof))
     for k in range(active.shape[0]):
         b = active[k]
-        _, index, _, _, _, _, force, contact_torque, k_c, c_c = wall_and_sheath_contact(
+        torques[b], resistance[b] = substep_torques(
             q[b], qd[b], offsets, segment_all, along_all, arc_all, weight_all,
             base_position[b], base_rotation[b], base_speed[b, 0], base_speed[b, 1], h, gap,
             radius, has_wall[b], grids[b], origin[b], inv_h[b], wall[b, 0], wall[b, 1],
             wall[b, 2], wall_min_depth[b], has_sheath[b], sheath[b, 0], sheath[b, 1],
-            sheath_size[b, 0], sheath_size[b, 1], laws[b], True,
-        )  # fmt: skip
-        has_contact = index.shape[0] > 0
-        if has_contact:
-            resistance[b] = axial_resistance(force, entry_axis[b])
-        else:
-            contact_torque = load
-            k_c = none
-            c_c = none
-        rest = np.zeros(dof)
-        for m in range(bend_joints.shape[0]):
-            j = bend_joints[m]
-            reach = push_limit[m]
-            rest[j] = q[b, j] + min(max(bend_per_joint[b] - q[b, j], -reach), reach)
-        torques[b] = implicit_torques(
-            mass[b], system[b], damping[b], stiffness, angle_limit, q[b], qd[b], rest, bias[b],
-            contact_torque, load, k_c, c_c, has_contact, False, h, lock_factor,
+            sheath_size[b, 0], sheath_size[b, 1], laws[b], mass[b], system[b], damping[b],
+            stiffness, angle_limit, bend_joints, push_limit, bend_per_joint[b], bias[b],
+            entry_axis[b], lock_factor,
         )  # fmt: skip
     return torques, resistance

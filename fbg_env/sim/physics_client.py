@@ -8,6 +8,7 @@ callers convert to N at their boundary (see :mod:`fbg_env.sim.scope`).
 from __future__ import annotations
 
 import itertools
+import operator
 import os
 import sys
 from collections.abc import Sequence
@@ -21,6 +22,8 @@ _JOINT_TYPES = {
     "prismatic": pb.JOINT_PRISMATIC,
     "fixed": pb.JOINT_FIXED,
 }
+_POSITION = operator.itemgetter(0)
+_VELOCITY = operator.itemgetter(1)
 
 
 @dataclass(frozen=True)
@@ -315,8 +318,9 @@ class PhysicsClient:
     def joint_states(self, body: str, joints: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
         """Joint positions (rad or mm) and velocities of ``joints``."""
         states = pb.getJointStates(self.bodies[body], joints, physicsClientId=self._id)
-        q = np.fromiter((s[0] for s in states), dtype=np.float64, count=len(states))
-        qd = np.fromiter((s[1] for s in states), dtype=np.float64, count=len(states))
+        count = len(states)
+        q = np.fromiter(map(_POSITION, states), dtype=np.float64, count=count)
+        qd = np.fromiter(map(_VELOCITY, states), dtype=np.float64, count=count)
         return q, qd
 
     def reset_joints(self, body: str, joints: Sequence[int], q: np.ndarray, qd: np.ndarray) -> None:
@@ -344,15 +348,11 @@ class PhysicsClient:
 
     def bias_forces(self, body: str, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """Coriolis/centrifugal joint torques at (q, qd) with zero acceleration."""
-        return np.asarray(
-            pb.calculateInverseDynamics(
-                self.bodies[body],
-                q.tolist(),
-                qd.tolist(),
-                [0.0] * len(q),
-                physicsClientId=self._id,
-            )
+        n = len(q)
+        forces = pb.calculateInverseDynamics(
+            self.bodies[body], q.tolist(), qd.tolist(), [0.0] * n, physicsClientId=self._id
         )
+        return np.fromiter(forces, dtype=np.float64, count=len(forces))
 
     def set_base_pose(
         self, body: str, position_mm: Sequence[float], orientation: Sequence[float]

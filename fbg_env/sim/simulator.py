@@ -17,9 +17,10 @@ from fbg_env.sim.mesh_contact import MeshContact
 from fbg_env.sim.physics_client import PhysicsClient
 from fbg_env.sim.readout_kernels import chain_readout
 from fbg_env.sim.scenes import ProbeScene, Scene
-from fbg_env.sim.scope import ScopeChain
+from fbg_env.sim.scope import LOCK_STIFFNESS_FACTOR, ScopeChain
 from fbg_env.sim.scope_config import ScopeConfig
-from fbg_env.sim.sdf_contact import SdfContact
+from fbg_env.sim.sdf_contact import SPECULATIVE_GAP_MM, SdfContact
+from fbg_env.sim.substep_kernel import substep_torques
 from fbg_env.utils.rotations import matrix_to_quaternion, rot_z
 
 #: Contact models: tissue from signed distance fields (default) or pybullet's mesh contact.
@@ -50,6 +51,15 @@ class ActuatorState:
     def from_array(cls, values: np.ndarray) -> ActuatorState:
         v = np.asarray(values, dtype=np.float64)
         return cls(float(v[0]), float(v[1]), float(v[2]))
+
+
+def clip_scalar(value: float, low: float, high: float) -> float:
+    """``float(np.clip(value, low, high))`` of one number, to the bit, without numpy's
+    overhead: NaN stays NaN, and a tie (e.g. -0.0 against a bound 0.0) keeps the value."""
+    if value != value:
+        return float(value)
+    value = value if value >= low else low
+    return float(value if value <= high else high)
 
 
 def default_node_arcs(config: ScopeConfig, num_nodes: int = 40) -> np.ndarray:
@@ -163,6 +173,8 @@ class ScopeSimulator:
         self.refined_steps = 0
         #: A constant world-frame load (N) applied at the tube tip every substep (tests, probes).
         self.tip_load_n = np.zeros(3)
+        # The fused substep's fixed arguments, for the contact plan they were made from.
+        self._fused: tuple | None = None
 
     def _cell_average_matrix(self) -> np.ndarray:
         """(M, N) map from the pieces' strains to the nodes' cell means: the profile is linear
@@ -181,9 +193,9 @@ class ScopeSimulator:
         """``state`` clipped to the insertion, roll and bend ranges."""
         c = self.config
         return ActuatorState(
-            float(np.clip(state.insertion_mm, *c.insertion_range_mm)),
-            float(np.clip(state.roll_rad, *c.roll_range_rad)),
-            float(np.clip(state.bend_rad, -c.max_bend_rad, c.max_bend_rad)),
+            clip_scalar(state.insertion_mm, *c.insertion_range_mm),
+            clip_scalar(state.roll_rad, *c.roll_range_rad),
+            clip_scalar(state.bend_rad, -c.max_bend_rad, c.max_bend_rad),
         )
 
     def rate_limit(self, target: ActuatorState, duration_s: float) -> ActuatorState:
@@ -307,11 +319,12 @@ class ScopeSimulator:
         """The actuator state one substep of ``h`` (s) on, moving by ``increment`` (insertion mm,
         roll rad, bend rad) unless the insertion drive slips against the wall; sets the base
         speed the contact reads."""
-        step = increment.copy()
-        if step[0] > 0 and self._resistance_n > self.config.max_insertion_force_n:
-            step[0] = 0.0  # the insertion drive slips against the wall
-        self._base_speed = (step[0] / h, step[1] / h)
-        return ActuatorState.from_array(self.actuators.as_array() + step)
+        insertion, roll, bend = increment.tolist()  # float64 arithmetic either way
+        if insertion > 0 and self._resistance_n > self.config.max_insertion_force_n:
+            insertion = 0.0  # the insertion drive slips against the wall
+        self._base_speed = (insertion / h, roll / h)
+        now = self.actuators
+        return ActuatorState(now.insertion_mm + insertion, now.roll_rad + roll, now.bend_rad + bend)
 
     @property
     def settled(self) -> bool:
@@ -377,8 +390,25 @@ class ScopeSimulator:
     def _substep(self, state: ActuatorState, h: float) -> None:
         position, rotation = self.begin_substep(state)
         q, qd = self._state
+        fields = self.scene.contact_fields()
+        fused = self._fused_arguments(fields, h)
+        if fused is not None:
+            # Contact, resistance, rest angles and solve in one compiled call (the same
+            # compiled functions as the separate calls below, so the same to the last bit).
+            scope = self.scope
+            geometry, contact, chain = fused
+            torque, self._resistance_n = substep_torques(
+                q, qd, *geometry, position, rotation, float(self._base_speed[0]),
+                float(self._base_speed[1]), h, *contact, scope._mass, scope._system,
+                scope._damping, *chain, state.bend_rad / self.config.num_bending_segments,
+                self.client.bias_forces(scope.name, q, qd), self.scene.entry_rotation[:, 2],
+                LOCK_STIFFNESS_FACTOR,
+            )  # fmt: skip
+            scope.set_torques(torque)
+            self.end_substep(h)
+            return
         contact = self.contact_model.evaluate(
-            self.scene.contact_fields(), q, qd, position, rotation, self._base_speed, h
+            fields, q, qd, position, rotation, self._base_speed, h
         )
         # The insertion drive reads the resistance of the contact it pushes against (the next
         # substep's decision, as a slipping friction drive would).
@@ -387,6 +417,43 @@ class ScopeSimulator:
         load = self._tip_load_torque(q) if self.tip_load_n.any() else None
         self.scope.apply_torques(q, qd, state.bend_rad, contact, load)
         self.end_substep(h)
+
+    def _fused_arguments(self, fields: tuple, h: float) -> tuple | None:
+        """The fixed arguments of :func:`~fbg_env.sim.substep_kernel.substep_torques` for
+        ``fields`` (geometry, contact fields, chain), or None where the substep is not what it
+        computes: the SDF contact of at most one gridded wall and one sheath (no point field),
+        a scene without actuated bodies, no tip load, the chain's solve at substep ``h``."""
+        model = self.contact_model
+        if (
+            not isinstance(model, SdfContact)
+            or type(self.scene).before_substep is not Scene.before_substep
+            or self.tip_load_n.any()
+            or self.scope.timestep_s != h
+        ):
+            return None
+        plan = model._plan(fields)
+        if self._fused is not None and self._fused[0] is plan:
+            return self._fused[1]
+        arguments = None
+        if plan.compiled and not plan.points:
+            wall, sheath, scope = plan.kernel_wall, plan.kernel_sheath, self.scope
+            grid = wall.grid
+            arguments = (
+                (
+                    model.kinematics.joint_offsets_mm, model._segment, model._along,
+                    model.element_arc_mm, model.element_weight_mm,
+                ),
+                (
+                    SPECULATIVE_GAP_MM, self.config.tube_radius_mm, plan.wall is not None,
+                    grid.values, grid.origin_mm, 1.0 / grid.spacing_mm, wall.offset_mm,
+                    wall.entry_mm, wall.axis, wall.min_depth_mm, plan.sheath is not None,
+                    sheath.entry_mm, sheath.axis, sheath.radius_mm, sheath.end_depth_mm,
+                    plan.kernel_laws,
+                ),
+                (scope.stiffness, scope._angle_limit, scope._bend_joints, scope._push_limit_rad),
+            )  # fmt: skip
+        self._fused = (plan, arguments)
+        return arguments
 
     def begin_substep(self, state: ActuatorState) -> tuple[np.ndarray, np.ndarray]:
         """Move the actuators to ``state`` for the coming substep (and refresh the mass matrix
@@ -409,11 +476,11 @@ class ScopeSimulator:
         self.time_s += h
         q, qd = self._state = self.scope.joint_state()
         self._contact = None
-        self._max_joint_speed = float(np.max(np.abs(qd)))
+        self._max_joint_speed = float(np.abs(qd).max())
         # NaN and inf fail these comparisons too (the max of an array with a NaN is NaN).
         if not (
             self._max_joint_speed < _FAULT_JOINT_SPEED
-            and float(np.max(np.abs(q))) < _FAULT_JOINT_ANGLE
+            and float(np.abs(q).max()) < _FAULT_JOINT_ANGLE
         ):
             self.physics_fault = True
 

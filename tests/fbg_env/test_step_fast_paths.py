@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pybullet as pb
 import pytest
 
 from fbg_env.anatomy.clinical_kidney import sample_kidney
@@ -16,9 +17,12 @@ from fbg_env.sim.contact_kernels import element_centres
 from fbg_env.sim.contact_state import ContactState, merge_runs
 from fbg_env.sim.ground_truth import Contact
 from fbg_env.sim.readout_kernels import chain_readout
-from fbg_env.sim.scenes import KidneyScene
+from fbg_env.sim.scenes import KidneyScene, ProbeScene
+from fbg_env.sim.scope import LOCK_STIFFNESS_FACTOR
 from fbg_env.sim.scope_config import ScopeConfig
-from fbg_env.sim.simulator import ActuatorState, ScopeSimulator
+from fbg_env.sim.simulator import ActuatorState, ScopeSimulator, clip_scalar
+from fbg_env.sim.substep_kernel import _clip as kernel_clip
+from fbg_env.sim.substep_kernel import substep_torques
 from fbg_env.utils.rotations import matrix_to_quaternion, rot_x, rot_z
 
 
@@ -280,3 +284,132 @@ def test_ground_truth_is_finite_sees_contact_points_and_forces() -> None:
             assert not type(truth).trusted(**fields).is_finite()
     finally:
         sim.close()
+
+
+# ---------------------------------------------------------------- simulator substep
+_CLIP_VALUES = (0.0, -0.0, 1.0, -1.0, 60.0, 61.0, -5.0, math.pi, -math.pi, 4.0, -4.0, math.inf,
+                -math.inf, math.nan, 1e-300, -1e-300, 3, 0)  # fmt: skip
+_CLIP_BOUNDS = ((0.0, 60.0), (-0.0, 60.0), (-math.pi, math.pi), (-1.5 * math.pi, 1.5 * math.pi),
+                (0.0, 0.0), (-0.0, 0.0), (0.0, -0.0), (-0.0, -0.0))  # fmt: skip
+
+
+def test_clip_scalar_and_the_kernels_clip_are_np_clip() -> None:
+    for value in _CLIP_VALUES:
+        for low, high in _CLIP_BOUNDS:
+            expected = float(np.clip(value, low, high))
+            got = clip_scalar(value, low, high)
+            assert type(got) is float
+            assert same(np.float64(got), np.float64(expected)), (value, low, high)
+            assert same(np.float64(kernel_clip(float(value), low, high)), np.float64(expected))
+
+
+def _reference_next_substep_state(sim: ScopeSimulator, increment: np.ndarray, h: float):
+    """The replaced ``next_substep_state``: (base speed, state)."""
+    step = increment.copy()
+    if step[0] > 0 and sim._resistance_n > sim.config.max_insertion_force_n:
+        step[0] = 0.0
+    return (step[0] / h, step[1] / h), ActuatorState.from_array(sim.actuators.as_array() + step)
+
+
+def test_next_substep_state_is_the_array_arithmetic() -> None:
+    sim = ScopeSimulator()
+    try:
+        rng = np.random.default_rng(3)
+        increments = [rng.normal(0.0, 0.01, 3) for _ in range(20)]
+        increments += [np.array([0.0, -0.0, 0.0]), np.array([-0.0, 0.0, -0.0]),
+                       np.array([1e-3, -2e-4, 3e-4]), np.array([np.nan, 0.0, 0.0])]  # fmt: skip
+        starts = [ActuatorState(0.0, -0.0, 0.0), ActuatorState(12.5, 0.3, -1.2),
+                  ActuatorState(-0.0, math.pi, 4.0)]  # fmt: skip
+        for start in starts:
+            for resistance in (0.0, 10.0 * sim.config.max_insertion_force_n):
+                for increment in increments:
+                    sim.actuators, sim._resistance_n = start, resistance
+                    speed, expected = _reference_next_substep_state(sim, increment, 0.025)
+                    got = sim.next_substep_state(increment, 0.025)
+                    assert same(np.array(sim._base_speed), np.array(speed))
+                    assert same(got.as_array(), expected.as_array())
+                    assert all(type(v) is float for v in vars(got).values())
+    finally:
+        sim.close()
+
+
+def test_joint_states_and_bias_forces_are_the_generator_conversions() -> None:
+    sim = ScopeSimulator(scene=KidneyScene(sample_kidney(np.random.default_rng(1))))
+    try:
+        sim.reset()
+        client, body = sim.client, sim.client.bodies[sim.scope.name]
+        for step in range(8):
+            a = sim.actuators
+            sim.step(ActuatorState(a.insertion_mm + 1.0, a.roll_rad, 0.8 * np.sin(step)), 0.05)
+            states = pb.getJointStates(body, sim.scope.joints, physicsClientId=client._id)
+            q = np.fromiter((s[0] for s in states), dtype=np.float64, count=len(states))
+            qd = np.fromiter((s[1] for s in states), dtype=np.float64, count=len(states))
+            got_q, got_qd = client.joint_states(sim.scope.name, sim.scope.joints)
+            assert same(got_q, q) and same(got_qd, qd)
+            bias = np.asarray(
+                pb.calculateInverseDynamics(
+                    body, q.tolist(), qd.tolist(), [0.0] * len(q), physicsClientId=client._id
+                )
+            )
+            assert same(client.bias_forces(sim.scope.name, q, qd), bias)
+            for x in (qd, np.append(qd, np.nan), np.append(qd, -np.inf)):
+                assert same(np.abs(x).max(), np.max(np.abs(x)))
+    finally:
+        sim.close()
+
+
+@pytest.mark.parametrize("refine", [1, 4])
+def test_fused_substep_is_the_separate_contact_and_solve(refine: int) -> None:
+    sim = ScopeSimulator(scene=KidneyScene(sample_kidney(np.random.default_rng(0))))
+    try:
+        sim.reset()
+        default = sim.config.physics_timestep_s
+        h = default / refine  # a refined redo's substep
+        in_contact = free = 0
+        for step in range(60):
+            a = sim.actuators
+            target = ActuatorState(a.insertion_mm + 0.6, a.roll_rad + 0.02, 0.7 * np.sin(step))
+            sim._set_timestep(default)
+            sim.step(target, 0.05)
+            sim._set_timestep(h)
+            state = sim.actuators
+            q, qd = sim.joint_state_now
+            position, rotation = sim.base_pose(state)
+            fields = sim.scene.contact_fields()
+            geometry, contact_args, chain = sim._fused_arguments(fields, h)
+            scope = sim.scope
+            torque, resistance = substep_torques(
+                q, qd, *geometry, position, rotation, float(sim._base_speed[0]),
+                float(sim._base_speed[1]), h, *contact_args, scope._mass, scope._system,
+                scope._damping, *chain, state.bend_rad / sim.config.num_bending_segments,
+                sim.client.bias_forces(scope.name, q, qd), sim.scene.entry_rotation[:, 2],
+                LOCK_STIFFNESS_FACTOR,
+            )  # fmt: skip
+            contact = sim.contact_model.evaluate(
+                fields, q, qd, position, rotation, sim._base_speed, h
+            )
+            expected_resistance = contact.axial_resistance_n(sim.scene.entry_rotation[:, 2])
+            expected = scope.apply_torques(q, qd, state.bend_rad, contact, None)
+            assert same(torque, expected)
+            assert same(np.float64(resistance), np.float64(expected_resistance))
+            in_contact += contact.in_contact
+            free += not contact.in_contact
+        assert in_contact > 0 and free > 0
+    finally:
+        sim.close()
+
+
+def test_fused_substep_is_not_used_where_it_does_not_apply() -> None:
+    sim = ScopeSimulator(scene=KidneyScene(sample_kidney(np.random.default_rng(0))))
+    probe = ScopeSimulator(scene=ProbeScene())
+    try:
+        fields = sim.scene.contact_fields()
+        h = sim.config.physics_timestep_s
+        assert sim._fused_arguments(fields, h) is not None
+        assert sim._fused_arguments(fields, h / 2) is None  # the chain's solve is at h
+        sim.tip_load_n = np.array([0.0, 0.1, 0.0])
+        assert sim._fused_arguments(fields, h) is None
+        assert probe._fused_arguments(probe.scene.contact_fields(), h) is None
+    finally:
+        sim.close()
+        probe.close()
