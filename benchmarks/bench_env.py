@@ -4,9 +4,15 @@ Blocks of steps of PandaReach-v3 (random actions) and of FBGUreteroscope-v0 (per
 scripted force-aware controller, which presses on the walls, and uniform random actions) are
 alternated in one process, so both see the same machine load; the ratios are what to read. Only
 the envs' ``step`` calls are timed (not the agent choosing the action, nor resets).
-Inside our steps it also times the physics (``ScopeSimulator.step``: pybullet, contact and the
-implicit solve) and the estimator, and counts steps in contact and refined redos. Issue 10's
-targets read off the table: ``step/physics`` (a whole env step over its physics) at most 1.5x,
+Inside our steps it also times the physics two ways and the estimator, and counts steps in
+contact and refined redos. ``step/physics`` is a whole env step over ``ScopeSimulator.step``
+(lenient: that includes the simulator's own Python glue). ``step/(pb+contact)`` is a whole env
+step over the time inside pybullet's functions (every call through the package's facade,
+:mod:`fbg_env.sim.physics_client`) plus the compiled contact and implicit-solve kernels the
+simulator calls per substep, timed at their Python call sites (``substep_torques`` in
+:mod:`fbg_env.sim.simulator`; the separate kernels in :mod:`fbg_env.sim.sdf_contact` and
+:mod:`fbg_env.sim.scope` where the fused call does not apply). Issue 10's targets read off the
+table: a whole env step at most 1.5x its physics (strictly: ``step/(pb+contact)``),
 ``estimator adds`` (the estimator's time over the rest of the step) at most 25 %, and
 ``x Panda`` at least 1.0x (aim 2x); ``estimator %`` is its share of the whole step.
 
@@ -18,13 +24,64 @@ from __future__ import annotations
 
 import argparse
 import time
+import types
 
 import gymnasium as gym
 import numpy as np
 
 import fbg_env  # noqa: F401  (registers the id)
+import fbg_env.sim.physics_client as physics_client
+import fbg_env.sim.scope as scope_module
+import fbg_env.sim.sdf_contact as sdf_contact
+import fbg_env.sim.simulator as simulator
 from agents.scripted import ForceAwareController
 from fbg_env.utils.benchmark import Tally, Timed, make_panda, panda_block
+
+#: The compiled contact and solve kernels the simulator calls per substep, by module (the
+#: fused substep where it applies, else the separate contact and solve kernels).
+_KERNELS = {
+    simulator: ("substep_torques",),
+    sdf_contact: (
+        "wall_and_sheath_contact",
+        "wall_and_sheath_depths",
+        "element_forces",
+        "contact_matrices",
+    ),
+    scope_module: ("implicit_torques",),
+}
+
+
+class StrictPhysics:
+    """Adds up the seconds spent inside pybullet's functions (as the facade calls them) and
+    inside the compiled contact and solve kernels, process-wide (read as differences)."""
+
+    def __init__(self) -> None:
+        self.seconds = 0.0
+
+    def _timed(self, call):
+        def timed(*args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return call(*args, **kwargs)
+            finally:
+                self.seconds += time.perf_counter() - start
+
+        return timed
+
+    def install(self) -> None:
+        """Route the facade's ``pb`` through timed wrappers and wrap the kernels' names."""
+        pybullet = physics_client.pb
+        wrapped = types.SimpleNamespace()
+        for name in dir(pybullet):
+            value = getattr(pybullet, name)
+            setattr(wrapped, name, self._timed(value) if callable(value) else value)
+        physics_client.pb = wrapped
+        for module, names in _KERNELS.items():
+            for name in names:
+                setattr(module, name, self._timed(getattr(module, name)))
+
+
+STRICT = StrictPhysics()
 
 
 class Workload:
@@ -48,6 +105,7 @@ class Workload:
 
     def run(self, steps: int) -> None:
         physics0 = self.physics.seconds
+        strict0 = STRICT.seconds
         estimate0 = self.estimate.seconds if self.estimate else 0.0
         for _ in range(steps):
             if self.controller is not None:
@@ -64,6 +122,9 @@ class Workload:
                     self.controller.reset()
         self.tally.steps += steps
         self.tally.physics_s += self.physics.seconds - physics0
+        self.tally.extra["strict_s"] = self.tally.extra.get("strict_s", 0.0) + (
+            STRICT.seconds - strict0
+        )
         if self.estimate:
             self.tally.estimator_s += self.estimate.seconds - estimate0
 
@@ -80,6 +141,7 @@ def main() -> None:
         panda = make_panda()
     except ImportError as error:
         parser.error(str(error))
+    STRICT.install()
     panda_rng = np.random.default_rng(0)
     panda_tally = Tally()
     workloads = {
@@ -98,7 +160,8 @@ def main() -> None:
     print(f"PandaReach-v3 (random actions): {panda_tally.per_second:.0f} steps/s")
     header = (
         f"{'estimator':<18}{'actions':<10}{'steps/s':>9}{'x Panda':>9}{'in contact':>12}"
-        f"{'step/physics':>14}{'estimator %':>13}{'estimator adds':>16}{'refined %':>11}"
+        f"{'step/physics':>14}{'step/(pb+contact)':>19}{'estimator %':>13}"
+        f"{'estimator adds':>16}{'refined %':>11}"
     )
     print(header)
     for (name, policy), load in workloads.items():
@@ -110,6 +173,7 @@ def main() -> None:
             f"{t.per_second / panda_tally.per_second:>8.2f}x"
             f"{100 * t.in_contact / t.steps:>11.0f}%"
             f"{t.seconds / t.physics_s:>13.2f}x"
+            f"{t.seconds / t.extra['strict_s']:>18.2f}x"
             f"{100 * t.estimator_s / t.seconds:>12.1f}%"
             f"{100 * t.estimator_s / (t.seconds - t.estimator_s):>15.1f}%"
             f"{100 * refined / total_steps:>10.2f}%"
