@@ -151,8 +151,9 @@ def plot_seed_curves(
     groups: dict[str, list[PathArg]], png_path: PathArg, source: str = "eval"
 ) -> Path:
     """One figure of several methods, each a group of runs (seeds): the median over seeds
-    (line) and their range (band) of success rate, cost rate and return, against env steps
-    (top row) and against training wall time (bottom row)."""
+    (line with markers), their range (band) and each seed (thin lines) of success rate, cost
+    rate and return, against env steps (top row) and against training wall time (bottom
+    row)."""
     if not groups:
         raise ValueError("groups must hold at least one label -> run directories")
     png = as_path(png_path, "png_path")
@@ -175,11 +176,24 @@ def plot_seed_curves(
                 ax.fill_between(
                     x, summary["low"], summary["high"], color=line.get_color(), alpha=0.2
                 )
+                for run in run_dirs if len(run_dirs) > 1 else []:  # each seed, thin
+                    rows = read_curve_rows(run, source)
+                    ax.plot(
+                        [r[key] * scale for r in rows],
+                        [r[column] for r in rows],
+                        "-",
+                        lw=0.7,
+                        alpha=0.5,
+                        color=line.get_color(),
+                    )
                 ax.set_xlabel(f"training {xlabel}" if row else xlabel)
                 ax.set_ylabel(title)
     handles, labels = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False)
-    fig.suptitle(f"{source} rows of learning_curve.csv: median over seeds, band = their range")
+    fig.suptitle(
+        f"{source} rows of learning_curve.csv: median over seeds (markers), each seed (thin), "
+        "their range (band)"
+    )
     fig.tight_layout(rect=(0, 0.06, 1, 1))
     atomic_write(png, lambda stream: fig.savefig(stream, format="png", dpi=100))
     plt.close(fig)

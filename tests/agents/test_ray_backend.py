@@ -19,7 +19,17 @@ from agents.ablation import main_ablate, run_ablation
 ray = pytest.importorskip("ray") if not os.environ.get("CI") else __import__("ray")
 
 GRID = {"estimators": ["oracle", "model"], "seeds": [3, 4], "max_steps": 5}
-ABLATE = ["--quick", "--estimators", "oracle", "model", "--episodes", "2", "--max-steps", "5"]
+ABLATE = [
+    "--quick",
+    "--estimators",
+    "oracle",
+    "model",
+    "--no-shipped-policies",
+    "--episodes",
+    "2",
+    "--max-steps",
+    "5",
+]
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -114,6 +124,7 @@ def test_a_failing_cell_is_named_the_others_are_kept_and_the_exit_is_non_zero(
     broken.write_bytes(b"not a zip")
     out = tmp_path / "sweep"
     argv = ["--estimators", "oracle", "--seeds", "0", "--max-steps", "2", "--no-progress"]
+    argv += ["--no-shipped-policies"]
     code = main_ablate(
         [*argv, "--policy", str(broken), "--backend", backend, "--workers", "1", "--out", str(out)]
     )
