@@ -181,6 +181,11 @@ class AgentTrainConfig:
             )
         if self.bc_episodes and self.algo != "ppo":
             raise ValueError("bc_episodes (behaviour-cloning warm start) needs algo='ppo'")
+        if self.bc_episodes and self.normalize_obs:
+            raise ValueError(
+                "bc_episodes with normalize_obs: the clone would learn raw observations that "
+                "the policy then sees normalised; use one or the other"
+            )
         if not math.isfinite(self.bc_log_std):
             raise ValueError(f"bc_log_std must be finite, got {self.bc_log_std}")
 

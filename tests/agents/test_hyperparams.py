@@ -82,6 +82,8 @@ def test_tuned_cli_flags_override_the_recipe() -> None:
     assert changed.batch_size == recipe.batch_size  # untouched fields keep the recipe's value
     plain = config_from_arguments(parser.parse_args([]))
     assert plain.n_steps == AgentTrainConfig().n_steps and not plain.normalize_obs
+    with pytest.raises(ValueError, match="bc_episodes with normalize_obs"):
+        config_from_arguments(parser.parse_args(["--tuned", "--bc-episodes", "2"]))
     with pytest.raises(ValueError, match="not both"):
         config_from_arguments(parser.parse_args(["--tuned", "--hyperparams", "x.yml"]))
 
