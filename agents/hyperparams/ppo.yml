@@ -13,9 +13,11 @@
 # cost_limit of the steps exceed the force limit (agents/constrained.py). Observations are
 # normalised (their statistics are saved inside the model by `fbg train-agent`; rl_zoo3 writes
 # its own vecnormalize.pkl).
+# The entropy bonus (ent_coef 0.01) keeps the seeds exploring: without it two of three stalled
+# short of the 3 mm radius (README, "Reinforcement learning from scratch").
 FBGUreteroscope-v0:
   n_envs: 16
-  n_timesteps: !!float 1e6
+  n_timesteps: !!float 5e5
   policy: 'MlpPolicy'
   n_steps: 256
   batch_size: 512
@@ -24,7 +26,7 @@ FBGUreteroscope-v0:
   gamma: 0.995
   gae_lambda: 0.95
   clip_range: 0.2
-  ent_coef: 0.0
+  ent_coef: 0.01
   policy_kwargs:
     net_arch: [128, 128]
     log_std_init: -1.0
