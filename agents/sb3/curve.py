@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import math
+import statistics
 import time
 from pathlib import Path
 from typing import Any
@@ -126,25 +127,25 @@ def seed_curve_summary(
     "high"}`` lists."""
     if not run_dirs:
         raise ValueError("run_dirs must name at least one run")
-    runs = [{r["timesteps"]: r for r in read_curve_rows(d, source)} for d in run_dirs]
+    return _summary([read_curve_rows(d, source) for d in run_dirs], column)
+
+
+def _summary(runs_rows: list[list[dict[str, float]]], column: str) -> dict[str, list[float]]:
+    """:func:`seed_curve_summary` of runs already read (one list of rows per run)."""
+    runs = [{r["timesteps"]: r for r in rows} for rows in runs_rows]
     common = sorted(set.intersection(*(set(r) for r in runs)))
-    out: dict[str, list[float]] = {k: [] for k in ("timesteps", "wall_time_s", "median")}
-    out |= {"low": [], "high": []}
+    out: dict[str, list[float]] = {
+        k: [] for k in ("timesteps", "wall_time_s", "median", "low", "high")
+    }
     for step in common:
         values = [run[step][column] for run in runs]
         walls = [run[step].get("wall_time_s", math.nan) for run in runs]
         out["timesteps"].append(step)
-        out["wall_time_s"].append(float(_median(walls)))
-        out["median"].append(float(_median(values)))
+        out["wall_time_s"].append(float(statistics.median(walls)))
+        out["median"].append(float(statistics.median(values)))
         out["low"].append(min(values))
         out["high"].append(max(values))
     return out
-
-
-def _median(values: list[float]) -> float:
-    ordered = sorted(values)
-    n = len(ordered)
-    return ordered[n // 2] if n % 2 else 0.5 * (ordered[n // 2 - 1] + ordered[n // 2])
 
 
 def plot_seed_curves(
@@ -164,9 +165,12 @@ def plot_seed_curves(
 
     fig, axes = plt.subplots(2, len(SEED_CURVE_PANELS), figsize=(13, 6.4), squeeze=False)
     for label, run_dirs in groups.items():
+        if not run_dirs:
+            raise ValueError(f"group {label!r} must name at least one run")
+        runs_rows = [read_curve_rows(d, source) for d in run_dirs]  # each CSV read once
+        seeds = f"{label} ({len(run_dirs)} seed{'s' if len(run_dirs) > 1 else ''})"
         for col, (column, title) in enumerate(SEED_CURVE_PANELS):
-            summary = seed_curve_summary(list(run_dirs), column, source)
-            seeds = f"{label} ({len(run_dirs)} seed{'s' if len(run_dirs) > 1 else ''})"
+            summary = _summary(runs_rows, column)
             for row, (key, scale, xlabel) in enumerate(
                 (("timesteps", 1e-3, "env steps (thousands)"), ("wall_time_s", 1 / 60, "min"))
             ):
@@ -176,8 +180,7 @@ def plot_seed_curves(
                 ax.fill_between(
                     x, summary["low"], summary["high"], color=line.get_color(), alpha=0.2
                 )
-                for run in run_dirs if len(run_dirs) > 1 else []:  # each seed, thin
-                    rows = read_curve_rows(run, source)
+                for rows in runs_rows if len(runs_rows) > 1 else []:  # each seed, thin
                     ax.plot(
                         [r[key] * scale for r in rows],
                         [r[column] for r in rows],
