@@ -44,7 +44,15 @@ class VectorWorkload:
     """The vector env driven by ``"random"`` actions (seeded, inserting) or ``"scripted"`` (one
     force-aware controller per sub-env), with timers on the parts of its step."""
 
-    def __init__(self, num_envs: int, estimator: str, policy: str, seed: int = 0) -> None:
+    def __init__(
+        self,
+        num_envs: int,
+        estimator: str,
+        policy: str,
+        seed: int = 0,
+        workers: int = 1,
+        reference: gym.Env | None = None,
+    ) -> None:
         self.env = gym.make_vec(
             "FBGUreteroscope-v0",
             num_envs=num_envs,
@@ -52,19 +60,25 @@ class VectorWorkload:
             autoreset_mode="SameStep",
             estimator=estimator,
             target_group="reachable",
+            num_workers=workers,
         )
         self.num_envs = num_envs
         self.policy = policy
+        self.workers = workers
         self.rng = np.random.default_rng(seed)
-        self.timers = {name: Timed(lambda: None) for name in ("physics", "truth", "estimator")}
-        self.timers["pybullet"] = Timed(lambda: None)
-        self.timers["kernel"] = Timed(self.env.physics.kernel)
-        self._instrument()
-        self.controllers = (
-            [ForceAwareController.for_env(sub) for sub in self.env.envs]
-            if policy == "scripted"
-            else None
-        )
+        self.timers: dict[str, Timed] = {}
+        if workers == 1:  # the parts are timed in this process only
+            self.timers = {name: Timed(lambda: None) for name in ("physics", "truth", "estimator")}
+            self.timers["pybullet"] = Timed(lambda: None)
+            self.timers["kernel"] = Timed(self.env.physics.kernel)
+            self._instrument()
+        if policy == "scripted":
+            # The controllers read observations only; a sharded env's sub-envs live in its
+            # workers, so they are made for an env of the same configuration (``reference``).
+            subs = self.env.envs if workers == 1 else [reference] * num_envs
+            self.controllers = [ForceAwareController.for_env(sub) for sub in subs]
+        else:
+            self.controllers = None
         self.obs, _ = self.env.reset(seed=seed)
         self.tally = Tally()
         self.shares = dict.fromkeys(self.timers, 0.0)
@@ -183,9 +197,17 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200, help="env steps per block (per env)")
     parser.add_argument("--blocks", type=int, default=5, help="alternation rounds")
     parser.add_argument("--one-world", action="store_true", help="also time one shared world")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        help="worker processes of the sharded rows (num_workers; 1: no sharded rows)",
+    )
     args = parser.parse_args()
     if args.steps < 1 or args.blocks < 1 or args.num_envs < 1:
         parser.error("--steps, --blocks and --num-envs must be >= 1")
+    if not 1 <= args.workers <= args.num_envs:
+        parser.error("--workers must be in [1, --num-envs]")
     try:
         panda = make_panda()
     except ImportError as error:
@@ -198,11 +220,18 @@ def main() -> None:
         )
     panda_rng = np.random.default_rng(0)
     panda_tally = Tally()
-    vector = {p: VectorWorkload(args.num_envs, args.estimator, p) for p in ("random", "scripted")}
     single = SingleWorkload(args.estimator)
+    vector = {
+        (p, 1): VectorWorkload(args.num_envs, args.estimator, p) for p in ("random", "scripted")
+    }
+    if args.workers > 1:
+        for p in ("random", "scripted"):
+            vector[p, args.workers] = VectorWorkload(
+                args.num_envs, args.estimator, p, workers=args.workers, reference=single.env
+            )
     vector_steps = max(1, args.steps // args.num_envs)
-    for load in vector.values():  # warm up (compiled kernels, caches)
-        load.run(2)
+    for load in vector.values():  # warm up (compiled kernels, caches, the workers)
+        load.run(30)
         load.tally, load.shares, load.contact_steps = Tally(), dict.fromkeys(load.timers, 0.0), 0
     single.run(20)
     single.tally = Tally()
@@ -223,14 +252,17 @@ def main() -> None:
         f"{'physics':>9}{'pybullet':>10}{'kernel':>8}{'truth':>7}{'estim.':>8}{'rest':>7}"
     )
     print(header)
-    for policy, load in vector.items():
+    for (policy, workers), load in vector.items():
         t, s = load.tally, load.shares
-        rest = t.seconds - s["physics"] - s["truth"] - s["estimator"]
-        print(
-            f"{f'N={args.num_envs} {policy}':<22}{t.per_second:>12.0f}"
+        label = f"N={args.num_envs} {policy}" + (f", {workers} workers" if workers > 1 else "")
+        row = (
+            f"{label:<22}{t.per_second:>12.0f}"
             f"{t.per_second / reference:>8.2f}x{t.per_second / single.tally.per_second:>9.2f}x"
             f"{100 * load.contact_steps / t.steps:>8.0f}%"
-            + "".join(
+        )
+        if workers == 1:
+            rest = t.seconds - s["physics"] - s["truth"] - s["estimator"]
+            row += "".join(
                 f"{100 * v / t.seconds:>{w}.0f}%"
                 for v, w in (
                     (s["physics"], 8),
@@ -241,9 +273,11 @@ def main() -> None:
                     (rest, 6),
                 )
             )
-        )
-    refined = sum(sub.sim.refined_steps for load in vector.values() for sub in load.env.envs)
+        print(row)
+    refined = sum(sum(load.env.get_attr("refined_steps")) for load in vector.values())
     print(f"refined redos: {refined} of {sum(v.tally.steps for v in vector.values())} env steps")
+    for load in vector.values():
+        load.env.close()
 
 
 if __name__ == "__main__":

@@ -109,6 +109,7 @@ def config_from_arguments(args: argparse.Namespace) -> AgentTrainConfig:
         config,
         **overrides,
         vec_env=args.vec_env,
+        env_workers=args.env_workers,
         seed=args.seed,
         eval_every=args.eval_every,
         eval_episodes=args.eval_episodes,
@@ -153,6 +154,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=d.vec_env,
         help="native: the batched env, the scopes stepped together in one process (default); "
         "subproc: one process per env (SubprocVecEnv); dummy: envs one after another",
+    )
+    p.add_argument(
+        "--env-workers",
+        type=positive_int,
+        default=d.env_workers,
+        help="worker processes of the native env, each stepping its share of the scopes "
+        "(default 1: all in this process; see benchmarks/bench_vector_env.py before raising it)",
     )
     seeds = p.add_mutually_exclusive_group()
     seeds.add_argument("--seed", type=int, default=d.seed, help="training seed (one run)")

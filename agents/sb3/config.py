@@ -45,6 +45,9 @@ class AgentTrainConfig:
         n_envs: parallel envs.
         vec_env: how they are vectorised (:data:`VEC_ENVS`): ``"native"`` (the batched env,
             default), ``"subproc"`` (``SubprocVecEnv`` when ``n_envs > 1``) or ``"dummy"``.
+        env_workers: worker processes of the native env (``num_workers`` of
+            :class:`~fbg_env.envs.sharded_vector.ShardedVectorEnv`; 1: all scopes in this
+            process).
         seed: seed of the envs (``seed + i`` for env i), of the eval env (``seed + 10_000``) and of
             the algorithm.
         net_arch: hidden layer sizes of the policy and value/Q networks.
@@ -103,6 +106,7 @@ class AgentTrainConfig:
     total_timesteps: int = 100_000
     n_envs: int = 2
     vec_env: str = "native"
+    env_workers: int = 1
     seed: int = 0
     net_arch: list[int] = field(default_factory=lambda: [64, 64])
     learning_rate: float = 3e-4
@@ -146,6 +150,12 @@ class AgentTrainConfig:
             raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
         if self.vec_env not in VEC_ENVS:
             raise ValueError(f"vec_env must be one of {VEC_ENVS}, got {self.vec_env!r}")
+        if not 1 <= self.env_workers <= self.n_envs:
+            raise ValueError(
+                f"env_workers must be in [1, n_envs={self.n_envs}], got {self.env_workers}"
+            )
+        if self.env_workers > 1 and self.vec_env != "native":
+            raise ValueError("env_workers > 1 needs vec_env='native'")
         valid = valid_estimators()
         if self.estimator not in valid:
             raise ValueError(

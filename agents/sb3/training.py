@@ -74,7 +74,11 @@ def make_train_env(
         }
     if config.vec_env == "native":
         env = make_native_vec_env(
-            config.n_envs, config.seed + seed_offset, env_kwargs(config), lagrangian
+            config.n_envs,
+            config.seed + seed_offset,
+            env_kwargs(config),
+            lagrangian,
+            num_workers=config.env_workers,
         )
     else:
         subproc = config.vec_env == "subproc" and config.n_envs > 1

@@ -160,11 +160,11 @@ class NativeVecEnv(VecEnv):
         self.venv.close()
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        return [getattr(self.venv.envs[i], attr_name) for i in self._get_indices(indices)]
+        values = self.venv.get_attr(attr_name)
+        return [values[i] for i in self._get_indices(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        for i in self._get_indices(indices):
-            setattr(self.venv.envs[i], attr_name, value)
+        self.venv.set_attr_at(list(self._get_indices(indices)), attr_name, value)
 
     def env_method(
         self,
@@ -173,10 +173,9 @@ class NativeVecEnv(VecEnv):
         indices: VecEnvIndices = None,
         **method_kwargs: Any,
     ) -> list[Any]:
-        return [
-            getattr(self.venv.envs[i], method_name)(*method_args, **method_kwargs)
-            for i in self._get_indices(indices)
-        ]
+        return self.venv.call_at(
+            list(self._get_indices(indices)), method_name, *method_args, **method_kwargs
+        )
 
     def env_is_wrapped(
         self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None
@@ -184,8 +183,9 @@ class NativeVecEnv(VecEnv):
         """The sub-envs are bare envs; the adapter itself does ``Monitor``'s work (the
         ``"episode"`` record), so it answers True for ``Monitor`` (what SB3's
         ``evaluate_policy`` asks before it reads that record)."""
+        classes = self.venv.get_attr("__class__")
         return [
-            wrapper_class is Monitor or isinstance(self.venv.envs[i], wrapper_class)
+            wrapper_class is Monitor or issubclass(classes[i], wrapper_class)
             for i in self._get_indices(indices)
         ]
 
@@ -201,15 +201,18 @@ def make_native_vec_env(
     env_kwargs: dict[str, Any],
     lagrangian: dict[str, float] | None = None,
     env_id: str | Sequence[str] = ENV_ID,
+    num_workers: int = 1,
 ) -> NativeVecEnv:
     """``gym.make_vec(env_id, num_envs, vectorization_mode="vector_entry_point")`` in
     ``SAME_STEP`` mode, adapted to SB3 and seeded (sub-env ``i``: ``seed + i`` at the first
-    reset; None: the sub-envs draw their own seeds)."""
+    reset; None: the sub-envs draw their own seeds); ``num_workers`` > 1 spreads the scopes over
+    that many worker processes (:mod:`fbg_env.envs.sharded_vector`)."""
     vector = gym.make_vec(
         env_id,
         num_envs=num_envs,
         vectorization_mode="vector_entry_point",
         autoreset_mode=AutoresetMode.SAME_STEP,
+        num_workers=num_workers,
         **env_kwargs,
     )
     env = NativeVecEnv(vector, lagrangian=lagrangian)

@@ -111,6 +111,7 @@ class FBGUreteroscopeEnv(gym.Env):
         task_config: TaskConfig | Mapping[str, float] | None = None,
         voxel_mm: float = 0.75,
         reachable_tolerance_mm: float = DEFAULT_TOLERANCE_MM,
+        dynamics: str = "pybullet",
     ) -> None:
         """Create the environment.
 
@@ -142,6 +143,9 @@ class FBGUreteroscopeEnv(gym.Env):
             voxel_mm: wall mesh resolution, mm.
             reachable_tolerance_mm: wall intrusion allowed on the way to a ``"reachable"``
                 target, mm.
+            dynamics: who integrates the chain, ``"pybullet"`` (the default, the reference)
+                or ``"compiled"`` (pybullet's step reproduced in compiled code, equal to it to
+                rounding: :mod:`fbg_env.sim.chain_dynamics`; the faster choice in the vector env).
         """
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
@@ -204,6 +208,7 @@ class FBGUreteroscopeEnv(gym.Env):
             self.scene,
             node_arc_mm=np.asarray(self.sensor.layout.axial_positions_mm),
             gui=render_mode == "human",
+            dynamics=dynamics,
         )
         self.estimator_name, self.estimator = self._resolve_estimator(estimator)
         kind = "raw" if self.estimator is None else "estimate"
@@ -452,6 +457,13 @@ class FBGUreteroscopeEnv(gym.Env):
         if self._strains is not None:
             info["strains_ue"] = self._strains.copy()
         return info
+
+    @property
+    def refined_steps(self) -> int:
+        """Control steps the simulator redid with refined substeps since the env was made (a
+        robustness statistic, :attr:`ScopeSimulator.refined_steps
+        <fbg_env.sim.simulator.ScopeSimulator.refined_steps>`)."""
+        return self.sim.refined_steps
 
     @property
     def ground_truth(self) -> GroundTruth | None:

@@ -7,14 +7,18 @@ info are the single env's own code), and a step runs the pieces of the single en
 all N with the expensive ones batched:
 
 * the physics of all N control steps in lockstep (:class:`~fbg_env.sim.batched.BatchedPhysics`:
-  one compiled contact-and-solve call per substep for every scope; pybullet stays per scope);
+  one compiled call per substep for every scope: contact, implicit solve and, with the default
+  ``dynamics="compiled"``, the chain's step itself, pybullet's ``stepSimulation`` reproduced to
+  rounding by :mod:`fbg_env.sim.chain_dynamics`; with ``dynamics="pybullet"`` pybullet steps
+  each scope's own world);
 * one estimator call on the (N, M) strains (a stateless estimator is shared by all sub-envs; a
   stateful one, ``+kalman``, keeps one instance per sub-env and is called per sub-env);
 * the observations written into one (N, D) buffer.
 
 Seeding, episodes and numbers are the single env's: sub-env ``i`` reset with seed ``s`` and
 driven with the same actions reproduces ``gym.make("FBGUreteroscope-v0")`` reset with ``s``
-(the tests hold them equal), with the single env's ``max_episode_steps`` time limit applied here.
+(the tests hold them equal to float tolerance across the two dynamics, and bit for bit with the
+same ``dynamics``), with the single env's ``max_episode_steps`` time limit applied here.
 ``reset(seed=s)`` seeds sub-env ``i`` with ``s + i`` (as Gymnasium's ``SyncVectorEnv`` does), and
 a list of N seeds (``None`` entries allowed) seeds them one by one.
 
@@ -57,6 +61,9 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         estimator: as the single env's (a registry name or an
             :class:`~fbg_env.estimation.interface.Estimator`; a stateful instance can serve only
             ``num_envs=1``).
+        dynamics: as the single env's; here ``"compiled"`` by default (pybullet's step
+            reproduced in the batched compiled call, equal to it to rounding and about 1.8x as
+            fast as ``"pybullet"`` for N=16, see ``benchmarks/bench_vector_env.py``).
         **env_kwargs: the single env's other constructor arguments (``render_mode`` excepted:
             the vector env does not render).
     """
@@ -69,6 +76,7 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         max_episode_steps: int | None = DEFAULT_MAX_EPISODE_STEPS,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         estimator: str | Estimator = "oracle",
+        dynamics: str = "compiled",
         **env_kwargs: Any,
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, Integral):
@@ -93,6 +101,7 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         if env_kwargs.get("render_mode") is not None:
             raise ValueError("the vector env does not render; use the single env to render")
         env_kwargs.pop("render_mode", None)
+        env_kwargs["dynamics"] = dynamics
         self.num_envs = int(num_envs)
         self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
         self.autoreset_mode = mode
@@ -220,6 +229,14 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
             out.append(attribute(*args, **kwargs) if callable(attribute) else attribute)
         return tuple(out)
 
+    def call_at(self, indices: Sequence[int], name: str, *args: Any, **kwargs: Any) -> list[Any]:
+        """:meth:`call` for the sub-envs ``indices`` only, in their order."""
+        out = []
+        for i in indices:
+            attribute = getattr(self.envs[int(i)], name)
+            out.append(attribute(*args, **kwargs) if callable(attribute) else attribute)
+        return out
+
     def get_attr(self, name: str) -> tuple[Any, ...]:
         """Attribute ``name`` of every sub-env."""
         return tuple(getattr(env, name) for env in self.envs)
@@ -232,6 +249,11 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
             raise ValueError(f"set_attr needs {self.num_envs} values, got {len(values)}")
         for env, value in zip(self.envs, values, strict=True):
             setattr(env, name, value)
+
+    def set_attr_at(self, indices: Sequence[int], name: str, value: Any) -> None:
+        """Set attribute ``name`` of the sub-envs ``indices`` to ``value``."""
+        for i in indices:
+            setattr(self.envs[int(i)], name, value)
 
     # ------------------------------------------------------------------ internals
     def _seeds(self, seed: int | Sequence[int | None] | None) -> list[int | None]:
@@ -300,7 +322,15 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         ]
 
 
-def make_vector_env(num_envs: int = 1, **kwargs: Any) -> gym.vector.VectorEnv:
+def make_vector_env(num_envs: int = 1, num_workers: int = 1, **kwargs: Any) -> gym.vector.VectorEnv:
     """The ``vector_entry_point`` of FBGUreteroscope-v0 (``gym.make_vec`` passes ``num_envs``,
-    the spec's ``max_episode_steps`` and the keyword arguments)."""
-    return FBGUreteroscopeVectorEnv(num_envs=num_envs, **kwargs)
+    the spec's ``max_episode_steps`` and the keyword arguments): the in-process
+    :class:`FBGUreteroscopeVectorEnv`, or with ``num_workers`` > 1 the
+    :class:`~fbg_env.envs.sharded_vector.ShardedVectorEnv` of that many worker processes."""
+    if isinstance(num_workers, bool) or not isinstance(num_workers, Integral):
+        raise TypeError(f"num_workers must be an int, got {type(num_workers).__name__}")
+    if num_workers == 1:
+        return FBGUreteroscopeVectorEnv(num_envs=num_envs, **kwargs)
+    from fbg_env.envs.sharded_vector import ShardedVectorEnv
+
+    return ShardedVectorEnv(num_envs=num_envs, num_workers=num_workers, **kwargs)

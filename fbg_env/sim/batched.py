@@ -11,6 +11,9 @@ resistance, the tendon's push-limited rest angles and the linearly implicit solv
 same compiled functions the single simulator calls, so the physics is the single simulator's to
 the last bit. The pybullet calls (mass matrix every ``mass_matrix_every`` substeps, bias forces,
 torques, ``stepSimulation``, joint states) stay per scope: pybullet has no batched form of them.
+With ``dynamics="compiled"`` simulators (:mod:`fbg_env.sim.chain_dynamics`) there are none: the
+bias torques and the step of the joints join the compiled call
+(:func:`batched_substep_states`), again on the single simulator's compiled functions.
 
 A control step that faults or goes unsettled in any scope is redone for that scope alone by
 its own simulator (:meth:`ScopeSimulator.finish_step`), exactly as a single step would be.
@@ -24,8 +27,9 @@ import numba
 import numpy as np
 from numba.typed import List as TypedList
 
+from fbg_env.sim.chain_dynamics import bias_torques, euler_step
 from fbg_env.sim.scenes import Scene
-from fbg_env.sim.scope import LOCK_STIFFNESS_FACTOR
+from fbg_env.sim.scope import LOCK_STIFFNESS_FACTOR, MAX_JOINT_SPEED
 from fbg_env.sim.sdf_contact import SPECULATIVE_GAP_MM, SdfContact
 from fbg_env.sim.simulator import ActuatorState, ScopeSimulator, StepPlan
 from fbg_env.sim.substep_kernel import substep_torques
@@ -59,6 +63,18 @@ class BatchedPhysics:
         for sim in self.sims[1:]:
             if sim.config != first.config or sim.mass_matrix_every != first.mass_matrix_every:
                 raise ValueError("BatchedPhysics: every simulator needs the same ScopeConfig")
+            if sim.dynamics != first.dynamics:
+                raise ValueError("BatchedPhysics: every simulator needs the same dynamics")
+        #: Whether the joints are stepped in the compiled call (no pybullet call per substep).
+        self.compiled = first.dynamics == "compiled"
+        model = first.scope.model
+        self._model = (
+            model.axis,
+            model.joint_position_mm,
+            model.mass_kg,
+            model.inertia_kg_mm2,
+            model.com_mm,
+        )
         count, dof = len(self.sims), 2 * first.kinematics.num_joints
         contact: SdfContact = first.contact_model  # type: ignore[assignment]
         scope = first.scope
@@ -77,7 +93,7 @@ class BatchedPhysics:
         )
         self._bend_segments = first.config.num_bending_segments
         #: The compiled substep kernel (an attribute, so that a benchmark can time it).
-        self.kernel = batched_substep_torques
+        self.kernel = batched_substep_states if self.compiled else batched_substep_torques
         self._q = np.zeros((count, dof))
         self._qd = np.zeros((count, dof))
         self._bias = np.zeros((count, dof))
@@ -150,7 +166,8 @@ class BatchedPhysics:
             self._rotation[i] = rotation
             self._speed[i] = sim._base_speed
             self._bend[i] = state.bend_rad / self._bend_segments
-            self._bias[i] = sim.client.bias_forces(sim.scope.name, q, qd)
+            if not self.compiled:
+                self._bias[i] = sim.client.bias_forces(sim.scope.name, q, qd)
             scope = sim.scope
             if self._mass_source[i] is not scope._mass:
                 self._mass[i] = scope._mass
@@ -158,7 +175,7 @@ class BatchedPhysics:
                 self._damping[i] = scope._damping
                 self._mass_source[i] = scope._mass
         active = np.asarray(running, dtype=np.int64)
-        torques, resistance = self.kernel(
+        arguments = (
             active, self._q, self._qd, *self._geometry, self._position, self._rotation,
             self._speed, h, SPECULATIVE_GAP_MM, self.sims[running[0]].config.tube_radius_mm,
             self._has_wall, self._grids, self._origin, self._inv_h, self._wall,
@@ -166,6 +183,16 @@ class BatchedPhysics:
             self._mass, self._system, self._damping, *self._chain, self._bend, self._bias,
             self._entry_axis, LOCK_STIFFNESS_FACTOR,
         )  # fmt: skip
+        if self.compiled:
+            torques, resistance, q_next, qd_next = self.kernel(
+                *arguments, *self._model, MAX_JOINT_SPEED
+            )
+            for i in running:
+                sim = self.sims[i]
+                sim.scope.set_torques(torques[i])
+                sim.end_substep(h, float(resistance[i]), state=(q_next[i], qd_next[i]))
+            return
+        torques, resistance = self.kernel(*arguments)
         for i in running:
             sim = self.sims[i]
             sim.scope.set_torques(torques[i])
@@ -264,3 +291,75 @@ def batched_substep_torques(
             entry_axis[b], lock_factor,
         )  # fmt: skip
     return torques, resistance
+
+
+@numba.njit(cache=True)
+def batched_substep_states(
+    active: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    offsets: np.ndarray,
+    segment_all: np.ndarray,
+    along_all: np.ndarray,
+    arc_all: np.ndarray,
+    weight_all: np.ndarray,
+    base_position: np.ndarray,
+    base_rotation: np.ndarray,
+    base_speed: np.ndarray,
+    h: float,
+    gap: float,
+    radius: float,
+    has_wall: np.ndarray,
+    grids,
+    origin: np.ndarray,
+    inv_h: np.ndarray,
+    wall: np.ndarray,
+    wall_min_depth: np.ndarray,
+    has_sheath: np.ndarray,
+    sheath: np.ndarray,
+    sheath_size: np.ndarray,
+    laws: np.ndarray,
+    mass: np.ndarray,
+    system: np.ndarray,
+    damping: np.ndarray,
+    stiffness: np.ndarray,
+    angle_limit: np.ndarray,
+    bend_joints: np.ndarray,
+    push_limit: np.ndarray,
+    bend_per_joint: np.ndarray,
+    bias: np.ndarray,
+    entry_axis: np.ndarray,
+    lock_factor: float,
+    axis: np.ndarray,
+    joint_position: np.ndarray,
+    link_mass: np.ndarray,
+    link_inertia: np.ndarray,
+    link_com: np.ndarray,
+    max_speed: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`batched_substep_torques` with compiled dynamics: per scope of ``active``, the bias
+    torques (``chain_dynamics.bias_torques``, written into ``bias``), the substep's torques and
+    resistance, and the joint state one substep on (``chain_dynamics.euler_step``). Returns
+    torques (B, 2N) mN*mm, resistances (B,) N, and q (B, 2N) rad, qd (B, 2N) rad/s after."""
+    count, dof = q.shape
+    torques = np.zeros((count, dof))
+    resistance = np.zeros(count)
+    q_next = np.zeros((count, dof))
+    qd_next = np.zeros((count, dof))
+    for k in range(active.shape[0]):
+        b = active[k]
+        bias[b] = bias_torques(q[b], qd[b], axis, joint_position, link_mass, link_inertia, link_com)
+        torques[b], resistance[b] = substep_torques(
+            q[b], qd[b], offsets, segment_all, along_all, arc_all, weight_all,
+            base_position[b], base_rotation[b], base_speed[b, 0], base_speed[b, 1], h, gap,
+            radius, has_wall[b], grids[b], origin[b], inv_h[b], wall[b, 0], wall[b, 1],
+            wall[b, 2], wall_min_depth[b], has_sheath[b], sheath[b, 0], sheath[b, 1],
+            sheath_size[b, 0], sheath_size[b, 1], laws[b], mass[b], system[b], damping[b],
+            stiffness, angle_limit, bend_joints, push_limit, bend_per_joint[b], bias[b],
+            entry_axis[b], lock_factor,
+        )  # fmt: skip
+        q_next[b], qd_next[b] = euler_step(
+            q[b], qd[b], torques[b], h, max_speed, axis, joint_position, link_mass,
+            link_inertia, link_com,
+        )  # fmt: skip
+    return torques, resistance, q_next, qd_next

@@ -27,6 +27,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from fbg_env.sim.chain_dynamics import ChainModel, euler_step
 from fbg_env.sim.chain_kinematics import ChainKinematics
 from fbg_env.sim.contact_state import ContactState
 from fbg_env.sim.physics_client import LinkSpec, PhysicsClient
@@ -34,6 +35,13 @@ from fbg_env.sim.scope_config import ScopeConfig
 
 #: Stiffening of a joint bent past its mechanical limit (relative to its bending stiffness).
 LOCK_STIFFNESS_FACTOR = 20.0
+
+#: Who integrates the chain's dynamics: pybullet's ``stepSimulation`` (the default and the
+#: reference) or the compiled reproduction of its step (:mod:`fbg_env.sim.chain_dynamics`).
+DYNAMICS = ("pybullet", "compiled")
+
+#: Largest joint speed (rad/s) bullet lets the chain reach (and the compiled step clips to).
+MAX_JOINT_SPEED = 1e4
 
 #: Colour of an unloaded tube segment.
 TUBE_RGBA = (0.15, 0.35, 0.85, 1.0)
@@ -80,18 +88,33 @@ class ScopeChain:
     """The tube chain inside a :class:`PhysicsClient`; all torques in mN*mm, angles in rad.
 
     ``collide`` gives the capsules pybullet collision shapes (only the mesh reference contact
-    needs them; the SDF contact applies its forces as joint torques).
+    needs them; the SDF contact applies its forces as joint torques). ``dynamics`` (one of
+    :data:`DYNAMICS`) says who computes the mass matrix and bias torques and advances the joints:
+    pybullet, or the compiled :class:`~fbg_env.sim.chain_dynamics.ChainModel` of the same links
+    (then pybullet's joints are only set when someone reads them, :meth:`sync_engine_joints`).
     """
 
     def __init__(
-        self, client: PhysicsClient, config: ScopeConfig, name: str = "scope", collide: bool = False
+        self,
+        client: PhysicsClient,
+        config: ScopeConfig,
+        name: str = "scope",
+        collide: bool = False,
+        dynamics: str = "pybullet",
     ) -> None:
+        if dynamics not in DYNAMICS:
+            raise ValueError(f"dynamics must be one of {DYNAMICS}, got {dynamics!r}")
         self.client = client
         self.config = config
         self.name = name
+        self.dynamics = dynamics
         self.kinematics = ChainKinematics(config)
         n = self.kinematics.num_joints
-        client.add_multibody(name, chain_links(config, self.kinematics), collide=collide)
+        links = chain_links(config, self.kinematics)
+        client.add_multibody(name, links, max_joint_speed=MAX_JOINT_SPEED, collide=collide)
+        #: The chain as arrays for the compiled dynamics (equal to pybullet's to rounding).
+        self.model = ChainModel.from_links(links)
+        self._torque = np.zeros(2 * n)
         self.joints = list(range(2 * n))
         self.segment_links = [2 * j + 1 for j in range(n)]
         per_joint = np.asarray(config.joint_stiffness_mn_mm())
@@ -117,10 +140,11 @@ class ScopeChain:
     def set_base_pose(self, position_mm: np.ndarray, orientation_xyzw: np.ndarray) -> None:
         self.client.set_base_pose(self.name, position_mm, orientation_xyzw)
 
-    def set_timestep(self, timestep_s: float) -> None:
-        """Use substeps of ``timestep_s`` (s) from now on (the client's step must match)."""
+    def set_timestep(self, timestep_s: float, q: np.ndarray | None = None) -> None:
+        """Use substeps of ``timestep_s`` (s) from now on (the client's step must match); the
+        implicit system is rebuilt at joint angles ``q`` (default: pybullet's)."""
         self.timestep_s = float(timestep_s)
-        self.update_mass_matrix()
+        self.update_mass_matrix(q)
 
     def restore(self, snapshot: tuple[np.ndarray, np.ndarray]) -> None:
         """Reset the joints to a ``(q, qd)`` state, e.g. :meth:`joint_state`'s, to roll a step
@@ -150,7 +174,10 @@ class ScopeChain:
         if q is None:
             q, _ = self.joint_state()
         h = self.timestep_s
-        self._mass = self.client.mass_matrix(self.name, q)
+        if self.dynamics == "compiled":
+            self._mass = self.model.mass_matrix(q)
+        else:
+            self._mass = self.client.mass_matrix(self.name, q)
         spring_damping = (self.config.relaxation_time_s + h) * self.stiffness
         damping = np.diag(spring_damping) + self.config.drag_rate_per_s * self._mass
         self._damping = damping
@@ -170,7 +197,7 @@ class ScopeChain:
         ``load_torque`` (2N,) mN*mm is any other generalised load (a tip load). Returns the
         torques handed to pybullet (mN*mm).
         """
-        bias = self.client.bias_forces(self.name, q, qd)
+        bias = self.bias_torques(q, qd)
         rest = self.effective_rest_angles(q, bend_rad)
         has_contact = contact.stiffness is not None
         dof = len(self.joints)
@@ -185,9 +212,35 @@ class ScopeChain:
         self.set_torques(torque)
         return torque
 
+    def bias_torques(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """Coriolis and centrifugal joint torques (2N,) mN*mm at ``(q, qd)`` (rad, rad/s)."""
+        if self.dynamics == "compiled":
+            return self.model.bias_torques(q, qd)
+        return self.client.bias_forces(self.name, q, qd)
+
     def set_torques(self, torque: np.ndarray) -> None:
-        """Hand pybullet the joint torques (2N,) mN*mm for its next step."""
-        self.client.set_joint_torques(self.name, self.joints, torque)
+        """The joint torques (2N,) mN*mm of the next step (handed to pybullet if it steps)."""
+        self._torque = torque
+        if self.dynamics == "pybullet":
+            self.client.set_joint_torques(self.name, self.joints, torque)
+
+    def advance(
+        self, q: np.ndarray, qd: np.ndarray, h: float
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """With compiled dynamics, the joint state (q, qd) one substep of ``h`` (s) on from
+        ``(q, qd)`` under the torques set (:func:`~fbg_env.sim.chain_dynamics.euler_step`);
+        None with pybullet's (the caller steps the client)."""
+        if self.dynamics != "compiled":
+            return None
+        m = self.model
+        return euler_step(
+            q, qd, self._torque, h, MAX_JOINT_SPEED, m.axis, m.joint_position_mm, m.mass_kg,
+            m.inertia_kg_mm2, m.com_mm,
+        )  # fmt: skip
+
+    def sync_engine_joints(self, q: np.ndarray, qd: np.ndarray) -> None:
+        """Set pybullet's joints to ``(q, qd)`` (with compiled dynamics, before drawing)."""
+        self.client.reset_joints(self.name, self.joints, q, qd)
 
 
 @numba.njit(cache=True)

@@ -17,7 +17,7 @@ from fbg_env.sim.mesh_contact import MeshContact
 from fbg_env.sim.physics_client import PhysicsClient
 from fbg_env.sim.readout_kernels import chain_readout
 from fbg_env.sim.scenes import ProbeScene, Scene
-from fbg_env.sim.scope import LOCK_STIFFNESS_FACTOR, ScopeChain
+from fbg_env.sim.scope import DYNAMICS, LOCK_STIFFNESS_FACTOR, ScopeChain
 from fbg_env.sim.scope_config import ScopeConfig
 from fbg_env.sim.sdf_contact import SPECULATIVE_GAP_MM, SdfContact
 from fbg_env.sim.substep_kernel import substep_torques
@@ -96,6 +96,11 @@ class ScopeSimulator:
         contact: ``"sdf"`` (tissue contact from the scene's signed distance fields,
             :mod:`fbg_env.sim.sdf_contact`) or ``"mesh"`` (pybullet's contact with the wall meshes,
             the first version's, kept as a reference: use 10 ms substeps with it).
+        dynamics: ``"pybullet"`` (pybullet's ``stepSimulation`` integrates the chain, the
+            default) or ``"compiled"`` (the same step computed by
+            :mod:`fbg_env.sim.chain_dynamics`, equal to pybullet's to rounding and about twice
+            as fast in a batch; pybullet's joints are then set only to draw). The mesh contact
+            needs pybullet's.
     """
 
     def __init__(
@@ -106,9 +111,15 @@ class ScopeSimulator:
         gui: bool = False,
         mass_matrix_every: int = 4,
         contact: str = "sdf",
+        dynamics: str = "pybullet",
     ) -> None:
         if contact not in CONTACT_MODELS:
             raise ValueError(f"contact must be one of {CONTACT_MODELS}, got {contact!r}")
+        if dynamics not in DYNAMICS:
+            raise ValueError(f"dynamics must be one of {DYNAMICS}, got {dynamics!r}")
+        if contact == "mesh" and dynamics != "pybullet":
+            raise ValueError("contact='mesh' needs dynamics='pybullet' (bullet applies its forces)")
+        self.dynamics = dynamics
         if config is not None and not isinstance(config, ScopeConfig):
             raise ValueError(f"config: expected a ScopeConfig, got {type(config).__name__}")
         if scene is not None and not isinstance(scene, Scene):
@@ -144,7 +155,9 @@ class ScopeSimulator:
         self._base_quat: tuple | None = None
         self.client = PhysicsClient(self.config.physics_timestep_s, gui=gui)
         mesh = contact == "mesh"
-        self.scope = ScopeChain(self.client, self.config, collide=mesh)
+        self.scope = ScopeChain(self.client, self.config, collide=mesh, dynamics=dynamics)
+        # With compiled dynamics pybullet's joints lag behind until something draws.
+        self._engine_joints_stale = False
         compliance = (self.config.contact_stiffness_n_m, self.config.contact_damping_ns_m)
         self.scene.build(self.client, mesh_contact=compliance if mesh else None)
         self.contact_model: SdfContact | MeshContact = (
@@ -236,10 +249,14 @@ class ScopeSimulator:
         self._engine_pose = state
 
     def sync_engine_pose(self) -> None:
-        """Place pybullet's copy of the tube base at the current actuator state (done lazily
-        with the SDF contact: call before reading link poses from pybullet, e.g. to render)."""
+        """Place pybullet's copy of the tube base at the current actuator state, and its joints
+        at the current joint state with compiled dynamics (done lazily with the SDF contact:
+        call before reading link poses from pybullet, e.g. to render)."""
         if self._engine_pose != self.actuators:
             self._set_engine_pose(self.actuators)
+        if self._engine_joints_stale:
+            self.scope.sync_engine_joints(*self._state)
+            self._engine_joints_stale = False
 
     # ------------------------------------------------------------------ lifecycle
     def reset(self, actuators: ActuatorState | None = None, relaxed: bool = True) -> None:
@@ -249,6 +266,7 @@ class ScopeSimulator:
         transient); use it only where that shape does not intersect obstacles.
         """
         self.client.restore_state(self._initial_state)
+        self._engine_joints_stale = False
         self.scene.reset()
         self.time_s = 0.0
         self.substeps = 0
@@ -337,7 +355,7 @@ class ScopeSimulator:
 
     def _set_timestep(self, h: float) -> None:
         self.client.set_timestep(h)
-        self.scope.set_timestep(h)
+        self.scope.set_timestep(h, self._state[0])
 
     def _snapshot(self) -> tuple:
         return (
@@ -353,6 +371,7 @@ class ScopeSimulator:
     def _restore(self, snapshot: tuple) -> None:
         scope, scene, actuators, time_s, substeps, self._base_speed, self._resistance_n = snapshot
         self.scope.restore(scope)
+        self._engine_joints_stale = False
         self.scene.restore(self.client, scene)
         self.actuators, self.time_s, self.substeps = actuators, time_s, substeps
         self._place_base(actuators)
@@ -465,16 +484,37 @@ class ScopeSimulator:
         # The base moved: contact at the start of this substep, looking one substep ahead.
         return self.base_pose(state)
 
-    def end_substep(self, h: float, resistance_n: float | None = None) -> None:
-        """Step pybullet once with the torques set (``h`` s) and read the new joint state;
-        flags a physics fault. ``resistance_n`` (N), when given, is the substep's axial
-        resistance computed by a batched caller."""
+    def end_substep(
+        self,
+        h: float,
+        resistance_n: float | None = None,
+        state: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> None:
+        """Step the chain once with the torques set (``h`` s: pybullet's step and its new joint
+        state, or the compiled step) and flag a physics fault. ``resistance_n`` (N) and, with
+        compiled dynamics, ``state`` (the joint state after the substep), when given, were
+        computed by a batched caller."""
         if resistance_n is not None:
             self._resistance_n = resistance_n
-        self.client.step()
+        if state is not None and self.dynamics != "compiled":
+            raise ValueError("end_substep: a state is only taken with compiled dynamics")
+        advanced = state if state is not None else self.scope.advance(*self._state, h)
+        if advanced is None:
+            self.client.step()
+            self._state = self.scope.joint_state()
+        else:
+            self._state = advanced
+            self._engine_joints_stale = True
+            if not self._engine_pose_lazy:  # the GUI draws every substep
+                self.sync_engine_pose()
+        self.end_substep_state(h)
+
+    def end_substep_state(self, h: float) -> None:
+        """The bookkeeping after a substep of ``h`` (s) reached the joint state now held: time,
+        the cached contact, the physics-fault check."""
         self.substeps += 1
         self.time_s += h
-        q, qd = self._state = self.scope.joint_state()
+        q, qd = self._state
         self._contact = None
         self._max_joint_speed = float(np.abs(qd).max())
         # NaN and inf fail these comparisons too (the max of an array with a NaN is NaN).
@@ -501,7 +541,7 @@ class ScopeSimulator:
             )
         if not 0.0 <= arc_mm <= self.config.tube_length_mm:
             raise ValueError(f"arc_mm must be in [0, {self.config.tube_length_mm}], got {arc_mm}")
-        q, _ = self.scope.joint_state()
+        q, _ = self._state
         positions, rotations = self.kinematics.joint_frames(q)
         centre, frame = self.kinematics.points_at(np.array([arc_mm]), positions, rotations)
         base_position, base_rotation = self.base_pose(self.actuators)

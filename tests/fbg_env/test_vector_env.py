@@ -208,11 +208,11 @@ def test_stateful_estimators_get_one_instance_per_sub_env() -> None:
 
 
 # ---------------------------------------------------------------------------- batched physics
-def _kidney_sim() -> ScopeSimulator:
+def _kidney_sim(dynamics: str = "pybullet") -> ScopeSimulator:
     # An insertion drive that slips at 20 µN: the axial resistance decides it.
     config = ScopeConfig(max_insertion_force_n=2e-5)
     scene = KidneyScene([sample_kidney(np.random.default_rng(0), None, config)])
-    return ScopeSimulator(config, scene)
+    return ScopeSimulator(config, scene, dynamics=dynamics)
 
 
 def _drive(sims, physics: BatchedPhysics | None, steps: int, seed: int):
@@ -235,16 +235,18 @@ def _drive(sims, physics: BatchedPhysics | None, steps: int, seed: int):
     return [np.concatenate(sim.joint_state_now) for sim in sims], resistance
 
 
-def test_batched_physics_is_the_single_simulator_bit_for_bit(monkeypatch) -> None:
+@pytest.mark.parametrize("dynamics", ["pybullet", "compiled"])
+def test_batched_physics_is_the_single_simulator_bit_for_bit(monkeypatch, dynamics: str) -> None:
     """Kidney scopes (batched), one in free space (batched, no fields) and one on the probe bench
     (stepped on its own): the same joint states as stepping each alone, also through refined
-    redos (forced here by a low refine threshold)."""
+    redos (forced here by a low refine threshold), with either dynamics."""
     monkeypatch.setattr(simulator_module, "_REFINE_JOINT_SPEED", 0.05)
 
     def sims():
         config = ScopeConfig(max_insertion_force_n=2e-5)
-        return [_kidney_sim(), _kidney_sim(), ScopeSimulator(config, Scene()),
-                ScopeSimulator(config, ProbeScene())]  # fmt: skip
+        return [_kidney_sim(dynamics), _kidney_sim(dynamics),
+                ScopeSimulator(config, Scene(), dynamics=dynamics),
+                ScopeSimulator(config, ProbeScene(), dynamics=dynamics)]  # fmt: skip
 
     alone, together = sims(), sims()
     physics = BatchedPhysics(together)
@@ -257,5 +259,9 @@ def test_batched_physics_is_the_single_simulator_bit_for_bit(monkeypatch) -> Non
     assert [s.refined_steps for s in alone] == [s.refined_steps for s in together]
     assert alone[0].contact_state().in_contact  # the kidney scopes touch the wall
     assert resistance > 2e-5  # and the insertion drive slipped
+    assert physics.compiled == (dynamics == "compiled")
     with pytest.raises(ValueError, match="same ScopeConfig"):
         BatchedPhysics([alone[0], ScopeSimulator(ScopeConfig(tube_length_mm=128.0))])
+    other = "pybullet" if dynamics == "compiled" else "compiled"
+    with pytest.raises(ValueError, match="same dynamics"):
+        BatchedPhysics([alone[0], ScopeSimulator(alone[0].config, dynamics=other)])
