@@ -12,7 +12,8 @@ step over the time inside pybullet's functions (every call through the package's
 simulator calls per substep, timed at their Python call sites (``substep_torques`` in
 :mod:`fbg_env.sim.simulator`; the separate kernels in :mod:`fbg_env.sim.sdf_contact` and
 :mod:`fbg_env.sim.scope` where the fused call does not apply). Issue 10's targets read off the
-table: a whole env step at most 1.5x its physics (strictly: ``step/(pb+contact)``),
+table: a whole env step at most 1.5x its physics (strictly: ``step/(pb+contact)``; with
+``--dynamics compiled`` the compiled mass matrix, bias torques and step stand in for pybullet's),
 ``estimator adds`` (the estimator's time over the rest of the step) at most 25 %, and
 ``x Panda`` at least 1.0x (aim 2x); ``estimator %`` is its share of the whole step.
 
@@ -30,6 +31,7 @@ import gymnasium as gym
 import numpy as np
 
 import fbg_env  # noqa: F401  (registers the id)
+import fbg_env.sim.chain_dynamics as chain_dynamics
 import fbg_env.sim.physics_client as physics_client
 import fbg_env.sim.scope as scope_module
 import fbg_env.sim.sdf_contact as sdf_contact
@@ -47,7 +49,9 @@ _KERNELS = {
         "element_forces",
         "contact_matrices",
     ),
-    scope_module: ("implicit_torques",),
+    scope_module: ("implicit_torques", "euler_step"),
+    # dynamics="compiled": the chain's mass matrix, bias torques and step (pybullet's own work).
+    chain_dynamics: ("mass_matrix", "bias_torques"),
 }
 
 
@@ -88,8 +92,10 @@ class Workload:
     """One env and how it is driven: ``"scripted"`` (the force-aware controller on the env's
     own observations) or ``"random"`` (seeded uniform actions)."""
 
-    def __init__(self, estimator: str, policy: str, seed: int = 0) -> None:
-        self.env = gym.make("FBGUreteroscope-v0", estimator=estimator, target_group="reachable")
+    def __init__(self, estimator: str, policy: str, dynamics: str, seed: int = 0) -> None:
+        self.env = gym.make(
+            "FBGUreteroscope-v0", estimator=estimator, target_group="reachable", dynamics=dynamics
+        )
         inner = self.env.unwrapped
         self.physics = Timed(inner.sim.step)
         inner.sim.step = self.physics
@@ -134,6 +140,13 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200, help="steps per block")
     parser.add_argument("--blocks", type=int, default=5, help="alternation rounds")
     parser.add_argument("--estimators", nargs="+", default=["oracle", "conv1d"])
+    parser.add_argument(
+        "--dynamics",
+        nargs="+",
+        default=["pybullet", "compiled"],
+        choices=["pybullet", "compiled"],
+        help="who integrates the chain (the env's dynamics argument)",
+    )
     args = parser.parse_args()
     if args.steps < 1 or args.blocks < 1:
         parser.error("--steps and --blocks must be >= 1")
@@ -145,7 +158,8 @@ def main() -> None:
     panda_rng = np.random.default_rng(0)
     panda_tally = Tally()
     workloads = {
-        (name, policy): Workload(name, policy)
+        (name, policy, dynamics): Workload(name, policy, dynamics)
+        for dynamics in args.dynamics
         for name in args.estimators
         for policy in ("scripted", "random")
     }
@@ -159,17 +173,18 @@ def main() -> None:
             load.run(args.steps)
     print(f"PandaReach-v3 (random actions): {panda_tally.per_second:.0f} steps/s")
     header = (
-        f"{'estimator':<18}{'actions':<10}{'steps/s':>9}{'x Panda':>9}{'in contact':>12}"
+        f"{'dynamics':<10}{'estimator':<18}{'actions':<10}{'steps/s':>9}{'x Panda':>9}"
+        f"{'in contact':>12}"
         f"{'step/physics':>14}{'step/(pb+contact)':>19}{'estimator %':>13}"
         f"{'estimator adds':>16}{'refined %':>11}"
     )
     print(header)
-    for (name, policy), load in workloads.items():
+    for (name, policy, dynamics), load in workloads.items():
         t = load.tally
         refined = load.env.unwrapped.sim.refined_steps
         total_steps = t.steps + 20
         print(
-            f"{name:<18}{policy:<10}{t.per_second:>9.0f}"
+            f"{dynamics:<10}{name:<18}{policy:<10}{t.per_second:>9.0f}"
             f"{t.per_second / panda_tally.per_second:>8.2f}x"
             f"{100 * t.in_contact / t.steps:>11.0f}%"
             f"{t.seconds / t.physics_s:>13.2f}x"

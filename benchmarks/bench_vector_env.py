@@ -11,7 +11,11 @@ Inside the vector step it also times (shares of the step): the batched physics
 (``BatchedPhysics.step``) and within it the pybullet calls (``stepSimulation``, joint states,
 torques, bias forces, mass matrices) and the one compiled contact-and-solve call per substep;
 the ground-truth read-out (``ScopeSimulator.ground_truth``); the estimator call; the rest
-(sensor, observation, reward, info, Python glue).
+(sensor, observation, reward, info, Python glue). The vector env runs with each ``dynamics``:
+``"pybullet"`` (each scope's pybullet world steps it) and ``"compiled"`` (the vector env's
+default: the step in the compiled call, :mod:`fbg_env.sim.chain_dynamics`), and compiled over
+``--workers`` worker processes (:mod:`fbg_env.envs.sharded_vector`; the parts are not timed
+there). The single env runs with its default, pybullet.
 
 ``--one-world`` first compares stepping N bare chains in one pybullet world against N one-chain
 worlds (why each scope keeps its own client, :mod:`fbg_env.sim.batched`).
@@ -52,6 +56,7 @@ class VectorWorkload:
         seed: int = 0,
         workers: int = 1,
         reference: gym.Env | None = None,
+        dynamics: str = "compiled",
     ) -> None:
         self.env = gym.make_vec(
             "FBGUreteroscope-v0",
@@ -61,6 +66,7 @@ class VectorWorkload:
             estimator=estimator,
             target_group="reachable",
             num_workers=workers,
+            dynamics=dynamics,
         )
         self.num_envs = num_envs
         self.policy = policy
@@ -222,11 +228,13 @@ def main() -> None:
     panda_tally = Tally()
     single = SingleWorkload(args.estimator)
     vector = {
-        (p, 1): VectorWorkload(args.num_envs, args.estimator, p) for p in ("random", "scripted")
+        (p, d, 1): VectorWorkload(args.num_envs, args.estimator, p, dynamics=d)
+        for d in ("pybullet", "compiled")
+        for p in ("random", "scripted")
     }
     if args.workers > 1:
         for p in ("random", "scripted"):
-            vector[p, args.workers] = VectorWorkload(
+            vector[p, "compiled", args.workers] = VectorWorkload(
                 args.num_envs, args.estimator, p, workers=args.workers, reference=single.env
             )
     vector_steps = max(1, args.steps // args.num_envs)
@@ -248,15 +256,16 @@ def main() -> None:
         f"({single.tally.per_second / reference:.2f}x Panda)"
     )
     header = (
-        f"{'vector env':<22}{'env steps/s':>12}{'x Panda':>9}{'x single':>10}{'contact':>9}"
+        f"{'vector env':<36}{'env steps/s':>12}{'x Panda':>9}{'x single':>10}{'contact':>9}"
         f"{'physics':>9}{'pybullet':>10}{'kernel':>8}{'truth':>7}{'estim.':>8}{'rest':>7}"
     )
     print(header)
-    for (policy, workers), load in vector.items():
+    for (policy, dynamics, workers), load in vector.items():
         t, s = load.tally, load.shares
-        label = f"N={args.num_envs} {policy}" + (f", {workers} workers" if workers > 1 else "")
+        label = f"N={args.num_envs} {policy}, {dynamics}"
+        label += f", {workers} workers" if workers > 1 else ""
         row = (
-            f"{label:<22}{t.per_second:>12.0f}"
+            f"{label:<36}{t.per_second:>12.0f}"
             f"{t.per_second / reference:>8.2f}x{t.per_second / single.tally.per_second:>9.2f}x"
             f"{100 * load.contact_steps / t.steps:>8.0f}%"
         )

@@ -359,7 +359,7 @@ def batched_substep_states(
             entry_axis[b], lock_factor,
         )  # fmt: skip
         q_next[b], qd_next[b] = euler_step(
-            q[b], qd[b], torques[b], h, max_speed, axis, joint_position, link_mass,
+            q[b], qd[b], torques[b], bias[b], h, max_speed, axis, joint_position, link_mass,
             link_inertia, link_com,
         )  # fmt: skip
     return torques, resistance, q_next, qd_next

@@ -92,9 +92,9 @@ class ChainModel:
     ) -> tuple[np.ndarray, np.ndarray]:
         """The state ``(q+, qd+)`` one semi-implicit Euler step of ``h`` (s) on under joint
         ``torque`` (n,) mN*mm, joint speeds clipped to ``max_speed`` (rad/s)."""
-        return euler_step(
-            self._q(q), self._q(qd), self._q(torque), float(h), float(max_speed), *self._arrays()
-        )
+        q, qd = self._q(q), self._q(qd)
+        bias = bias_torques(q, qd, *self._arrays())
+        return euler_step(q, qd, self._q(torque), bias, float(h), float(max_speed), *self._arrays())
 
     def _arrays(self) -> tuple[np.ndarray, ...]:
         return (self.axis, self.joint_position_mm, self.mass_kg, self.inertia_kg_mm2, self.com_mm)
@@ -328,6 +328,7 @@ def euler_step(
     q: np.ndarray,
     qd: np.ndarray,
     torque: np.ndarray,
+    bias: np.ndarray,
     h: float,
     max_speed: float,
     axis: np.ndarray,
@@ -336,10 +337,10 @@ def euler_step(
     inertia: np.ndarray,
     com: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``(q+, qd+)``: qdd = M^-1 (torque - b), qd+ = qd + h qdd (clipped to +-``max_speed``),
-    q+ = q + h qd+."""
+    """``(q+, qd+)``: qdd = M^-1 (torque - bias), qd+ = qd + h qdd (clipped to
+    +-``max_speed``), q+ = q + h qd+; ``bias`` is :func:`bias_torques` at ``(q, qd)`` (the
+    substep computed it already for its torques)."""
     matrix = mass_matrix(q, axis, joint_position, mass, inertia, com)
-    bias = bias_torques(q, qd, axis, joint_position, mass, inertia, com)
     acceleration = np.linalg.solve(matrix, torque - bias)
     velocity = qd + h * acceleration
     for i in range(velocity.shape[0]):

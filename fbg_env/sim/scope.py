@@ -115,6 +115,7 @@ class ScopeChain:
         #: The chain as arrays for the compiled dynamics (equal to pybullet's to rounding).
         self.model = ChainModel.from_links(links)
         self._torque = np.zeros(2 * n)
+        self._bias_at: tuple = (None, None, None)
         self.joints = list(range(2 * n))
         self.segment_links = [2 * j + 1 for j in range(n)]
         per_joint = np.asarray(config.joint_stiffness_mn_mm())
@@ -215,7 +216,9 @@ class ScopeChain:
     def bias_torques(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """Coriolis and centrifugal joint torques (2N,) mN*mm at ``(q, qd)`` (rad, rad/s)."""
         if self.dynamics == "compiled":
-            return self.model.bias_torques(q, qd)
+            bias = self.model.bias_torques(q, qd)
+            self._bias_at = (q, qd, bias)  # the next advance() from (q, qd) reuses it
+            return bias
         return self.client.bias_forces(self.name, q, qd)
 
     def set_torques(self, torque: np.ndarray) -> None:
@@ -233,9 +236,11 @@ class ScopeChain:
         if self.dynamics != "compiled":
             return None
         m = self.model
+        known = self._bias_at
+        bias = known[2] if known[0] is q and known[1] is qd else self.model.bias_torques(q, qd)
         return euler_step(
-            q, qd, self._torque, h, MAX_JOINT_SPEED, m.axis, m.joint_position_mm, m.mass_kg,
-            m.inertia_kg_mm2, m.com_mm,
+            q, qd, self._torque, bias, h, MAX_JOINT_SPEED, m.axis, m.joint_position_mm,
+            m.mass_kg, m.inertia_kg_mm2, m.com_mm,
         )  # fmt: skip
 
     def sync_engine_joints(self, q: np.ndarray, qd: np.ndarray) -> None:

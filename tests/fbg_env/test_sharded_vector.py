@@ -6,6 +6,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.vector import VectorEnv
 
 import fbg_env  # noqa: F401  (registers the id)
 from fbg_env.envs.sharded_vector import ShardedVectorEnv, merge_infos, shard_bounds
@@ -51,13 +52,16 @@ def test_merge_infos_is_the_vector_envs_own_info_layout() -> None:
     per_env = [
         {"cost": 1.0, "flag": True, "final_info": {"x": 2}},
         {"cost": 0.0, "flag": False},
-        {"cost": 3.0, "obs": np.arange(2.0)},
+        {"cost": 3.0, "obs": np.arange(2.0), "n": np.int32(4), "final_obs": np.ones(2)},
     ]
     whole = FBGUreteroscopeVectorEnv.__new__(FBGUreteroscopeVectorEnv)
     whole.num_envs = 3
     expected: dict = {}
+    ours: dict = {}
     for i, info in enumerate(per_env):
-        expected = whole._add_info(expected, info, i)
+        expected = VectorEnv._add_info(whole, expected, info, i)  # Gymnasium's own
+        ours = whole._add_info(ours, info, i)
+    _assert_infos_equal(ours, expected)
     parts = []
     for offset, rows in ((0, per_env[:2]), (2, per_env[2:])):
         shard = FBGUreteroscopeVectorEnv.__new__(FBGUreteroscopeVectorEnv)
