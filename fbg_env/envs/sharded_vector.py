@@ -39,7 +39,12 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from fbg_env.envs.ureteroscope_vector import DEFAULT_MAX_EPISODE_STEPS, FBGUreteroscopeVectorEnv
+from fbg_env.envs.ureteroscope_vector import (
+    DEFAULT_MAX_EPISODE_STEPS,
+    FBGUreteroscopeVectorEnv,
+    checked_actions,
+    sub_env_seeds,
+)
 from fbg_env.estimation.interface import Estimator
 
 #: Thread-count variables set to 1 in a worker's environment when it starts.
@@ -243,14 +248,6 @@ class ShardedVectorEnv(VectorEnv):
                     f"worker_cpus must be CPUs this process may use ({sorted(available)}), "
                     f"got {worker_cpus!r}"
                 )
-        cpus = None if worker_cpus is None else [int(c) for c in worker_cpus]
-        if cpus is not None:
-            available = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
-            if not cpus or any(c not in available for c in cpus):
-                raise ValueError(
-                    f"worker_cpus must be CPUs this process may use ({sorted(available)}), "
-                    f"got {worker_cpus!r}"
-                )
         context = mp.get_context(start_method)
         self._connections: list[Connection] = []
         self._processes: list[mp.process.BaseProcess] = []
@@ -291,7 +288,7 @@ class ShardedVectorEnv(VectorEnv):
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """As :meth:`FBGUreteroscopeVectorEnv.reset`: ``seed`` an int (sub-env i gets
         ``seed + i``), a list of N seeds or None; ``options["reset_mask"]`` a (N,) bool array."""
-        seeds = self._seeds(seed)
+        seeds = sub_env_seeds(seed, self.num_envs)
         options = dict(options) if options is not None else {}
         mask = options.pop("reset_mask", None)
         if mask is not None and not (
@@ -332,15 +329,7 @@ class ShardedVectorEnv(VectorEnv):
         self, actions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Step every sub-env with its row of ``actions`` (N, 3), the shards in parallel."""
-        actions = np.asarray(actions, dtype=np.float64)
-        if actions.shape != (self.num_envs, *self.single_action_space.shape):
-            raise ValueError(
-                f"actions must have shape ({self.num_envs}, "
-                f"{', '.join(map(str, self.single_action_space.shape))}), got {actions.shape}"
-            )
-        if not np.all(np.isfinite(actions)):
-            bad = np.flatnonzero(~np.all(np.isfinite(actions), axis=1)).tolist()
-            raise ValueError(f"actions must be finite (sub-envs {bad} are not)")
+        actions = checked_actions(actions, self.num_envs, self.single_action_space.shape)
         for connection, (start, stop) in zip(self._connections, self._bounds, strict=True):
             connection.send(("step", actions[start:stop]))
         replies = self._receive_all()
@@ -405,19 +394,6 @@ class ShardedVectorEnv(VectorEnv):
         self._receive(list(groups))
 
     # ------------------------------------------------------------------ internals
-    def _seeds(self, seed: int | Sequence[int | None] | None) -> list[int | None]:
-        if seed is None:
-            return [None] * self.num_envs
-        if isinstance(seed, Integral) and not isinstance(seed, bool):
-            return [int(seed) + i for i in range(self.num_envs)]
-        if isinstance(seed, (list, tuple, np.ndarray)):
-            if len(seed) != self.num_envs:
-                raise ValueError(
-                    f"a list of seeds needs num_envs={self.num_envs} entries, got {len(seed)}"
-                )
-            return [None if s is None else int(s) for s in seed]
-        raise TypeError(f"seed must be an int, a list of ints or None, got {type(seed).__name__}")
-
     def _indices(self, indices: Sequence[int]) -> list[int]:
         out = [int(i) for i in indices]
         bad = [i for i in out if not 0 <= i < self.num_envs]

@@ -146,7 +146,7 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         """Reset the sub-envs (all, or those of ``options["reset_mask"]``, a (N,) bool array);
         ``seed``: an int (sub-env i gets ``seed + i``), a list of N seeds or None. Other
         ``options`` go to every reset sub-env (the single env's ``anatomy`` / ``target``)."""
-        seeds = self._seeds(seed)
+        seeds = sub_env_seeds(seed, self.num_envs)
         options = dict(options) if options is not None else {}
         mask = options.pop("reset_mask", None)
         if mask is None:
@@ -172,15 +172,7 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Step every sub-env with its row of ``actions`` (N, 3) (see the module docstring for
         what happens at an episode's end in each autoreset mode)."""
-        actions = np.asarray(actions, dtype=np.float64)
-        if actions.shape != (self.num_envs, *self.single_action_space.shape):
-            raise ValueError(
-                f"actions must have shape ({self.num_envs}, "
-                f"{', '.join(map(str, self.single_action_space.shape))}), got {actions.shape}"
-            )
-        if not np.all(np.isfinite(actions)):
-            bad = np.flatnonzero(~np.all(np.isfinite(actions), axis=1)).tolist()
-            raise ValueError(f"actions must be finite (sub-envs {bad} are not)")
+        actions = checked_actions(actions, self.num_envs, self.single_action_space.shape)
         if not self._started.all():
             raise RuntimeError("call reset() before step()")
         rewards = np.zeros(self.num_envs)
@@ -289,19 +281,6 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
             vector_infos[key], vector_infos[f"_{key}"] = array, mask
         return vector_infos
 
-    def _seeds(self, seed: int | Sequence[int | None] | None) -> list[int | None]:
-        if seed is None:
-            return [None] * self.num_envs
-        if isinstance(seed, Integral) and not isinstance(seed, bool):
-            return [int(seed) + i for i in range(self.num_envs)]
-        if isinstance(seed, (list, tuple, np.ndarray)):
-            if len(seed) != self.num_envs:
-                raise ValueError(
-                    f"a list of seeds needs num_envs={self.num_envs} entries, got {len(seed)}"
-                )
-            return [None if s is None else int(s) for s in seed]
-        raise TypeError(f"seed must be an int, a list of ints or None, got {type(seed).__name__}")
-
     def _reset_one(
         self, i: int, seed: int | None, options: dict[str, Any] | None
     ) -> tuple[np.ndarray, dict[str, Any]]:
@@ -353,6 +332,35 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
             (self.envs[i].estimate(s[None, :], [t]), 0)
             for i, s, t in zip(rows, strains, truths, strict=True)
         ]
+
+
+def sub_env_seeds(seed: int | Sequence[int | None] | None, num_envs: int) -> list[int | None]:
+    """Each sub-env's reset seed: None for all, ``seed + i`` for an int, or a list of
+    ``num_envs`` seeds (None entries allowed) taken as they are."""
+    if seed is None:
+        return [None] * num_envs
+    if isinstance(seed, Integral) and not isinstance(seed, bool):
+        return [int(seed) + i for i in range(num_envs)]
+    if isinstance(seed, (list, tuple, np.ndarray)):
+        if len(seed) != num_envs:
+            raise ValueError(f"a list of seeds needs num_envs={num_envs} entries, got {len(seed)}")
+        return [None if s is None else int(s) for s in seed]
+    raise TypeError(f"seed must be an int, a list of ints or None, got {type(seed).__name__}")
+
+
+def checked_actions(actions: np.ndarray, num_envs: int, shape: tuple[int, ...]) -> np.ndarray:
+    """``actions`` as float64 of shape ``(num_envs, *shape)``, finite (ValueError naming the
+    sub-envs that are not)."""
+    actions = np.asarray(actions, dtype=np.float64)
+    if actions.shape != (num_envs, *shape):
+        raise ValueError(
+            f"actions must have shape ({num_envs}, {', '.join(map(str, shape))}), "
+            f"got {actions.shape}"
+        )
+    if not np.all(np.isfinite(actions)):
+        bad = np.flatnonzero(~np.all(np.isfinite(actions), axis=1)).tolist()
+        raise ValueError(f"actions must be finite (sub-envs {bad} are not)")
+    return actions
 
 
 def make_vector_env(num_envs: int = 1, num_workers: int = 1, **kwargs: Any) -> gym.vector.VectorEnv:

@@ -342,22 +342,19 @@ def batched_substep_states(
     resistance, and the joint state one substep on (``chain_dynamics.euler_step``). Returns
     torques (B, 2N) mN*mm, resistances (B,) N, and q (B, 2N) rad, qd (B, 2N) rad/s after."""
     count, dof = q.shape
-    torques = np.zeros((count, dof))
-    resistance = np.zeros(count)
+    for k in range(active.shape[0]):
+        b = active[k]
+        bias[b] = bias_torques(q[b], qd[b], axis, joint_position, link_mass, link_inertia, link_com)
+    torques, resistance = batched_substep_torques(
+        active, q, qd, offsets, segment_all, along_all, arc_all, weight_all, base_position,
+        base_rotation, base_speed, h, gap, radius, has_wall, grids, origin, inv_h, wall,
+        wall_min_depth, has_sheath, sheath, sheath_size, laws, mass, system, damping, stiffness,
+        angle_limit, bend_joints, push_limit, bend_per_joint, bias, entry_axis, lock_factor,
+    )  # fmt: skip
     q_next = np.zeros((count, dof))
     qd_next = np.zeros((count, dof))
     for k in range(active.shape[0]):
         b = active[k]
-        bias[b] = bias_torques(q[b], qd[b], axis, joint_position, link_mass, link_inertia, link_com)
-        torques[b], resistance[b] = substep_torques(
-            q[b], qd[b], offsets, segment_all, along_all, arc_all, weight_all,
-            base_position[b], base_rotation[b], base_speed[b, 0], base_speed[b, 1], h, gap,
-            radius, has_wall[b], grids[b], origin[b], inv_h[b], wall[b, 0], wall[b, 1],
-            wall[b, 2], wall_min_depth[b], has_sheath[b], sheath[b, 0], sheath[b, 1],
-            sheath_size[b, 0], sheath_size[b, 1], laws[b], mass[b], system[b], damping[b],
-            stiffness, angle_limit, bend_joints, push_limit, bend_per_joint[b], bias[b],
-            entry_axis[b], lock_factor,
-        )  # fmt: skip
         q_next[b], qd_next[b] = euler_step(
             q[b], qd[b], torques[b], bias[b], h, max_speed, axis, joint_position, link_mass,
             link_inertia, link_com,

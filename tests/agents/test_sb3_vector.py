@@ -131,3 +131,25 @@ def test_train_env_is_native_by_default_and_ppo_learns_on_it() -> None:
     dummy.close()
     with pytest.raises(ValueError, match="vec_env"):
         AgentTrainConfig(vec_env="threads").validate()
+    with pytest.raises(ValueError, match=r"env_workers must be in \[1, n_envs=2\]"):
+        AgentTrainConfig(n_envs=2, env_workers=3).validate()
+    with pytest.raises(ValueError, match="needs vec_env='native'"):
+        AgentTrainConfig(n_envs=2, env_workers=2, vec_env="subproc").validate()
+
+
+def test_adapter_over_worker_processes_reads_and_sets_sub_env_attributes() -> None:
+    """The SB3 adapter on the sharded env: get_attr / set_attr / env_method / env_is_wrapped
+    reach the sub-envs in their workers, and a step's infos carry the episode records."""
+    env = make_native_vec_env(2, 0, {"estimator": "oracle", "max_episode_steps": 3}, num_workers=2)
+    obs = env.reset()
+    assert obs.shape == (2, 31)
+    assert env.get_attr("estimator_name", indices=[1]) == ["oracle"]
+    env.set_attr("custom", 4, indices=[0])
+    assert env.env_method("__getattribute__", "custom", indices=0) == [4]
+    assert env.env_is_wrapped(Monitor) == [True, True]
+    episodes = 0
+    for _ in range(3):
+        _, _, dones, infos = env.step(np.zeros((2, 3)))
+        episodes += sum("episode" in info for info in infos)
+    assert dones.all() and episodes == 2
+    env.close()
