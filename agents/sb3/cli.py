@@ -20,6 +20,7 @@ from agents.sb3.hyperparams import (
 from agents.sb3.seeds import train_seeds
 from agents.sb3.training import train_agent
 from fbg_env.envs.ureteroscope_v0 import TARGET_GROUPS
+from fbg_env.sim.scope import DYNAMICS
 from fbg_env.utils.cli_args import non_negative_int, positive_int
 from fbg_env.utils.execution import (
     TaskFailures,
@@ -68,6 +69,7 @@ _OVERRIDES = {
     "target_group": "target_group",
     "max_episode_steps": "max_episode_steps",
     "force_penalty": "force_penalty_per_n",
+    "dynamics": "dynamics",
     "cost_penalty": "cost_penalty",
     "lagrangian": "lagrangian",
     "cost_limit": "cost_limit",
@@ -223,6 +225,13 @@ def build_parser() -> argparse.ArgumentParser:
             "calyces targets are drawn from (default: any, the env's default task; see "
             "fbg_env.anatomy.reachability for 'reachable')"
         ),
+    )
+    p.add_argument(
+        "--dynamics",
+        choices=DYNAMICS,
+        default=None,
+        help="who integrates the scope chain (default: the env's: compiled in the native "
+        "vector env, pybullet in single envs)",
     )
     p.add_argument(
         "--force-penalty",

@@ -13,6 +13,7 @@ from typing import Any
 from agents.rollout import env_estimator_choices
 from estimators.registry import RECOMMENDED_ESTIMATOR
 from fbg_env.envs.ureteroscope_v0 import check_target_group
+from fbg_env.sim.scope import DYNAMICS
 
 ALGOS: tuple[str, ...] = ("ppo", "sac")
 #: How the training envs are vectorised: the native batched env (one process, the scopes
@@ -82,6 +83,9 @@ class AgentTrainConfig:
         num_anatomies: procedural anatomies in each env.
         target_group: the env's ``target_group`` (``"any"``, a calyx group or ``"reachable"``).
         tensorboard_dir: TensorBoard log directory (used only if ``tensorboard`` is installed).
+        dynamics: who integrates the scope chain (the env's ``dynamics``: ``"pybullet"`` or
+            ``"compiled"``; None: the env's default, compiled in the native vector env and
+            pybullet in single envs).
         force_penalty_per_n: the env's reward penalty per N of force above the limit (None:
             the env's default, :class:`fbg_env.envs.task.TaskConfig`'s). Constrained training
             (``lagrangian``) sets it to 0, so the force limit enters only through the cost and
@@ -133,6 +137,7 @@ class AgentTrainConfig:
     target_group: str = "any"
     tensorboard_dir: str | None = None
     force_penalty_per_n: float | None = None
+    dynamics: str | None = None
     cost_penalty: float | None = None
     lagrangian: bool = False
     cost_limit: float = 0.0
@@ -214,6 +219,8 @@ class AgentTrainConfig:
             raise ValueError(f"ent_coef must be >= 0, got {self.ent_coef}")
         if not math.isfinite(self.log_std_init):
             raise ValueError(f"log_std_init must be finite, got {self.log_std_init}")
+        if self.dynamics is not None and self.dynamics not in DYNAMICS:
+            raise ValueError(f"dynamics must be one of {DYNAMICS} or None, got {self.dynamics!r}")
         if self.max_episode_steps is not None and self.max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
         if self.force_penalty_per_n is not None and not (
@@ -250,4 +257,6 @@ def env_kwargs(config: AgentTrainConfig) -> dict[str, Any]:
         kwargs["max_episode_steps"] = config.max_episode_steps
     if config.force_penalty_per_n is not None:
         kwargs["task_config"] = {"force_penalty_per_n": config.force_penalty_per_n}
+    if config.dynamics is not None:
+        kwargs["dynamics"] = config.dynamics
     return kwargs

@@ -13,7 +13,7 @@ strings so no ``eval`` is needed: the algorithm's constructor arguments, ``n_env
 observation statistics this package stores inside the saved model),
 ``env_wrapper`` (the Lagrangian cost wrapper of :mod:`agents.constrained` with its
 ``cost_limit``, ``lambda_init`` and ``lambda_lr``), ``env_kwargs`` (``estimator``,
-``num_anatomies``, ``target_group``, ``max_episode_steps`` and ``task_config``'s
+``num_anatomies``, ``target_group``, ``max_episode_steps``, ``dynamics`` and ``task_config``'s
 ``force_penalty_per_n``: rl_zoo3 replaces them all when ``--env-kwargs`` is given) and
 ``monitor_kwargs`` (rl_zoo3 only).
 """
@@ -63,6 +63,7 @@ _ENV_KWARGS = {
     "num_anatomies": "num_anatomies",
     "target_group": "target_group",
     "max_episode_steps": "max_episode_steps",
+    "dynamics": "dynamics",
 }
 
 

@@ -12,6 +12,7 @@ import yaml
 from agents.rollout import OBS_NORMALIZATION_ATTR, deterministic, load_policy
 from agents.sb3 import AgentTrainConfig, train_agent
 from agents.sb3.cli import build_parser, config_from_arguments
+from agents.sb3.config import env_kwargs
 from agents.sb3.hyperparams import (
     LAGRANGIAN_WRAPPER,
     ZOO_ENV_ID,
@@ -57,10 +58,19 @@ def test_recipe_errors_name_the_bad_key(tmp_path: Path) -> None:
         config_from_hyperparams({"env_kwargs": {"render_mode": "human"}})
     with pytest.raises(ValueError, match="gamma must be in"):
         config_from_hyperparams({"gamma": 1.5})
+    with pytest.raises(ValueError, match="dynamics must be one of"):
+        config_from_hyperparams({"env_kwargs": {"dynamics": "mujoco"}})
     other = tmp_path / "other.yml"
     other.write_text("CartPole-v1:\n  n_envs: 8\n")
     with pytest.raises(ValueError, match="no mapping for 'FBGUreteroscope-v0'"):
         read_hyperparams(other)
+
+
+def test_env_kwargs_dynamics_reaches_the_envs() -> None:
+    config = config_from_hyperparams({"env_kwargs": {"dynamics": "pybullet"}})
+    assert config.dynamics == "pybullet"
+    assert env_kwargs(config)["dynamics"] == "pybullet"
+    assert "dynamics" not in env_kwargs(AgentTrainConfig())  # the env's own default
 
 
 def test_a_fixed_penalty_wrapper_is_not_lagrangian() -> None:
