@@ -192,12 +192,14 @@ def plot_seed_curves(
                 ax.set_xlabel(f"training {xlabel}" if row else xlabel)
                 ax.set_ylabel(title)
     handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False)
+    columns = min(len(labels), 3)  # legend rows of at most three runs, so it fits the width
+    fig.legend(handles, labels, loc="lower center", ncol=columns, frameon=False)
     fig.suptitle(
         f"{source} rows of learning_curve.csv: median over seeds (markers), each seed (thin), "
         "their range (band)"
     )
-    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    legend_rows = -(-len(labels) // columns) if labels else 0
+    fig.tight_layout(rect=(0, 0.035 * legend_rows + 0.025, 1, 1))
     atomic_write(png, lambda stream: fig.savefig(stream, format="png", dpi=100))
     plt.close(fig)
     return png
