@@ -420,7 +420,7 @@ class ScopeSimulator:
                 q, qd, *geometry, position, rotation, float(self._base_speed[0]),
                 float(self._base_speed[1]), h, *contact, scope._mass, scope._system,
                 scope._damping, *chain, state.bend_rad / self.config.num_bending_segments,
-                self.client.bias_forces(scope.name, q, qd), self.scene.entry_rotation[:, 2],
+                scope.bias_torques(q, qd), self.scene.entry_rotation[:, 2],
                 LOCK_STIFFNESS_FACTOR,
             )  # fmt: skip
             scope.set_torques(torque)

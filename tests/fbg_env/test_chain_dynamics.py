@@ -143,6 +143,23 @@ def test_compiled_simulator_follows_pybullets_in_the_kidney_through_refined_redo
         sim.close()
 
 
+def test_a_compiled_substep_calls_no_pybullet_dynamics(monkeypatch) -> None:
+    """With compiled dynamics the kidney substep (the fused path) asks pybullet for nothing:
+    no bias forces, mass matrix, torques, step or joint states."""
+    sim = _kidney_sim("compiled")
+    sim.step(ActuatorState(40.0, 0.2, 1.0), 0.05)  # past the first mass matrix and contact plan
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a pybullet dynamics call in a compiled substep")
+
+    for name in ("bias_forces", "mass_matrix", "set_joint_torques", "step", "joint_states"):
+        monkeypatch.setattr(sim.client, name, refuse)
+    for k in range(8):
+        sim.step(ActuatorState(40.0 + 5.0 * k, 0.2, 1.0 + 0.2 * k), 0.05)
+    assert sim.substeps > 8
+    sim.close()
+
+
 def test_compiled_simulator_hands_pybullet_its_joints_to_draw_and_probe_bench_works() -> None:
     sim = _kidney_sim("compiled")
     sim.step(ActuatorState(60.0, 0.3, 2.0), 0.5)
