@@ -40,8 +40,7 @@ def main() -> None:
     sim = ScopeSimulator()
     client, scope = sim.client, sim.scope
     model: ChainModel = scope.model
-    arrays = (model.axis, model.joint_position_mm, model.mass_kg, model.inertia_kg_mm2,
-              model.com_mm)  # fmt: skip
+    arrays = model.arrays
     rng = np.random.default_rng(0)
     q = rng.normal(0.0, 0.05, (args.calls, model.dof))
     qd = rng.normal(0.0, 0.5, (args.calls, model.dof))

@@ -148,19 +148,9 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         ``options`` go to every reset sub-env (the single env's ``anatomy`` / ``target``)."""
         seeds = sub_env_seeds(seed, self.num_envs)
         options = dict(options) if options is not None else {}
-        mask = options.pop("reset_mask", None)
+        mask = checked_reset_mask(options.pop("reset_mask", None), self.num_envs)
         if mask is None:
             mask = np.ones(self.num_envs, dtype=np.bool_)
-        elif not (
-            isinstance(mask, np.ndarray)
-            and mask.dtype == np.bool_
-            and mask.shape == (self.num_envs,)
-        ):
-            raise ValueError(
-                f"options['reset_mask'] must be a bool array of shape ({self.num_envs},)"
-            )
-        elif not mask.any():
-            raise ValueError("options['reset_mask'] must select at least one sub-env")
         infos: dict[str, Any] = {}
         for i in np.flatnonzero(mask):
             self._observations[i], info = self._reset_one(int(i), seeds[i], options or None)
@@ -215,19 +205,11 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
     # ------------------------------------------------------------------ sub-env access
     def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
         """``getattr(sub_env, name)`` of every sub-env, called with the arguments if callable."""
-        out = []
-        for env in self.envs:
-            attribute = getattr(env, name)
-            out.append(attribute(*args, **kwargs) if callable(attribute) else attribute)
-        return tuple(out)
+        return tuple(self.call_at(range(self.num_envs), name, *args, **kwargs))
 
     def call_at(self, indices: Sequence[int], name: str, *args: Any, **kwargs: Any) -> list[Any]:
         """:meth:`call` for the sub-envs ``indices`` only, in their order."""
-        out = []
-        for i in indices:
-            attribute = getattr(self.envs[int(i)], name)
-            out.append(attribute(*args, **kwargs) if callable(attribute) else attribute)
-        return out
+        return [call_attribute(self.envs[int(i)], name, args, kwargs) for i in indices]
 
     def get_attr(self, name: str) -> tuple[Any, ...]:
         """Attribute ``name`` of every sub-env."""
@@ -346,6 +328,24 @@ def sub_env_seeds(seed: int | Sequence[int | None] | None, num_envs: int) -> lis
             raise ValueError(f"a list of seeds needs num_envs={num_envs} entries, got {len(seed)}")
         return [None if s is None else int(s) for s in seed]
     raise TypeError(f"seed must be an int, a list of ints or None, got {type(seed).__name__}")
+
+
+def checked_reset_mask(mask: Any, num_envs: int) -> np.ndarray | None:
+    """``options["reset_mask"]``: None (every sub-env), or a (num_envs,) bool array that selects
+    at least one (ValueError otherwise)."""
+    if mask is None:
+        return None
+    if not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (num_envs,)):
+        raise ValueError(f"options['reset_mask'] must be a bool array of shape ({num_envs},)")
+    if not mask.any():
+        raise ValueError("options['reset_mask'] must select at least one sub-env")
+    return mask
+
+
+def call_attribute(env: Any, name: str, args: tuple, kwargs: dict[str, Any]) -> Any:
+    """``getattr(env, name)``, called with ``args`` and ``kwargs`` if it is callable."""
+    attribute = getattr(env, name)
+    return attribute(*args, **kwargs) if callable(attribute) else attribute
 
 
 def checked_actions(actions: np.ndarray, num_envs: int, shape: tuple[int, ...]) -> np.ndarray:

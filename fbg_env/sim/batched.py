@@ -67,14 +67,7 @@ class BatchedPhysics:
                 raise ValueError("BatchedPhysics: every simulator needs the same dynamics")
         #: Whether the joints are stepped in the compiled call (no pybullet call per substep).
         self.compiled = first.dynamics == "compiled"
-        model = first.scope.model
-        self._model = (
-            model.axis,
-            model.joint_position_mm,
-            model.mass_kg,
-            model.inertia_kg_mm2,
-            model.com_mm,
-        )
+        self._model = first.scope.model.arrays
         count, dof = len(self.sims), 2 * first.kinematics.num_joints
         contact: SdfContact = first.contact_model  # type: ignore[assignment]
         scope = first.scope

@@ -81,11 +81,11 @@ class ChainModel:
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """Joint-space mass matrix (n, n) at ``q`` (rad), kg*mm^2."""
-        return mass_matrix(self._q(q), *self._arrays())
+        return mass_matrix(self._q(q), *self.arrays)
 
     def bias_torques(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """Coriolis and centrifugal joint torques (n,) mN*mm at ``q`` (rad), ``qd`` (rad/s)."""
-        return bias_torques(self._q(q), self._q(qd), *self._arrays())
+        return bias_torques(self._q(q), self._q(qd), *self.arrays)
 
     def step(
         self, q: np.ndarray, qd: np.ndarray, torque: np.ndarray, h: float, max_speed: float
@@ -93,10 +93,13 @@ class ChainModel:
         """The state ``(q+, qd+)`` one semi-implicit Euler step of ``h`` (s) on under joint
         ``torque`` (n,) mN*mm, joint speeds clipped to ``max_speed`` (rad/s)."""
         q, qd = self._q(q), self._q(qd)
-        bias = bias_torques(q, qd, *self._arrays())
-        return euler_step(q, qd, self._q(torque), bias, float(h), float(max_speed), *self._arrays())
+        bias = bias_torques(q, qd, *self.arrays)
+        return euler_step(q, qd, self._q(torque), bias, float(h), float(max_speed), *self.arrays)
 
-    def _arrays(self) -> tuple[np.ndarray, ...]:
+    @property
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """The model's arrays in the compiled functions' argument order (axis, joint position,
+        mass, inertia, centre of mass)."""
         return (self.axis, self.joint_position_mm, self.mass_kg, self.inertia_kg_mm2, self.com_mm)
 
     def _q(self, values: np.ndarray) -> np.ndarray:

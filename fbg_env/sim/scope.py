@@ -235,13 +235,9 @@ class ScopeChain:
         None with pybullet's (the caller steps the client)."""
         if self.dynamics != "compiled":
             return None
-        m = self.model
         known = self._bias_at
         bias = known[2] if known[0] is q and known[1] is qd else self.model.bias_torques(q, qd)
-        return euler_step(
-            q, qd, self._torque, bias, h, MAX_JOINT_SPEED, m.axis, m.joint_position_mm,
-            m.mass_kg, m.inertia_kg_mm2, m.com_mm,
-        )  # fmt: skip
+        return euler_step(q, qd, self._torque, bias, h, MAX_JOINT_SPEED, *self.model.arrays)
 
     def sync_engine_joints(self, q: np.ndarray, qd: np.ndarray) -> None:
         """Set pybullet's joints to ``(q, qd)`` (with compiled dynamics, before drawing)."""
