@@ -183,11 +183,7 @@ class NativeVecEnv(VecEnv):
         """The sub-envs are bare envs; the adapter itself does ``Monitor``'s work (the
         ``"episode"`` record), so it answers True for ``Monitor`` (what SB3's
         ``evaluate_policy`` asks before it reads that record)."""
-        classes = self.venv.get_attr("__class__")
-        return [
-            wrapper_class is Monitor or issubclass(classes[i], wrapper_class)
-            for i in self._get_indices(indices)
-        ]
+        return [wrapper_class is Monitor for _ in self._get_indices(indices)]
 
     @property
     def lagrange_lambdas(self) -> list[float] | None:

@@ -43,6 +43,7 @@ from fbg_env.envs.ureteroscope_vector import (
     DEFAULT_MAX_EPISODE_STEPS,
     FBGUreteroscopeVectorEnv,
     checked_actions,
+    checked_reset_mask,
     sub_env_seeds,
 )
 from fbg_env.estimation.interface import Estimator
@@ -77,44 +78,29 @@ def merge_infos(parts: Sequence[tuple[int, dict[str, Any]]], num_envs: int) -> d
     did not report the key, the dtype of the first shard that did)."""
     merged: dict[str, Any] = {}
     for offset, info in parts:
-        for key, value in info.items():
-            if key.startswith("_") and key[1:] in info:
-                continue  # a mask, handled with its key
-            if isinstance(value, dict):
-                inner = merge_infos([(offset, value)], num_envs)
-                merged[key] = _merge_nested(merged.get(key), inner)
-            else:
-                value = np.asarray(value)
-                if key not in merged:
-                    if value.dtype == object:
-                        merged[key] = np.full(num_envs, None, dtype=object)
-                    else:
-                        merged[key] = np.zeros((num_envs, *value.shape[1:]), dtype=value.dtype)
-                merged[key][offset : offset + len(value)] = value
-            mask = merged.get(f"_{key}")
-            if mask is None:
-                mask = merged[f"_{key}"] = np.zeros(num_envs, dtype=np.bool_)
-            mask[offset : offset + len(info[f"_{key}"])] |= info[f"_{key}"]
+        _merge_into(merged, offset, info, num_envs)
     return merged
 
 
-def _merge_nested(into: dict[str, Any] | None, part: dict[str, Any]) -> dict[str, Any]:
-    """``part`` (full-size arrays) merged into ``into`` where ``part``'s masks are set."""
-    if into is None:
-        return part
-    for key, value in part.items():
-        if key.startswith("_") and key[1:] in part:
-            continue
-        mask = part[f"_{key}"]
-        if key not in into:
-            into[key], into[f"_{key}"] = value, mask
-        elif isinstance(value, dict):
-            into[key] = _merge_nested(into[key], value)
-            into[f"_{key}"] = into[f"_{key}"] | mask
+def _merge_into(merged: dict[str, Any], offset: int, info: dict[str, Any], num_envs: int) -> None:
+    """Shard ``info``'s rows into ``merged`` at ``offset`` (nested dicts key by key)."""
+    for key, value in info.items():
+        if key.startswith("_") and key[1:] in info:
+            continue  # a mask, handled with its key
+        if isinstance(value, dict):
+            _merge_into(merged.setdefault(key, {}), offset, value, num_envs)
         else:
-            into[key][mask] = value[mask]
-            into[f"_{key}"] = into[f"_{key}"] | mask
-    return into
+            value = np.asarray(value)
+            if key not in merged:
+                if value.dtype == object:
+                    merged[key] = np.full(num_envs, None, dtype=object)
+                else:
+                    merged[key] = np.zeros((num_envs, *value.shape[1:]), dtype=value.dtype)
+            merged[key][offset : offset + len(value)] = value
+        mask = merged.get(f"_{key}")
+        if mask is None:
+            mask = merged[f"_{key}"] = np.zeros(num_envs, dtype=np.bool_)
+        mask[offset : offset + len(info[f"_{key}"])] |= info[f"_{key}"]
 
 
 @contextlib.contextmanager
@@ -140,8 +126,6 @@ def _worker(connection: Connection, num_envs: int, kwargs: dict[str, Any], cpu: 
         torch.set_num_threads(1)
         if cpu is not None and hasattr(os, "sched_setaffinity"):
             os.sched_setaffinity(0, {cpu})
-        if cpu is not None and hasattr(os, "sched_setaffinity"):
-            os.sched_setaffinity(0, {cpu})
         env = FBGUreteroscopeVectorEnv(num_envs=num_envs, **kwargs)
         connection.send(
             ("ok", (env.single_observation_space, env.single_action_space, env.metadata))
@@ -163,12 +147,12 @@ def _worker(connection: Connection, num_envs: int, kwargs: dict[str, Any], cpu: 
                 result = env.reset(seed=seeds, options=options)
             elif command == "call":
                 indices, name, args, kwargs_ = payload
-                result = [_call(env.envs[i], name, args, kwargs_) for i in indices]
+                result = env.call_at(indices, name, *args, **kwargs_)
+            elif command == "get_attr":
+                result = env.get_attr(payload)
             elif command == "set_attr":
                 indices, name, value = payload
-                for i in indices:
-                    setattr(env.envs[i], name, value)
-                result = None
+                result = env.set_attr_at(indices, name, value)
             elif command == "close":
                 env.close()
                 connection.send(("ok", None))
@@ -179,11 +163,6 @@ def _worker(connection: Connection, num_envs: int, kwargs: dict[str, Any], cpu: 
         except BaseException:  # reported to the parent, which raises it
             connection.send(("error", traceback.format_exc()))
     connection.close()
-
-
-def _call(env: Any, name: str, args: tuple, kwargs: dict[str, Any]) -> Any:
-    attribute = getattr(env, name)
-    return attribute(*args, **kwargs) if callable(attribute) else attribute
 
 
 class ShardedVectorEnv(VectorEnv):
@@ -290,17 +269,7 @@ class ShardedVectorEnv(VectorEnv):
         ``seed + i``), a list of N seeds or None; ``options["reset_mask"]`` a (N,) bool array."""
         seeds = sub_env_seeds(seed, self.num_envs)
         options = dict(options) if options is not None else {}
-        mask = options.pop("reset_mask", None)
-        if mask is not None and not (
-            isinstance(mask, np.ndarray)
-            and mask.dtype == np.bool_
-            and mask.shape == (self.num_envs,)
-        ):
-            raise ValueError(
-                f"options['reset_mask'] must be a bool array of shape ({self.num_envs},)"
-            )
-        if mask is not None and not mask.any():
-            raise ValueError("options['reset_mask'] must select at least one sub-env")
+        mask = checked_reset_mask(options.pop("reset_mask", None), self.num_envs)
         asked = []
         for w, (start, stop) in enumerate(self._bounds):
             shard_options = dict(options)
@@ -374,8 +343,10 @@ class ShardedVectorEnv(VectorEnv):
         return [next(results[self._worker_of(i)]) for i in indices]
 
     def get_attr(self, name: str) -> tuple[Any, ...]:
-        """Attribute ``name`` of every sub-env."""
-        return self.call(name)
+        """Attribute ``name`` of every sub-env (not called, as the in-process env's)."""
+        for connection in self._connections:
+            connection.send(("get_attr", name))
+        return tuple(value for reply in self._receive_all() for value in reply)
 
     def set_attr(self, name: str, values: Any | Sequence[Any]) -> None:
         """Set attribute ``name`` of the sub-envs: one value for all, or a list of N."""

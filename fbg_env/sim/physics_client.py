@@ -435,6 +435,15 @@ class PhysicsClient:
         image = np.reshape(np.asarray(rgba, dtype=np.uint8), (height, width, 4))
         return np.ascontiguousarray(image[:, :, :3])
 
+    def __getstate__(self) -> None:
+        """Refused: the client is a connection id of this process's pybullet. A copy in another
+        process would name (and on garbage collection disconnect) whatever client holds that
+        id there."""
+        raise TypeError(
+            "a PhysicsClient holds a live pybullet connection and cannot be pickled or copied; "
+            "pass what it simulates (configs, seeds), not the simulator"
+        )
+
     def __del__(self) -> None:  # pragma: no cover - best effort at interpreter shutdown
         try:
             self.close()

@@ -107,10 +107,17 @@ def test_sharded_env_steps_as_the_in_process_env(mode: str) -> None:
     np.testing.assert_array_equal(obs_a, obs_b)
     _assert_infos_equal(info_a, info_b)
     assert sharded.get_attr("estimator_name") == ("conv1d",) * 3
+    assert sharded.get_attr("refined_steps") == local.get_attr("refined_steps")
+    # Attributes are read, not called (a class is callable: it came back as a new env before).
+    assert sharded.get_attr("__class__") == local.get_attr("__class__")
     assert sharded.call_at([2, 0], "privileged_observation")[0].shape == (31,)
     sharded.set_attr_at([1], "custom_flag", 5)
-    assert sharded.call("__dict__")[1]["custom_flag"] == 5
-    assert "custom_flag" not in sharded.call("__dict__")[0]
+    assert sharded.call_at([1], "__getattribute__", "custom_flag") == [5]
+    with pytest.raises(RuntimeError, match="custom_flag"):
+        sharded.call_at([0], "__getattribute__", "custom_flag")
+    # A sub-env holds pybullet clients: asking for it whole is a clear error, not a copy.
+    with pytest.raises(RuntimeError, match="cannot be pickled"):
+        sharded.call_at([0], "__dict__")
     with pytest.raises(RuntimeError, match=r"(?s)worker 1 \(sub-envs 2-2\).*no_such_method"):
         sharded.call_at([2], "no_such_method")
     with pytest.raises(ValueError, match="actions must have shape"):
