@@ -36,15 +36,15 @@ def main() -> None:
     parser.add_argument("--number", type=int, default=200, help="batch-1 calls per repeat")
     args = parser.parse_args()
     batch = strains(args.data)
-    print(f"{'estimator':28s} {'batch-1 (ms)':>13s} {'batch-1024 (samples/s)':>23s}")
-    for name in available_estimators():
-        if name.startswith("oracle"):
-            continue
+    names = [name for name in available_estimators() if not name.startswith("oracle")]
+    width = max(len("estimator"), *map(len, names)) + 1
+    print(f"{'estimator':{width}s} {'batch-1 (ms)':>13s} {'batch-1024 (samples/s)':>23s}")
+    for name in names:
         estimator = make_estimator(name)
         one = median_seconds(lambda e=estimator: e.estimate(batch[:1]), args.number, repeats=5)
         estimator.reset()  # a Kalman smoother tracks one batch size per episode
         many = median_seconds(lambda e=estimator: e.estimate(batch), 3, repeats=5)
-        print(f"{name:28s} {1e3 * one:13.3f} {batch.shape[0] / many:23.0f}")
+        print(f"{name:{width}s} {1e3 * one:13.3f} {batch.shape[0] / many:23.0f}")
 
 
 if __name__ == "__main__":

@@ -40,11 +40,16 @@ _TRAIN_FLAGS = {
     "paper_fc": "--kind fc --data data/static_paper.npz",
     "paper_lstm": "--kind lstm --data data/static_paper.npz",
     "paper_conv1d": "--kind conv1d --data data/static_paper.npz",
+    "paper_conv1d_components": (
+        "--kind conv1d --head components --shape-weight 30 --data data/static_paper.npz"
+    ),
 }
 
 #: Learned estimators (each usable when ``estimators/pretrained/<name>.pt`` ships): the paper's
 #: networks trained on the multi-device static set, the ``paper_*`` ones trained on one device
-#: (the paper's protocol, for Tables I and II), and ``conv1d_kidney``, trained on kidney data.
+#: (the paper's protocol, for Tables I and II: the paper's three networks and recipe, and beside
+#: them ``paper_conv1d_components``, the curvature-vector head with the shape loss weighted 30x),
+#: and ``conv1d_kidney``, trained on kidney data.
 LEARNED_KINDS = tuple(_TRAIN_FLAGS)
 
 
@@ -131,7 +136,7 @@ RECOMMENDED_ESTIMATOR = "conv1d_kidney"
 
 #: Networks of the paper's one-device protocol: reference rows for Tables I and II only (each
 #: env episode draws a new device), so left out of :func:`default_estimators`.
-ONE_DEVICE = ("paper_fc", "paper_lstm", "paper_conv1d")
+ONE_DEVICE = ("paper_fc", "paper_lstm", "paper_conv1d", "paper_conv1d_components")
 
 
 def default_estimators() -> tuple[str, ...]:

@@ -39,9 +39,12 @@ _DISPLAY = {
     "paper_fc": "FC (one device)",
     "paper_lstm": "LSTM (one device)",
     "paper_conv1d": "Conv1D (one device)",
+    "paper_conv1d_components": "Conv1D (one device, kappa cos/sin head, shape loss x30)",
     "oracle": "Oracle",
 }
 _PAPER_PREFIX = "paper_"
+#: Variants compared with the paper's row of the architecture they vary.
+_PAPER_ARCHITECTURE = {"conv1d_components": "conv1d"}
 
 
 def display_name(name: str) -> str:
@@ -51,9 +54,12 @@ def display_name(name: str) -> str:
 
 
 def paper_row(name: str) -> str:
-    """The paper's table row an estimator reproduces ("" if none): ``model``, and the paper's
-    three networks (``fc``/``paper_fc``, ... with or without ``+kalman``)."""
+    """The paper's table row an estimator is compared with ("" if none): ``model``, the paper's
+    three networks (``fc``/``paper_fc``, ... with or without ``+kalman``), and the Conv1D with
+    the curvature-vector head (``conv1d_components``, ``paper_conv1d_components``) beside the
+    paper's Conv1D, the architecture it varies."""
     base = name.removesuffix(KALMAN_SUFFIX).removeprefix(_PAPER_PREFIX)
+    base = _PAPER_ARCHITECTURE.get(base, base)
     return _DISPLAY[base] if base in ("model", "fc", "lstm", "conv1d") else ""
 
 

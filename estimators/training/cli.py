@@ -43,6 +43,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--batch-size", type=positive_int, default=defaults.batch_size)
     parser.add_argument("--lr", type=float, default=defaults.lr, help="Adam learning rate")
     parser.add_argument(
+        "--shape-weight",
+        type=float,
+        default=defaults.shape_weight,
+        help="weight of the shape loss against the two force losses (default 1: the paper's)",
+    )
+    parser.add_argument(
         "--threads", type=positive_int, default=defaults.num_threads, help="torch CPU threads"
     )
     parser.add_argument("--no-resume", action="store_true", help="ignore a <out>.latest.pt")
@@ -70,6 +76,7 @@ def main_train(argv: Sequence[str] | None = None) -> int:
             seed=args.seed,
             batch_size=args.batch_size,
             lr=args.lr,
+            shape_weight=args.shape_weight,
             num_threads=args.threads,
         )
         dataset = load_datasets(args.data)

@@ -7,10 +7,11 @@ info are the single env's own code), and a step runs the pieces of the single en
 all N with the expensive ones batched:
 
 * the physics of all N control steps in lockstep (:class:`~fbg_env.sim.batched.BatchedPhysics`:
-  one compiled call per substep for every scope: contact, implicit solve and, with the default
-  ``dynamics="compiled"``, the chain's step itself, pybullet's ``stepSimulation`` reproduced to
-  rounding by :mod:`fbg_env.sim.chain_dynamics`; with ``dynamics="pybullet"`` pybullet steps
-  each scope's own world);
+  with the default ``dynamics="compiled"``, one compiled call per control step for every scope,
+  every substep's actuation, contact, implicit solve and the chain's step itself, pybullet's
+  ``stepSimulation`` reproduced to rounding by :mod:`fbg_env.sim.chain_dynamics`; with
+  ``dynamics="pybullet"`` one compiled call per substep for contact and solve, and pybullet
+  steps each scope's own world);
 * one estimator call on the (N, M) strains (a stateless estimator is shared by all sub-envs; a
   stateful one, ``+kalman``, keeps one instance per sub-env and is called per sub-env);
 * the observations written into one (N, D) buffer.
@@ -62,7 +63,7 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
             :class:`~fbg_env.estimation.interface.Estimator`; a stateful instance can serve only
             ``num_envs=1``).
         dynamics: as the single env's; here ``"compiled"`` by default (pybullet's step
-            reproduced in the batched compiled call, equal to it to rounding and about 1.8x as
+            reproduced in the batched compiled call, equal to it to rounding and about 1.9x as
             fast as ``"pybullet"`` for N=16, see ``benchmarks/bench_vector_env.py``).
         **env_kwargs: the single env's other constructor arguments (``render_mode`` excepted:
             the vector env does not render).

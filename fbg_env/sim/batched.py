@@ -11,9 +11,14 @@ resistance, the tendon's push-limited rest angles and the linearly implicit solv
 same compiled functions the single simulator calls, so the physics is the single simulator's to
 the last bit. The pybullet calls (mass matrix every ``mass_matrix_every`` substeps, bias forces,
 torques, ``stepSimulation``, joint states) stay per scope: pybullet has no batched form of them.
-With ``dynamics="compiled"`` simulators (:mod:`fbg_env.sim.chain_dynamics`) there are none: the
-bias torques and the step of the joints join the compiled call
-(:func:`batched_substep_states`), again on the single simulator's compiled functions.
+With ``dynamics="compiled"`` simulators (:mod:`fbg_env.sim.chain_dynamics`) there are none, and
+the whole control step goes into one compiled call (:func:`batched_control_step`): per scope
+and substep the actuator increment and the insertion drive's slip, the base pose, the mass
+matrix refresh, the bias torques, the substep's torques and the step of the joints, again on
+the single simulator's compiled functions and in its order of operations (the base rotations,
+numpy matrix products, are computed before the call), so the joint states equal the single
+simulator's bit for bit; only what the substeps leave is handed back to each simulator
+(:meth:`ScopeSimulator.end_control_substeps`).
 
 A control step that faults or goes unsettled in any scope is redone for that scope alone by
 its own simulator (:meth:`ScopeSimulator.finish_step`), exactly as a single step would be.
@@ -27,7 +32,8 @@ import numba
 import numpy as np
 from numba.typed import List as TypedList
 
-from fbg_env.sim.chain_dynamics import bias_torques, euler_step
+from fbg_env.sim import simulator as simulator_module
+from fbg_env.sim.chain_dynamics import bias_torques, euler_step, mass_matrix
 from fbg_env.sim.scenes import Scene
 from fbg_env.sim.scope import LOCK_STIFFNESS_FACTOR, MAX_JOINT_SPEED
 from fbg_env.sim.sdf_contact import SPECULATIVE_GAP_MM, SdfContact
@@ -86,7 +92,7 @@ class BatchedPhysics:
         )
         self._bend_segments = first.config.num_bending_segments
         #: The compiled substep kernel (an attribute, so that a benchmark can time it).
-        self.kernel = batched_substep_states if self.compiled else batched_substep_torques
+        self.kernel = batched_control_step if self.compiled else batched_substep_torques
         self._q = np.zeros((count, dof))
         self._qd = np.zeros((count, dof))
         self._bias = np.zeros((count, dof))
@@ -111,6 +117,14 @@ class BatchedPhysics:
         self._sheath_size = np.zeros((count, 2))  # radius, end depth
         self._laws = np.zeros((count, 2, 5))
         self._entry_axis = np.zeros((count, 3))
+        # The compiled control step's per-scope inputs (actuators, increments, substep counts,
+        # drive resistance, entry position; base rotations per substep).
+        self._actuators = np.zeros((count, 3))
+        self._increment = np.zeros((count, 3))
+        self._counts = np.zeros(count, dtype=np.int64)
+        self._resistance = np.zeros(count)
+        self._entry_position = np.zeros((count, 3))
+        self._rotations = np.zeros((count, 0, 3, 3))
 
     # ------------------------------------------------------------------ stepping
     def step(
@@ -138,6 +152,11 @@ class BatchedPhysics:
         if len(substeps) != 1:
             raise ValueError("BatchedPhysics: every simulator needs the same substep count")
         h = plans[batch[0]].timestep_s
+        if self.compiled:
+            self._control_step(batch, plans, h, substeps.pop())
+            for i in batch:
+                self.sims[i].finish_step(plans[i])
+            return
         running = batch
         for _ in range(substeps.pop()):
             self._substep(running, plans, h)
@@ -147,7 +166,70 @@ class BatchedPhysics:
         for i in batch:
             self.sims[i].finish_step(plans[i])
 
+    def _control_step(
+        self, batch: list[int], plans: dict[int, StepPlan], h: float, substeps: int
+    ) -> None:
+        """All ``substeps`` substeps of the scopes ``batch`` with compiled dynamics in one
+        compiled call (:func:`batched_control_step`), then each simulator's state after them,
+        as its own substeps would leave it (a scope that faults or goes unsettled stops there,
+        for :meth:`ScopeSimulator.finish_step` to redo)."""
+        if self._rotations.shape[1] != substeps:
+            self._rotations = np.zeros((len(self.sims), substeps, 3, 3))
+        first = self.sims[batch[0]]
+        for i in batch:
+            sim = self.sims[i]
+            q, qd = sim.joint_state_now
+            self._q[i] = q
+            self._qd[i] = qd
+            now = sim.actuators
+            self._actuators[i] = (now.insertion_mm, now.roll_rad, now.bend_rad)
+            increment = plans[i].increment
+            self._increment[i] = increment
+            self._counts[i] = sim.substeps
+            self._resistance[i] = sim._resistance_n
+            self._entry_position[i] = sim.scene.entry_position_mm
+            roll, step = now.roll_rad, float(increment[1])
+            for k in range(substeps):  # the rolls the substeps reach, as next_substep_state
+                roll = roll + step
+                self._rotations[i, k] = sim.base_rotation(roll)
+            scope = sim.scope
+            if self._mass_source[i] is not scope._mass:
+                self._mass[i] = scope._mass
+                self._system[i] = scope._system
+                self._damping[i] = scope._damping
+                self._mass_source[i] = scope._mass
+        config = first.config
+        spring_damping = (config.relaxation_time_s + h) * first.scope.stiffness
+        q_next, qd_next, actuators, speed, resistance, torques, done, peak, fault, updated = (
+            self.kernel(
+                np.asarray(batch, dtype=np.int64), substeps, first.mass_matrix_every,
+                self._counts, h, self._q, self._qd, self._actuators, self._increment,
+                self._resistance, config.max_insertion_force_n, self._rotations,
+                self._entry_position, self._entry_axis, *self._geometry, SPECULATIVE_GAP_MM,
+                config.tube_radius_mm, self._has_wall, self._grids, self._origin, self._inv_h,
+                self._wall, self._wall_min_depth, self._has_sheath, self._sheath,
+                self._sheath_size, self._laws, self._mass, self._system, self._damping,
+                spring_damping, config.drag_rate_per_s, *self._chain, self._bend_segments,
+                LOCK_STIFFNESS_FACTOR, *self._model, MAX_JOINT_SPEED, *_step_limits(),
+            )
+        )  # fmt: skip
+        for i in batch:
+            sim, scope = self.sims[i], self.sims[i].scope
+            if updated[i]:
+                scope._mass = self._mass[i].copy()
+                scope._system = self._system[i].copy()
+                scope._damping = self._damping[i].copy()
+                self._mass_source[i] = scope._mass
+            insertion, roll, bend = actuators[i].tolist()
+            sim.end_control_substeps(
+                ActuatorState(insertion, roll, bend), (q_next[i].copy(), qd_next[i].copy()),
+                (float(speed[i, 0]), float(speed[i, 1])), float(resistance[i]), torques[i].copy(),
+                int(done[i]), h, float(peak[i]), bool(fault[i]),
+            )  # fmt: skip
+
     def _substep(self, running: list[int], plans: dict[int, StepPlan], h: float) -> None:
+        """One substep of the scopes ``running`` with pybullet's dynamics: the compiled
+        contact and solve for all, then each scope's pybullet step."""
         for i in running:
             sim = self.sims[i]
             state = sim.next_substep_state(plans[i].increment, h)
@@ -159,8 +241,7 @@ class BatchedPhysics:
             self._rotation[i] = rotation
             self._speed[i] = sim._base_speed
             self._bend[i] = state.bend_rad / self._bend_segments
-            if not self.compiled:
-                self._bias[i] = sim.client.bias_forces(sim.scope.name, q, qd)
+            self._bias[i] = sim.client.bias_forces(sim.scope.name, q, qd)
             scope = sim.scope
             if self._mass_source[i] is not scope._mass:
                 self._mass[i] = scope._mass
@@ -176,15 +257,6 @@ class BatchedPhysics:
             self._mass, self._system, self._damping, *self._chain, self._bend, self._bias,
             self._entry_axis, LOCK_STIFFNESS_FACTOR,
         )  # fmt: skip
-        if self.compiled:
-            torques, resistance, q_next, qd_next = self.kernel(
-                *arguments, *self._model, MAX_JOINT_SPEED
-            )
-            for i in running:
-                sim = self.sims[i]
-                sim.scope.set_torques(torques[i])
-                sim.end_substep(h, float(resistance[i]), state=(q_next[i], qd_next[i]))
-            return
         torques, resistance = self.kernel(*arguments)
         for i in running:
             sim = self.sims[i]
@@ -222,6 +294,13 @@ class BatchedPhysics:
 
 
 _EMPTY_GRID = np.zeros((2, 2, 2), dtype=np.float32)
+
+
+def _step_limits() -> tuple[float, float, float]:
+    """The simulator's fault joint speed (rad/s), fault joint angle (rad) and refine joint speed
+    (rad/s), read when used (a test may lower the refine threshold to force redos)."""
+    m = simulator_module
+    return m._FAULT_JOINT_SPEED, m._FAULT_JOINT_ANGLE, m._REFINE_JOINT_SPEED
 
 
 @numba.njit(cache=True)
@@ -287,19 +366,26 @@ def batched_substep_torques(
 
 
 @numba.njit(cache=True)
-def batched_substep_states(
+def batched_control_step(
     active: np.ndarray,
+    substeps: int,
+    mass_every: int,
+    counts: np.ndarray,
+    h: float,
     q: np.ndarray,
     qd: np.ndarray,
+    actuators: np.ndarray,
+    increment: np.ndarray,
+    resistance: np.ndarray,
+    max_insertion_force: float,
+    rotations: np.ndarray,
+    entry_position: np.ndarray,
+    entry_axis: np.ndarray,
     offsets: np.ndarray,
     segment_all: np.ndarray,
     along_all: np.ndarray,
     arc_all: np.ndarray,
     weight_all: np.ndarray,
-    base_position: np.ndarray,
-    base_rotation: np.ndarray,
-    base_speed: np.ndarray,
-    h: float,
     gap: float,
     radius: float,
     has_wall: np.ndarray,
@@ -315,13 +401,13 @@ def batched_substep_states(
     mass: np.ndarray,
     system: np.ndarray,
     damping: np.ndarray,
+    spring_damping: np.ndarray,
+    drag: float,
     stiffness: np.ndarray,
     angle_limit: np.ndarray,
     bend_joints: np.ndarray,
     push_limit: np.ndarray,
-    bend_per_joint: np.ndarray,
-    bias: np.ndarray,
-    entry_axis: np.ndarray,
+    bend_segments: int,
     lock_factor: float,
     axis: np.ndarray,
     joint_position: np.ndarray,
@@ -329,27 +415,133 @@ def batched_substep_states(
     link_inertia: np.ndarray,
     link_com: np.ndarray,
     max_speed: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`batched_substep_torques` with compiled dynamics: per scope of ``active``, the bias
-    torques (``chain_dynamics.bias_torques``, written into ``bias``), the substep's torques and
-    resistance, and the joint state one substep on (``chain_dynamics.euler_step``). Returns
-    torques (B, 2N) mN*mm, resistances (B,) N, and q (B, 2N) rad, qd (B, 2N) rad/s after."""
+    fault_speed: float,
+    fault_angle: float,
+    refine_speed: float,
+) -> tuple:
+    """A whole control step of ``substeps`` substeps of ``h`` (s) for each scope of ``active``
+    with compiled dynamics, as :meth:`ScopeSimulator.step` runs them one by one: per substep the
+    actuators move by ``increment`` (insertion mm, roll rad, bend rad; the insertion held while
+    the drive's ``resistance`` (N) exceeds ``max_insertion_force``), the mass matrix and the
+    implicit system are refreshed every ``mass_every`` substeps (``counts``: substeps so far;
+    ``mass``, ``system``, ``damping`` updated in place), then the bias torques, the substep's
+    torques (``substep_torques``) and the step of the joints (``euler_step``). The base pose of
+    substep k is ``entry_position + entry_axis * insertion`` and ``rotations[b, k]``. A scope
+    stops after a substep that faults (joint speed >= ``fault_speed`` rad/s or angle >=
+    ``fault_angle`` rad, or not finite) or goes unsettled (speed > ``refine_speed``).
+
+    Returns per scope (rows of ``active``; others zero): q, qd (B, 2N) after; actuators (B, 3)
+    reached; base speed (B, 2) (mm/s, rad/s) and drive resistance (B,) N of the last substep;
+    its torques (B, 2N) mN*mm; substeps done (B,); the largest joint speed (B,) rad/s after
+    the last one; fault (B,); whether the mass matrix was refreshed (B,).
+    """
     count, dof = q.shape
+    q_out = np.zeros((count, dof))
+    qd_out = np.zeros((count, dof))
+    reached = np.zeros((count, 3))
+    speed = np.zeros((count, 2))
+    drive = np.zeros(count)
+    torques = np.zeros((count, dof))
+    done = np.zeros(count, dtype=np.int64)
+    peak = np.zeros(count)
+    fault = np.zeros(count, dtype=np.bool_)
+    updated = np.zeros(count, dtype=np.bool_)
     for k in range(active.shape[0]):
         b = active[k]
-        bias[b] = bias_torques(q[b], qd[b], axis, joint_position, link_mass, link_inertia, link_com)
-    torques, resistance = batched_substep_torques(
-        active, q, qd, offsets, segment_all, along_all, arc_all, weight_all, base_position,
-        base_rotation, base_speed, h, gap, radius, has_wall, grids, origin, inv_h, wall,
-        wall_min_depth, has_sheath, sheath, sheath_size, laws, mass, system, damping, stiffness,
-        angle_limit, bend_joints, push_limit, bend_per_joint, bias, entry_axis, lock_factor,
-    )  # fmt: skip
-    q_next = np.zeros((count, dof))
-    qd_next = np.zeros((count, dof))
-    for k in range(active.shape[0]):
-        b = active[k]
-        q_next[b], qd_next[b] = euler_step(
-            q[b], qd[b], torques[b], bias[b], h, max_speed, axis, joint_position, link_mass,
-            link_inertia, link_com,
-        )  # fmt: skip
-    return torques, resistance, q_next, qd_next
+        qb = q[b].copy()
+        qdb = qd[b].copy()
+        insertion, roll, bend = actuators[b, 0], actuators[b, 1], actuators[b, 2]
+        res = resistance[b]
+        for s in range(substeps):
+            step_in = increment[b, 0]
+            if step_in > 0 and res > max_insertion_force:
+                step_in = 0.0  # the insertion drive slips against the wall
+            speed[b, 0] = step_in / h
+            speed[b, 1] = increment[b, 1] / h
+            insertion = insertion + step_in
+            roll = roll + increment[b, 1]
+            bend = bend + increment[b, 2]
+            if (counts[b] + s) % mass_every == 0:
+                _refresh_system(
+                    qb,
+                    mass[b],
+                    system[b],
+                    damping[b],
+                    spring_damping,
+                    drag,
+                    h,
+                    axis,
+                    joint_position,
+                    link_mass,
+                    link_inertia,
+                    link_com,
+                )
+                updated[b] = True
+            position = entry_position[b] + entry_axis[b] * insertion
+            bias = bias_torques(qb, qdb, axis, joint_position, link_mass, link_inertia, link_com)
+            torque, res = substep_torques(
+                qb, qdb, offsets, segment_all, along_all, arc_all, weight_all, position,
+                rotations[b, s], speed[b, 0], speed[b, 1], h, gap, radius, has_wall[b], grids[b],
+                origin[b], inv_h[b], wall[b, 0], wall[b, 1], wall[b, 2], wall_min_depth[b],
+                has_sheath[b], sheath[b, 0], sheath[b, 1], sheath_size[b, 0], sheath_size[b, 1],
+                laws[b], mass[b], system[b], damping[b], stiffness, angle_limit, bend_joints,
+                push_limit, bend / bend_segments, bias, entry_axis[b], lock_factor,
+            )  # fmt: skip
+            qb, qdb = euler_step(
+                qb, qdb, torque, bias, h, max_speed, axis, joint_position, link_mass,
+                link_inertia, link_com,
+            )  # fmt: skip
+            torques[b] = torque
+            done[b] = s + 1
+            fastest = _abs_max(qdb)
+            peak[b] = fastest
+            if not (fastest < fault_speed and _abs_max(qb) < fault_angle):
+                fault[b] = True
+            if fault[b] or fastest > refine_speed:
+                break
+        q_out[b] = qb
+        qd_out[b] = qdb
+        reached[b, 0], reached[b, 1], reached[b, 2] = insertion, roll, bend
+        drive[b] = res
+    return q_out, qd_out, reached, speed, drive, torques, done, peak, fault, updated
+
+
+@numba.njit(cache=True)
+def _refresh_system(
+    q: np.ndarray,
+    mass: np.ndarray,
+    system: np.ndarray,
+    damping: np.ndarray,
+    spring_damping: np.ndarray,
+    drag: float,
+    h: float,
+    axis: np.ndarray,
+    joint_position: np.ndarray,
+    link_mass: np.ndarray,
+    link_inertia: np.ndarray,
+    link_com: np.ndarray,
+) -> None:
+    """``ScopeChain.update_mass_matrix`` with compiled dynamics, into ``mass``, ``system`` and
+    ``damping`` (the same operations in the same order: ``np.diag(spring_damping) + drag * M``
+    and ``M + h * damping``)."""
+    matrix = mass_matrix(q, axis, joint_position, link_mass, link_inertia, link_com)
+    dof = q.shape[0]
+    for i in range(dof):
+        for j in range(dof):
+            diagonal = spring_damping[i] if i == j else 0.0
+            mass[i, j] = matrix[i, j]
+            damping[i, j] = diagonal + drag * matrix[i, j]
+            system[i, j] = matrix[i, j] + h * damping[i, j]
+
+
+@numba.njit(cache=True)
+def _abs_max(values: np.ndarray) -> float:
+    """``np.abs(values).max()``: NaN if any value is NaN."""
+    largest = 0.0
+    for i in range(values.shape[0]):
+        a = abs(values[i])
+        if a != a:
+            return a
+        if a > largest:
+            largest = a
+    return largest

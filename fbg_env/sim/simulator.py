@@ -231,11 +231,15 @@ class ScopeSimulator:
         return pose
 
     def _base_pose(self, state: ActuatorState) -> tuple[np.ndarray, np.ndarray]:
-        rotation = self.scene.entry_rotation @ rot_z(state.roll_rad)
+        rotation = self.base_rotation(state.roll_rad)
         position = (
             self.scene.entry_position_mm + self.scene.entry_rotation[:, 2] * state.insertion_mm
         )
         return position, rotation
+
+    def base_rotation(self, roll_rad: float) -> np.ndarray:
+        """Rotation matrix (3, 3) of the tube base in the world at roll ``roll_rad`` (rad)."""
+        return self.scene.entry_rotation @ rot_z(roll_rad)
 
     def _place_base(self, state: ActuatorState) -> None:
         if self._engine_pose_lazy:
@@ -508,6 +512,40 @@ class ScopeSimulator:
             if not self._engine_pose_lazy:  # the GUI draws every substep
                 self.sync_engine_pose()
         self.end_substep_state(h)
+
+    def end_control_substeps(
+        self,
+        actuators: ActuatorState,
+        state: tuple[np.ndarray, np.ndarray],
+        base_speed: tuple[float, float],
+        resistance_n: float,
+        torque: np.ndarray,
+        substeps: int,
+        h: float,
+        max_joint_speed: float,
+        fault: bool,
+    ) -> None:
+        """Take the state ``substeps`` compiled substeps of ``h`` (s) left (the batched control
+        step, :func:`~fbg_env.sim.batched.batched_control_step`): the ``actuators`` and joint
+        ``state`` reached, the last substep's base speed (mm/s, rad/s), drive resistance (N)
+        and torques (mN*mm), its largest joint speed (rad/s) and whether it faulted: what
+        :meth:`_substep` and :meth:`end_substep` would have left, substep by substep."""
+        if self.dynamics != "compiled":
+            raise ValueError("end_control_substeps: only with compiled dynamics")
+        self.actuators = actuators
+        self._place_base(actuators)
+        self._base_speed = base_speed
+        self._resistance_n = resistance_n
+        self.scope.set_torques(torque)
+        self._state = state
+        self._engine_joints_stale = True
+        self.substeps += substeps
+        for _ in range(substeps):  # the same sum as substep by substep
+            self.time_s += h
+        self._contact = None
+        self._max_joint_speed = max_joint_speed
+        if fault:
+            self.physics_fault = True
 
     def end_substep_state(self, h: float) -> None:
         """The bookkeeping after a substep of ``h`` (s) reached the joint state now held: time,

@@ -4,7 +4,8 @@ angles and the implicit solve, as :meth:`ScopeSimulator._substep
 
 The single simulator calls :func:`substep_torques` for its substep where it can (SDF contact of
 at most one gridded wall and one sheath, a scene without actuated bodies, no tip load), and the
-batched driver (:func:`fbg_env.sim.batched.batched_substep_torques`) calls it per scope: both run
+batched driver (:func:`fbg_env.sim.batched.batched_substep_torques` and
+:func:`~fbg_env.sim.batched.batched_control_step`) calls it per scope: both run
 the same compiled functions, so the physics is the same to the last bit.
 """
 

@@ -135,6 +135,9 @@ def test_paper_comparison_puts_the_papers_numbers_beside_ours(data) -> None:
     assert lines[3].split(" | ")[2] == "–"
     assert PAPER_TABLES["static"]["Conv1D"]["tip_position_error_mm"] == {"mean": 0.93, "std": 1.03}
     assert paper_row("model") == "Model" and paper_row("fc") == "FC" and paper_row("oracle") == ""
+    # the curvature-vector variant is compared with the paper's Conv1D; the kidney one is not
+    assert paper_row("paper_conv1d_components+kalman") == "Conv1D"
+    assert paper_row("conv1d_kidney") == ""
     with pytest.raises(ValueError, match="the paper has tables for"):
         format_comparison("kidney", ours, names)
 

@@ -143,11 +143,17 @@ def test_cli_trains_and_reports_clear_errors(data, tmp_path: Path, capsys) -> No
                 "--no-progress",
                 "--threads",
                 "1",
+                "--shape-weight",
+                "4",
             ]
         )
         == 0
     )
     assert '"epochs_run": 1' in capsys.readouterr().out and out.is_file()
+    assert load_checkpoint(out)["config"]["shape_weight"] == 4.0  # the flag reaches the recipe
+    with pytest.raises(SystemExit):
+        main_train(["--kind", "fc", "--data", str(path), "--out", str(out), "--shape-weight", "-1"])
+    assert "shape_weight must be >= 0" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exit_info:
         main_train(["--kind", "fc", "--data", str(tmp_path / "none.npz"), "--out", str(out)])
     assert exit_info.value.code == 2

@@ -235,6 +235,37 @@ def _drive(sims, physics: BatchedPhysics | None, steps: int, seed: int):
     return [np.concatenate(sim.joint_state_now) for sim in sims], resistance
 
 
+def test_a_blow_up_in_the_compiled_control_step_faults_that_scope_alone() -> None:
+    """A joint state that blows up in the first substep (one scope's rates set past the fault
+    speed): the batched compiled step stops that scope there and flags the fault, as the single
+    simulator does (its refined redo faults too), and the other scope steps on untouched."""
+    alone, together = (
+        [_kidney_sim("compiled") for _ in range(2)],
+        [_kidney_sim("compiled") for _ in range(2)],
+    )
+    physics = BatchedPhysics(together)
+    for sims in (alone, together):
+        q, qd = sims[1].joint_state_now
+        sims[1]._state = (q, np.full_like(qd, 5e3))  # 5,000 rad/s: a blow-up
+    targets = [ActuatorState(s.actuators.insertion_mm + 1.0, 0.1, 0.2) for s in alone]
+    for sim, target in zip(alone, targets, strict=True):
+        sim.step(target, 0.05)
+    physics.step(range(2), targets, 0.05)
+    assert [s.physics_fault for s in alone] == [False, True]
+    assert [s.physics_fault for s in together] == [False, True]
+    for a, b in zip(alone, together, strict=True):
+        np.testing.assert_array_equal(
+            np.concatenate(a.joint_state_now), np.concatenate(b.joint_state_now)
+        )
+        assert (a.substeps, a.time_s, a.actuators) == (b.substeps, b.time_s, b.actuators)
+        assert a.refined_steps == b.refined_steps
+    with pytest.raises(ValueError, match="only with compiled dynamics"):
+        _kidney_sim("pybullet").end_control_substeps(
+            ActuatorState(), (np.zeros(1), np.zeros(1)), (0.0, 0.0), 0.0, np.zeros(1), 1, 0.025,
+            0.0, False,
+        )  # fmt: skip
+
+
 @pytest.mark.parametrize("dynamics", ["pybullet", "compiled"])
 def test_batched_physics_is_the_single_simulator_bit_for_bit(monkeypatch, dynamics: str) -> None:
     """Kidney scopes (batched), one in free space (batched, no fields) and one on the probe bench
