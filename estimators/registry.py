@@ -37,6 +37,9 @@ _TRAIN_FLAGS = {
     "conv1d": "--kind conv1d",
     "conv1d_components": "--kind conv1d --head components",
     "conv1d_kidney": "--kind conv1d --head components --data data/kidney_train_mixed.npz",
+    "conv1d_augmented": (
+        "--kind conv1d --head components --shape-weight 30 --data data/static_wide.npz"
+    ),
     "paper_fc": "--kind fc --data data/static_paper.npz",
     "paper_lstm": "--kind lstm --data data/static_paper.npz",
     "paper_conv1d": "--kind conv1d --data data/static_paper.npz",
@@ -49,7 +52,8 @@ _TRAIN_FLAGS = {
 #: networks trained on the multi-device static set, the ``paper_*`` ones trained on one device
 #: (the paper's protocol, for Tables I and II: the paper's three networks and recipe, and beside
 #: them ``paper_conv1d_components``, the curvature-vector head with the shape loss weighted 30x),
-#: and ``conv1d_kidney``, trained on kidney data.
+#: ``conv1d_kidney``, trained on kidney data, and ``conv1d_augmented``, that recipe on probe-bench
+#: data measured by devices of 2.5x the calibration spread and 5x the temperature offset.
 LEARNED_KINDS = tuple(_TRAIN_FLAGS)
 
 

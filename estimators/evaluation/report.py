@@ -36,6 +36,7 @@ _DISPLAY = {
     "conv1d": "Conv1D",
     "conv1d_components": "Conv1D (kappa cos/sin head)",
     "conv1d_kidney": "Conv1D kidney (components head, kidney data)",
+    "conv1d_augmented": "Conv1D augmented (components head, shape loss x30, 2.5x device spread)",
     "paper_fc": "FC (one device)",
     "paper_lstm": "LSTM (one device)",
     "paper_conv1d": "Conv1D (one device)",
