@@ -192,12 +192,7 @@ class BatchedPhysics:
             for k in range(substeps):  # the rolls the substeps reach, as next_substep_state
                 roll = roll + step
                 self._rotations[i, k] = sim.base_rotation(roll)
-            scope = sim.scope
-            if self._mass_source[i] is not scope._mass:
-                self._mass[i] = scope._mass
-                self._system[i] = scope._system
-                self._damping[i] = scope._damping
-                self._mass_source[i] = scope._mass
+            self._load_system(i)
         config = first.config
         spring_damping = (config.relaxation_time_s + h) * first.scope.stiffness
         q_next, qd_next, actuators, speed, resistance, torques, done, peak, fault, updated = (
@@ -242,12 +237,7 @@ class BatchedPhysics:
             self._speed[i] = sim._base_speed
             self._bend[i] = state.bend_rad / self._bend_segments
             self._bias[i] = sim.client.bias_forces(sim.scope.name, q, qd)
-            scope = sim.scope
-            if self._mass_source[i] is not scope._mass:
-                self._mass[i] = scope._mass
-                self._system[i] = scope._system
-                self._damping[i] = scope._damping
-                self._mass_source[i] = scope._mass
+            self._load_system(i)
         active = np.asarray(running, dtype=np.int64)
         arguments = (
             active, self._q, self._qd, *self._geometry, self._position, self._rotation,
@@ -262,6 +252,16 @@ class BatchedPhysics:
             sim = self.sims[i]
             sim.scope.set_torques(torques[i])
             sim.end_substep(h, float(resistance[i]))
+
+    def _load_system(self, i: int) -> None:
+        """Copy scope ``i``'s mass matrix and implicit system into the kernel's arrays when the
+        scope has new ones (they change every ``mass_matrix_every`` substeps)."""
+        scope = self.sims[i].scope
+        if self._mass_source[i] is not scope._mass:
+            self._mass[i] = scope._mass
+            self._system[i] = scope._system
+            self._damping[i] = scope._damping
+            self._mass_source[i] = scope._mass
 
     def _refresh_fields(self, batch: list[int]) -> None:
         """Load each scope's wall and sheath into the kernel's arrays when they changed (an
