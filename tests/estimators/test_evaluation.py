@@ -170,3 +170,53 @@ def test_location_error_over_strong_contacts_leaves_out_the_light_ones(data) -> 
     header = format_table({"x": result}, strong_contacts=True).splitlines()[0]
     assert header.endswith("| Force location error, contacts >= 0.1 N (mm) |")
     assert "contacts >=" not in format_table({"x": result}).splitlines()[0]
+
+
+def test_location_by_force_example_scores_misses_as_the_tables_do(tmp_path) -> None:
+    """``examples/location_error_by_force.py``: a contact the network reports is scored at its
+    reported location both ways; one it misses costs its whole arc position as reported (the
+    accuracy tables' rule) and only the argmax's error the other way. The script rejects a
+    missing data file with exit status 2."""
+    import importlib.util
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    path = root / "examples" / "location_error_by_force.py"
+    spec = importlib.util.spec_from_file_location("location_error_by_force", path)
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    data = make_dataset(60, seed=4, contact_probability=0.8)
+    arcs = np.asarray(data.node_arc_mm)
+    rng = np.random.default_rng(0)
+
+    class Scripted:
+        """Predicts a distribution peaked at a known node; a contact for every other row."""
+
+        node_arc_mm = arcs
+
+        def predict(self, strains: np.ndarray) -> dict[str, np.ndarray]:
+            n = strains.shape[0]
+            self.peak = rng.integers(0, arcs.size, n)
+            distribution = np.zeros((n, arcs.size))
+            distribution[np.arange(n), self.peak] = 1.0
+            self.contact = np.arange(n) % 2 == 0
+            location = np.where(self.contact, arcs[self.peak], 0.0)
+            return {"force_distribution_n": distribution, "force_location_mm": location}
+
+    scripted = Scripted()
+    force, reported, argmax = example.location_errors(scripted, data, batch_size=1000)
+    contact = np.asarray(data.contact, dtype=bool)
+    true = data.force_location_mm[contact]
+    hit, peak = scripted.contact[contact], arcs[scripted.peak][contact]
+    np.testing.assert_array_equal(force, data.force_n[contact])
+    np.testing.assert_array_equal(argmax, np.abs(peak - true))
+    np.testing.assert_array_equal(reported[hit], argmax[hit])
+    np.testing.assert_array_equal(reported[~hit], true[~hit])  # a miss costs its whole arc
+    assert hit.any() and (~hit).any()
+    result = subprocess.run(
+        [sys.executable, str(path), "--data", str(tmp_path / "none.npz"), "--estimator", "conv1d"],
+        capture_output=True, text=True, timeout=120, cwd=root,
+    )  # fmt: skip
+    assert result.returncode == 2 and "no such file" in result.stderr
