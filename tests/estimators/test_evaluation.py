@@ -172,19 +172,20 @@ def test_location_error_over_strong_contacts_leaves_out_the_light_ones(data) -> 
     assert "contacts >=" not in format_table({"x": result}).splitlines()[0]
 
 
-def test_location_by_force_example_scores_misses_as_the_tables_do(tmp_path) -> None:
-    """``examples/location_error_by_force.py``: a contact the network reports is scored at its
-    reported location both ways; one it misses costs its whole arc position as reported (the
-    accuracy tables' rule) and only the argmax's error the other way. The script rejects a
-    missing data file with exit status 2."""
+def test_errors_by_force_example_scores_misses_as_the_tables_do(tmp_path) -> None:
+    """``examples/errors_by_force.py``: a contact the network reports is scored at its reported
+    location both ways; one it misses costs its whole arc position as reported (the accuracy
+    tables' rule) and only the argmax's error the other way; rows without contact have no
+    location error; the force error is in mN. The script rejects a missing data file with exit
+    status 2."""
     import importlib.util
     import subprocess
     import sys
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[2]
-    path = root / "examples" / "location_error_by_force.py"
-    spec = importlib.util.spec_from_file_location("location_error_by_force", path)
+    path = root / "examples" / "errors_by_force.py"
+    spec = importlib.util.spec_from_file_location("errors_by_force", path)
     example = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(example)
     data = make_dataset(60, seed=4, contact_probability=0.8)
@@ -202,15 +203,26 @@ def test_location_by_force_example_scores_misses_as_the_tables_do(tmp_path) -> N
             distribution = np.zeros((n, arcs.size))
             distribution[np.arange(n), self.peak] = 1.0
             self.contact = np.arange(n) % 2 == 0
+            self.force = np.where(self.contact, 0.3, 0.0)
             location = np.where(self.contact, arcs[self.peak], 0.0)
-            return {"force_distribution_n": distribution, "force_location_mm": location}
+            return {
+                "force_distribution_n": distribution,
+                "force_location_mm": location,
+                "force_n": self.force,
+            }
 
     scripted = Scripted()
-    force, reported, argmax = example.location_errors(scripted, data, batch_size=1000)
+    errors = example.sample_errors(scripted, data, batch_size=1000)
     contact = np.asarray(data.contact, dtype=bool)
+    np.testing.assert_array_equal(errors["contact"], contact)
+    np.testing.assert_allclose(
+        errors["force_error_mn"], 1000 * np.abs(scripted.force - data.force_n)
+    )
+    assert np.isnan(errors["location_error_mm"][~contact]).all()
     true = data.force_location_mm[contact]
+    reported = errors["location_error_mm"][contact]
+    argmax = errors["argmax_location_error_mm"][contact]
     hit, peak = scripted.contact[contact], arcs[scripted.peak][contact]
-    np.testing.assert_array_equal(force, data.force_n[contact])
     np.testing.assert_array_equal(argmax, np.abs(peak - true))
     np.testing.assert_array_equal(reported[hit], argmax[hit])
     np.testing.assert_array_equal(reported[~hit], true[~hit])  # a miss costs its whole arc

@@ -1,0 +1,101 @@
+"""Where do a learned estimator's force errors come from? Its mean force magnitude error (mN)
+and force location error (mm), binned by the true contact force. The location error is given
+with the estimator's contact threshold (the metric of the accuracy tables: an estimate that
+reports no contact has location 0) and with the paper's rule applied always (the argmax of the
+force distribution, whatever the force).
+
+Run: ``python examples/errors_by_force.py --data data/static_paper.npz
+--estimator paper_conv1d_components`` (``--all-rows`` scores every row; by default a static set
+is scored on the 20 % the networks never trained on, as ``fbg evaluate-estimators`` does).
+Prints a table: per force bin (rows without contact first), the rows in it and their errors,
+then every row and the rows within the probe bench's 0.5 N training range.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+from pathlib import Path
+
+import numpy as np
+
+from estimators.data import StrainDataset
+from estimators.evaluation.report import SPLIT_SEED, VALIDATION_FRACTION
+from estimators.learned import LearnedEstimator
+from estimators.registry import available_estimators, make_estimator
+
+#: Bin edges of the true contact force, N (the last bin is open).
+FORCE_BINS_N = (0.0, 0.02, 0.05, 0.1, 0.2, 0.5, np.inf)
+
+#: The largest probe force of the static data sets, N (the networks' training range).
+TRAINING_RANGE_N = 0.5
+
+
+def sample_errors(
+    estimator: LearnedEstimator, dataset: StrainDataset, batch_size: int = 4096
+) -> dict[str, np.ndarray]:
+    """Per row of ``dataset``: the true force (N) and contact flag, the force magnitude error
+    (mN), and the location error (mm, NaN without a true contact) as reported (location 0 below
+    the contact threshold) and with the distribution's argmax always."""
+    force, reported, argmax = [], [], []
+    for start in range(0, len(dataset), batch_size):
+        p = estimator.predict(dataset.strains_ue[start : start + batch_size])
+        force.append(p["force_n"])
+        reported.append(p["force_location_mm"])
+        argmax.append(estimator.node_arc_mm[np.argmax(p["force_distribution_n"], axis=1)])
+    contact = np.asarray(dataset.contact, dtype=bool)
+    true = np.where(contact, dataset.force_location_mm, np.nan)
+    return {
+        "true_force_n": np.asarray(dataset.force_n, dtype=np.float64),
+        "contact": contact,
+        "force_error_mn": 1000.0 * np.abs(np.concatenate(force) - dataset.force_n),
+        "location_error_mm": np.abs(np.concatenate(reported) - true),
+        "argmax_location_error_mm": np.abs(np.concatenate(argmax) - true),
+    }
+
+
+def _row(label: str, errors: dict[str, np.ndarray], rows: np.ndarray) -> str:
+    located = rows & errors["contact"]
+    loc = errors["location_error_mm"][located].mean() if located.any() else np.nan
+    arg = errors["argmax_location_error_mm"][located].mean() if located.any() else np.nan
+    force = errors["force_error_mn"][rows].mean()
+    loc_text, arg_text = ("-", "-") if np.isnan(loc) else (f"{loc:.2f}", f"{arg:.2f}")
+    return f"{label:<18}{rows.sum():>7}{force:>12.1f}{loc_text:>15}{arg_text:>13}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, required=True, help="a StrainDataset (.npz)")
+    parser.add_argument("--estimator", required=True, help="a learned estimator's name")
+    parser.add_argument("--all-rows", action="store_true", help="score every row, not a split")
+    args = parser.parse_args()
+    if not args.data.is_file():
+        parser.error(f"--data: no such file {args.data}")
+    if args.estimator not in available_estimators():
+        parser.error(f"--estimator: unknown {args.estimator!r}; valid: {available_estimators()}")
+    estimator = make_estimator(args.estimator)
+    if not isinstance(estimator, LearnedEstimator):
+        parser.error(f"--estimator must be a learned network (no '+kalman'), got {args.estimator}")
+    dataset = StrainDataset.load(args.data)
+    if dataset.metadata.get("kind") == "static" and not args.all_rows:
+        _, dataset = dataset.split(1.0 - VALIDATION_FRACTION, np.random.default_rng(SPLIT_SEED))
+    errors = sample_errors(estimator, dataset)
+    force, contact = errors["true_force_n"], errors["contact"]
+    print(f"{args.estimator} on {args.data} ({len(dataset)} rows, {contact.sum()} in contact)")
+    print(
+        f"{'true force (N)':<18}{'rows':>7}{'force (mN)':>12}{'location (mm)':>15}"
+        f"{'argmax (mm)':>13}"
+    )
+    if (~contact).any():
+        print(_row("no contact", errors, ~contact))
+    for low, high in itertools.pairwise(FORCE_BINS_N):
+        rows = contact & (force >= low) & (force < high)
+        label = f">= {low:g}" if np.isinf(high) else f"{low:g}-{high:g}"
+        if rows.any():
+            print(_row(label, errors, rows))
+    print(_row("all", errors, np.ones_like(contact)))
+    print(_row(f"<= {TRAINING_RANGE_N:g} (training)", errors, force <= TRAINING_RANGE_N))
+
+
+if __name__ == "__main__":
+    main()
