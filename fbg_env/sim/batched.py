@@ -35,7 +35,7 @@ from numba.typed import List as TypedList
 from fbg_env.sim import simulator as simulator_module
 from fbg_env.sim.chain_dynamics import bias_torques, euler_step, mass_matrix
 from fbg_env.sim.scenes import Scene
-from fbg_env.sim.scope import LOCK_STIFFNESS_FACTOR, MAX_JOINT_SPEED
+from fbg_env.sim.scope import LOCK_STIFFNESS_FACTOR, MAX_JOINT_SPEED, implicit_system
 from fbg_env.sim.sdf_contact import SPECULATIVE_GAP_MM, SdfContact
 from fbg_env.sim.simulator import ActuatorState, ScopeSimulator, StepPlan
 from fbg_env.sim.substep_kernel import substep_torques
@@ -187,14 +187,13 @@ class BatchedPhysics:
             self._increment[i] = increment
             self._counts[i] = sim.substeps
             self._resistance[i] = sim._resistance_n
-            self._entry_position[i] = sim.scene.entry_position_mm
+            self._entry_position[i] = sim.scene.entry_position_mm  # the scene's, not the plan's
             roll, step = now.roll_rad, float(increment[1])
             for k in range(substeps):  # the rolls the substeps reach, as next_substep_state
                 roll = roll + step
                 self._rotations[i, k] = sim.base_rotation(roll)
             self._load_system(i)
         config = first.config
-        spring_damping = (config.relaxation_time_s + h) * first.scope.stiffness
         q_next, qd_next, actuators, speed, resistance, torques, done, peak, fault, updated = (
             self.kernel(
                 np.asarray(batch, dtype=np.int64), substeps, first.mass_matrix_every,
@@ -204,8 +203,9 @@ class BatchedPhysics:
                 config.tube_radius_mm, self._has_wall, self._grids, self._origin, self._inv_h,
                 self._wall, self._wall_min_depth, self._has_sheath, self._sheath,
                 self._sheath_size, self._laws, self._mass, self._system, self._damping,
-                spring_damping, config.drag_rate_per_s, *self._chain, self._bend_segments,
-                LOCK_STIFFNESS_FACTOR, *self._model, MAX_JOINT_SPEED, *_step_limits(),
+                config.relaxation_time_s, config.drag_rate_per_s, *self._chain,
+                self._bend_segments, LOCK_STIFFNESS_FACTOR, *self._model, MAX_JOINT_SPEED,
+                *_step_limits(),
             )
         )  # fmt: skip
         for i in batch:
@@ -401,7 +401,7 @@ def batched_control_step(
     mass: np.ndarray,
     system: np.ndarray,
     damping: np.ndarray,
-    spring_damping: np.ndarray,
+    relaxation_time_s: float,
     drag: float,
     stiffness: np.ndarray,
     angle_limit: np.ndarray,
@@ -423,8 +423,9 @@ def batched_control_step(
     with compiled dynamics, as :meth:`ScopeSimulator.step` runs them one by one: per substep the
     actuators move by ``increment`` (insertion mm, roll rad, bend rad; the insertion held while
     the drive's ``resistance`` (N) exceeds ``max_insertion_force``), the mass matrix and the
-    implicit system are refreshed every ``mass_every`` substeps (``counts``: substeps so far;
-    ``mass``, ``system``, ``damping`` updated in place), then the bias torques, the substep's
+    implicit system (``scope.implicit_system``: ``relaxation_time_s`` s, ``drag`` 1/s) are
+    refreshed every ``mass_every`` substeps (``counts``: substeps so far; ``mass``, ``system``,
+    ``damping`` updated in place), then the bias torques, the substep's
     torques (``substep_torques``) and the step of the joints (``euler_step``). The base pose of
     substep k is ``entry_position + entry_axis * insertion`` and ``rotations[b, k]``. A scope
     stops after a substep that faults (joint speed >= ``fault_speed`` rad/s or angle >=
@@ -462,20 +463,12 @@ def batched_control_step(
             roll = roll + increment[b, 1]
             bend = bend + increment[b, 2]
             if (counts[b] + s) % mass_every == 0:
-                _refresh_system(
-                    qb,
-                    mass[b],
-                    system[b],
-                    damping[b],
-                    spring_damping,
-                    drag,
-                    h,
-                    axis,
-                    joint_position,
-                    link_mass,
-                    link_inertia,
-                    link_com,
-                )
+                # ScopeChain.update_mass_matrix with compiled dynamics, into the rows.
+                matrix = mass_matrix(qb, axis, joint_position, link_mass, link_inertia, link_com)
+                damping_b, system_b = implicit_system(matrix, stiffness, relaxation_time_s, drag, h)
+                mass[b] = matrix
+                damping[b] = damping_b
+                system[b] = system_b
                 updated[b] = True
             position = entry_position[b] + entry_axis[b] * insertion
             bias = bias_torques(qb, qdb, axis, joint_position, link_mass, link_inertia, link_com)
@@ -504,34 +497,6 @@ def batched_control_step(
         reached[b, 0], reached[b, 1], reached[b, 2] = insertion, roll, bend
         drive[b] = res
     return q_out, qd_out, reached, speed, drive, torques, done, peak, fault, updated
-
-
-@numba.njit(cache=True)
-def _refresh_system(
-    q: np.ndarray,
-    mass: np.ndarray,
-    system: np.ndarray,
-    damping: np.ndarray,
-    spring_damping: np.ndarray,
-    drag: float,
-    h: float,
-    axis: np.ndarray,
-    joint_position: np.ndarray,
-    link_mass: np.ndarray,
-    link_inertia: np.ndarray,
-    link_com: np.ndarray,
-) -> None:
-    """``ScopeChain.update_mass_matrix`` with compiled dynamics, into ``mass``, ``system`` and
-    ``damping`` (the same operations in the same order: ``np.diag(spring_damping) + drag * M``
-    and ``M + h * damping``)."""
-    matrix = mass_matrix(q, axis, joint_position, link_mass, link_inertia, link_com)
-    dof = q.shape[0]
-    for i in range(dof):
-        for j in range(dof):
-            diagonal = spring_damping[i] if i == j else 0.0
-            mass[i, j] = matrix[i, j]
-            damping[i, j] = diagonal + drag * matrix[i, j]
-            system[i, j] = matrix[i, j] + h * damping[i, j]
 
 
 @numba.njit(cache=True)

@@ -179,10 +179,10 @@ class ScopeChain:
             self._mass = self.model.mass_matrix(q)
         else:
             self._mass = self.client.mass_matrix(self.name, q)
-        spring_damping = (self.config.relaxation_time_s + h) * self.stiffness
-        damping = np.diag(spring_damping) + self.config.drag_rate_per_s * self._mass
-        self._damping = damping
-        self._system = self._mass + h * damping  # damping holds h*K: the implicit spring
+        self._damping, self._system = implicit_system(
+            self._mass, self.stiffness, self.config.relaxation_time_s,
+            self.config.drag_rate_per_s, h,
+        )  # fmt: skip
 
     def apply_torques(
         self,
@@ -242,6 +242,30 @@ class ScopeChain:
     def sync_engine_joints(self, q: np.ndarray, qd: np.ndarray) -> None:
         """Set pybullet's joints to ``(q, qd)`` (with compiled dynamics, before drawing)."""
         self.client.reset_joints(self.name, self.joints, q, qd)
+
+
+@numba.njit(cache=True)
+def implicit_system(
+    mass: np.ndarray,
+    stiffness: np.ndarray,
+    relaxation_time_s: float,
+    drag_rate_per_s: float,
+    h: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The damping ``D = (relaxation_time + h) K + drag M`` (K the diagonal ``stiffness``,
+    mN*mm/rad) and the implicit system ``M + h D`` of mass matrix ``mass`` at substep ``h`` (s):
+    D holds h K, the implicit spring (module docstring). Element by element, as
+    ``np.diag((relaxation_time + h) * stiffness) + drag * M`` and ``M + h * D`` compute them."""
+    dof = mass.shape[0]
+    spring = relaxation_time_s + h
+    damping = np.empty((dof, dof))
+    system = np.empty((dof, dof))
+    for i in range(dof):
+        for j in range(dof):
+            diagonal = spring * stiffness[i] if i == j else 0.0
+            damping[i, j] = diagonal + drag_rate_per_s * mass[i, j]
+            system[i, j] = mass[i, j] + h * damping[i, j]
+    return damping, system
 
 
 @numba.njit(cache=True)
