@@ -11,12 +11,23 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
 
 #: The split every pretrained artefact uses: 20 % held out, generator seed 0.
 VALIDATION_FRACTION = 0.2
 SPLIT_SEED = 0
+
+
+def held_out(dataset: Any) -> Any:
+    """The rows of ``dataset`` (a StrainDataset) the pretrained networks never trained on: its
+    validation split (:data:`VALIDATION_FRACTION`, :data:`SPLIT_SEED`), drawn as training drew
+    it."""
+    _, rows = dataset.split(1.0 - VALIDATION_FRACTION, np.random.default_rng(SPLIT_SEED))
+    return rows
 
 
 def checkpoint_path(name: str) -> Path:

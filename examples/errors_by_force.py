@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from estimators.data import StrainDataset
-from estimators.evaluation.report import SPLIT_SEED, VALIDATION_FRACTION
 from estimators.learned import LearnedEstimator
+from estimators.pretrained_files import held_out
 from estimators.registry import available_estimators, make_estimator
 
 #: Bin edges of the true contact force, N (the last bin is open).
@@ -78,7 +78,7 @@ def main() -> None:
         parser.error(f"--estimator must be a learned network (no '+kalman'), got {args.estimator}")
     dataset = StrainDataset.load(args.data)
     if dataset.metadata.get("kind") == "static" and not args.all_rows:
-        _, dataset = dataset.split(1.0 - VALIDATION_FRACTION, np.random.default_rng(SPLIT_SEED))
+        dataset = held_out(dataset)
     errors = sample_errors(estimator, dataset)
     force, contact = errors["true_force_n"], errors["contact"]
     print(f"{args.estimator} on {args.data} ({len(dataset)} rows, {contact.sum()} in contact)")

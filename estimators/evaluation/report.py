@@ -20,7 +20,7 @@ import numpy as np
 from estimators.data import StrainDataset
 from estimators.evaluation.metrics import METRICS, evaluate, format_table
 from estimators.evaluation.paper_tables import PAPER_TABLES, format_comparison
-from estimators.pretrained_files import SPLIT_SEED, VALIDATION_FRACTION
+from estimators.pretrained_files import held_out
 from estimators.registry import (
     KALMAN_SUFFIX,
     available_estimators,
@@ -201,8 +201,8 @@ def main_evaluate(argv: Sequence[str] | None = None) -> int:
     if unknown:
         parser.error(f"unknown estimator(s) {unknown}; valid names: {', '.join(valid)}")
     static = StrainDataset.load(args.static)
-    _, held_out = static.split(1.0 - VALIDATION_FRACTION, np.random.default_rng(SPLIT_SEED))
-    sets = {"static": held_out}
+    static_rows = held_out(static)
+    sets = {"static": static_rows}
     if args.dynamic is not None:
         sets["dynamic"] = StrainDataset.load(args.dynamic)
     if args.robust is not None:
@@ -243,6 +243,6 @@ def main_evaluate(argv: Sequence[str] | None = None) -> int:
             )
 
     atomic_write(args.out / "estimators.csv", write_csv, binary=False)
-    plot = plot_examples(names, held_out, args.out / "estimators.png")
+    plot = plot_examples(names, static_rows, args.out / "estimators.png")
     print(f"\nwrote {args.out}/estimators_*.md, estimators.csv and {plot}")
     return 0

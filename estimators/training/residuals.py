@@ -13,10 +13,8 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
-
 from estimators.data import load_datasets
-from estimators.pretrained_files import SPLIT_SEED, VALIDATION_FRACTION, residuals_path
+from estimators.pretrained_files import held_out, residuals_path
 from estimators.registry import make_estimator
 from estimators.residual_stats import residual_variances
 
@@ -30,7 +28,7 @@ def fit_residuals(
     on (one file, or several concatenated as ``fbg train-estimator --data`` does) and save them
     (atomic JSON) where ``<name>+kalman`` finds them."""
     dataset = load_datasets(data_path)
-    _, validation = dataset.split(1.0 - VALIDATION_FRACTION, np.random.default_rng(SPLIT_SEED))
+    validation = held_out(dataset)
     estimator = make_estimator(name, num_nodes=validation.strains_ue.shape[1])
     stats = residual_variances(
         estimator,
