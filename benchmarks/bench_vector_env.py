@@ -10,7 +10,8 @@ count every sub-env: a vector step of N sub-envs is N env steps.
 Inside the vector step it also times (shares of the step): the batched physics
 (``BatchedPhysics.step``) and within it the pybullet calls (``stepSimulation``, joint states,
 torques, bias forces, mass matrices) and the one compiled contact-and-solve call per substep;
-the ground-truth read-out (``ScopeSimulator.ground_truth``); the estimator call; the rest
+the ground-truth read-out (``BatchedPhysics.ground_truths``, all sub-envs in one compiled
+call); the estimator call; the rest
 (sensor, observation, reward, info, Python glue). The vector env runs with each ``dynamics``:
 ``"pybullet"`` (each scope's pybullet world steps it) and ``"compiled"`` (the vector env's
 default: the step in the compiled call, :mod:`fbg_env.sim.chain_dynamics`), and compiled over
@@ -95,9 +96,9 @@ class VectorWorkload:
         self.timers["physics"].call = env.physics.step
         env.physics.step = self.timers["physics"]
         env.physics.kernel = self.timers["kernel"]
+        env.physics.ground_truths = _shared(self.timers["truth"], env.physics.ground_truths)
         for sub in env.envs:
             sim = sub.sim
-            sim.ground_truth = _shared(self.timers["truth"], sim.ground_truth)
             for name in PYBULLET_CALLS:
                 setattr(
                     sim.client, name, _shared(self.timers["pybullet"], getattr(sim.client, name))

@@ -278,9 +278,12 @@ class FBGUreteroscopeEnv(gym.Env):
         )
         return target, clipped
 
-    def read_truth(self) -> GroundTruth | None:
-        """The ground truth after the physics of a step, None on a physics fault."""
-        truth = self.sim.ground_truth()
+    def read_truth(self, truth: GroundTruth | None = None) -> GroundTruth | None:
+        """The ground truth after the physics of a step, None on a physics fault; ``truth``:
+        the simulator's ground truth when the caller has read it already (the vector env reads
+        all its scopes' in one call)."""
+        if truth is None:
+            truth = self.sim.ground_truth()
         if self.sim.physics_fault or not truth.is_finite():
             return None
         return truth

@@ -285,9 +285,10 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         good: list[int] = []
         truths: list[GroundTruth] = []
         strains: list[np.ndarray] = []
+        read = self.physics.ground_truths(rows)
         for i, (_, clipped) in zip(rows, prepared, strict=True):
             env = self.envs[i]
-            truth = env.read_truth()
+            truth = env.read_truth(read[i])
             if truth is None:
                 results[i] = env._fault(clipped)
                 continue

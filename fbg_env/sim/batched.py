@@ -34,11 +34,15 @@ from numba.typed import List as TypedList
 
 from fbg_env.sim import simulator as simulator_module
 from fbg_env.sim.chain_dynamics import bias_torques, euler_step, mass_matrix
+from fbg_env.sim.contact_state import contacts_from_rows
+from fbg_env.sim.ground_truth import GroundTruth
+from fbg_env.sim.readout_kernels import batched_readout
 from fbg_env.sim.scenes import Scene
 from fbg_env.sim.scope import LOCK_STIFFNESS_FACTOR, MAX_JOINT_SPEED, implicit_system
 from fbg_env.sim.sdf_contact import SPECULATIVE_GAP_MM, SdfContact
 from fbg_env.sim.simulator import ActuatorState, ScopeSimulator, StepPlan
 from fbg_env.sim.substep_kernel import substep_torques
+from fbg_env.utils.rotations import rot_z
 
 
 def batchable(sim: ScopeSimulator) -> bool:
@@ -116,6 +120,7 @@ class BatchedPhysics:
         self._sheath = np.zeros((count, 2, 3))  # entry, axis
         self._sheath_size = np.zeros((count, 2))  # radius, end depth
         self._laws = np.zeros((count, 2, 5))
+        self._field_of = np.zeros((count, 3), dtype=np.int64)
         self._entry_axis = np.zeros((count, 3))
         # The compiled control step's per-scope inputs (actuators, increments, substep counts,
         # drive resistance, entry position; base rotations per substep).
@@ -124,6 +129,7 @@ class BatchedPhysics:
         self._counts = np.zeros(count, dtype=np.int64)
         self._resistance = np.zeros(count)
         self._entry_position = np.zeros((count, 3))
+        self._entry_rotation = np.zeros((count, 3, 3))
         self._rotations = np.zeros((count, 0, 3, 3))
 
     # ------------------------------------------------------------------ stepping
@@ -188,15 +194,21 @@ class BatchedPhysics:
             self._counts[i] = sim.substeps
             self._resistance[i] = sim._resistance_n
             self._entry_position[i] = sim.scene.entry_position_mm  # the scene's, not the plan's
-            roll, step = now.roll_rad, float(increment[1])
-            for k in range(substeps):  # the rolls the substeps reach, as next_substep_state
-                roll = roll + step
-                self._rotations[i, k] = sim.base_rotation(roll)
+            self._entry_rotation[i] = sim.scene.entry_rotation
             self._load_system(i)
+        # The rolls the substeps reach, added one increment at a time as next_substep_state
+        # does (a cumulative sum adds in that order), and their base rotations
+        # (ScopeSimulator.base_rotation: the same products, slice by slice).
+        rows = np.asarray(batch, dtype=np.int64)
+        rolls = np.empty((len(batch), substeps + 1))
+        rolls[:, 0] = self._actuators[rows, 1]
+        rolls[:, 1:] = self._increment[rows, 1][:, None]
+        turns = rot_z(np.cumsum(rolls, axis=1)[:, 1:])
+        self._rotations[rows] = self._entry_rotation[rows][:, None] @ turns
         config = first.config
         q_next, qd_next, actuators, speed, resistance, torques, done, peak, fault, updated = (
             self.kernel(
-                np.asarray(batch, dtype=np.int64), substeps, first.mass_matrix_every,
+                rows, substeps, first.mass_matrix_every,
                 self._counts, h, self._q, self._qd, self._actuators, self._increment,
                 self._resistance, config.max_insertion_force_n, self._rotations,
                 self._entry_position, self._entry_axis, *self._geometry, SPECULATIVE_GAP_MM,
@@ -221,6 +233,50 @@ class BatchedPhysics:
                 (float(speed[i, 0]), float(speed[i, 1])), float(resistance[i]), torques[i].copy(),
                 int(done[i]), h, float(peak[i]), bool(fault[i]),
             )  # fmt: skip
+
+    # ------------------------------------------------------------------ read-out
+    def ground_truths(self, indices: Sequence[int]) -> dict[int, GroundTruth]:
+        """The ground truth now of simulators ``indices``, as each one's
+        :meth:`ScopeSimulator.ground_truth` gives it, bit for bit: the kinematics and the merged
+        contacts of all of them in one compiled call
+        (:func:`~fbg_env.sim.readout_kernels.batched_readout`). A simulator whose contacts that
+        call does not compute (:func:`batchable`, or a contact state already held) reads its
+        own."""
+        batch = [i for i in indices if batchable(self.sims[i]) and self.sims[i]._contact is None]
+        truths: dict[int, GroundTruth] = {}
+        if batch:
+            self._refresh_fields(batch)
+            poses = {}
+            for i in batch:
+                sim = self.sims[i]
+                q, qd = sim.joint_state_now
+                self._q[i] = q
+                self._qd[i] = qd
+                poses[i] = position, rotation = sim.base_pose(sim.actuators)
+                self._position[i] = position
+                self._rotation[i] = rotation
+                self._speed[i] = sim._base_speed
+            first = self.sims[batch[0]]
+            _, segment, along, arc, weight = self._geometry
+            out = batched_readout(
+                np.asarray(batch, dtype=np.int64), self._q, self._qd,
+                *first.readout_arguments(), self._position, self._rotation, self._speed,
+                segment, along, arc, weight, first.config.tube_radius_mm, self._has_wall,
+                self._grids, self._origin, self._inv_h, self._wall, self._wall_min_depth,
+                self._has_sheath, self._sheath, self._sheath_size, self._laws, self._field_of,
+                first.contact_merge_gap_mm,
+            )  # fmt: skip
+            values, index_rows, counts = out[10:]
+            for i in batch:
+                n = int(counts[i])
+                names = self._field_plans[i].names
+                contacts = contacts_from_rows(names, values[i, :n], index_rows[i, :n])
+                readout = tuple(array[i] for array in out[:10])
+                truths[i] = self.sims[i].truth_of_readout(readout, contacts, *poses[i])
+        for i in indices:
+            if i not in truths:
+                truths[i] = self.sims[i].ground_truth()
+        return truths
 
     def _substep(self, running: list[int], plans: dict[int, StepPlan], h: float) -> None:
         """One substep of the scopes ``running`` with pybullet's dynamics: the compiled
@@ -284,6 +340,7 @@ class BatchedPhysics:
             self._sheath[i] = (sheath.entry_mm, sheath.axis)
             self._sheath_size[i] = (sheath.radius_mm, sheath.end_depth_mm)
             self._laws[i] = plan.kernel_laws
+            self._field_of[i] = plan.field_of
             self._entry_axis[i] = sim.scene.entry_rotation[:, 2]
         if changed or len(self._grids) == 0:
             grids = TypedList()

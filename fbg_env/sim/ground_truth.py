@@ -235,10 +235,14 @@ class GroundTruth:
                 object.__setattr__(self, name, frozen)
 
     @classmethod
-    def trusted(cls, **fields) -> GroundTruth:
+    def trusted(cls, known_finite: bool | None = None, **fields) -> GroundTruth:
         """A record from float64 arrays its producer made (the simulator's, every step): frozen
-        in place, not copied."""
+        in place, not copied. ``known_finite``: whether every value is finite, when the
+        producer has checked it (what :meth:`is_finite` then returns)."""
         truth = object.__new__(cls)
+        fields.pop("_known_finite", None)  # a record rebuilt from another's vars() checks anew
+        if known_finite is not None:
+            truth.__dict__["_known_finite"] = bool(known_finite)
         for value in fields.values():
             if isinstance(value, np.ndarray):
                 value.setflags(write=False)
@@ -264,6 +268,9 @@ class GroundTruth:
 
     def is_finite(self) -> bool:
         """True when every array and every contact force is finite."""
+        known = self.__dict__.get("_known_finite")
+        if known is not None:
+            return known
         arrays = [v.ravel() for v in vars(self).values() if isinstance(v, np.ndarray)]
         arrays += [c.point_world_mm for c in self.contacts]
         arrays.append(np.array([c.force_n for c in self.contacts]))

@@ -6,16 +6,17 @@ This is the physics without Gym: tests, data generation and the environment all 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from fbg_env.sim.chain_kinematics import ChainKinematics
 from fbg_env.sim.contact_state import ContactState, contacts_from_rows
-from fbg_env.sim.ground_truth import Contact, CurvatureProfile, GroundTruth
+from fbg_env.sim.ground_truth import Contact, GroundTruth
 from fbg_env.sim.mesh_contact import MeshContact
 from fbg_env.sim.physics_client import PhysicsClient
-from fbg_env.sim.readout_kernels import chain_readout
+from fbg_env.sim.readout_kernels import scope_readout
 from fbg_env.sim.scenes import ProbeScene, Scene
 from fbg_env.sim.scope import DYNAMICS, LOCK_STIFFNESS_FACTOR, ScopeChain
 from fbg_env.sim.scope_config import ScopeConfig
@@ -603,48 +604,68 @@ class ScopeSimulator:
     # ------------------------------------------------------------------ read-out
     def ground_truth(self) -> GroundTruth:
         """The scope's true state now, sampled at the sensing nodes."""
-        points, last_frame, strains, profile = self._chain_readout()
-        node_points, tip_point = points[:-1], points[-1:]
-        means = self._node_average @ strains  # exact cell means of the piecewise profile
-        curvature, twist, axial = means[:, :2], means[:, 2], np.zeros(len(means))
         base_position, base_rotation = self.base_pose(self.actuators)
-        world = points @ base_rotation.T + base_position
+        return self.truth_of_readout(
+            self._readout(base_position, base_rotation), self.contacts(), base_position,
+            base_rotation,
+        )  # fmt: skip
+
+    def truth_of_readout(
+        self,
+        readout: tuple,
+        contacts: tuple[Contact, ...],
+        base_position: np.ndarray,
+        base_rotation: np.ndarray,
+    ) -> GroundTruth:
+        """The :class:`GroundTruth` of a :func:`~fbg_env.sim.readout_kernels.scope_readout`
+        result (its arrays are frozen in place), ``contacts`` and the base pose it was read at
+        (ValueError, as :meth:`ChainKinematics.profile_of` raises it, if the strains are not
+        finite)."""
+        points, world, strains, knot_curvature, knot_twist, curvature, magnitude = readout[:7]
+        twist, tip_orientation, finite = readout[7:]
+        if not finite and not np.isfinite(strains).all():
+            self.kinematics.profile_of(strains)  # raises its ValueError
+        for contact in contacts:
+            if not math.isfinite(contact.force_n + sum(contact.point_world_mm.tolist())):
+                finite = False
+        # The record's other values are finite by construction: the node arcs are checked at
+        # construction, the base pose comes from finite actuators, directions from finite
+        # curvature.
         return GroundTruth.trusted(
+            known_finite=bool(finite),
             node_arc_mm=self.node_arc_mm,
-            node_positions_base_mm=node_points,
+            node_positions_base_mm=points[:-1],
             node_positions_world_mm=world[:-1],
-            curvature_vector_per_m=np.ascontiguousarray(curvature),
-            curvature_per_m=np.hypot(curvature[:, 0], curvature[:, 1]),
+            curvature_vector_per_m=curvature,
+            curvature_per_m=magnitude,
             bend_direction_rad=np.arctan2(curvature[:, 1], curvature[:, 0]),
-            twist_rate_rad_per_m=np.ascontiguousarray(twist),
-            axial_strain=axial,
+            twist_rate_rad_per_m=twist,
+            axial_strain=np.zeros(len(twist)),
             tip_position_world_mm=world[-1],
-            tip_position_base_mm=tip_point[0],
-            tip_orientation_world=matrix_to_quaternion(base_rotation @ last_frame),
+            tip_position_base_mm=points[-1],
+            tip_orientation_world=tip_orientation,
             base_position_world_mm=base_position,
             base_orientation_world=self._base_quaternion(base_rotation),
-            contacts=self.contacts(),
-            profile=profile,
+            contacts=contacts,
+            profile=self.kinematics.profile_of_knots(knot_curvature, knot_twist),
             time_s=self.time_s,
         )
 
-    def _chain_readout(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, CurvatureProfile]:
-        """The kinematics of the ground truth in one compiled call
-        (:func:`~fbg_env.sim.readout_kernels.chain_readout`): the node and tip points (M + 1, 3)
-        mm and the last segment's frame (3, 3), tube base frame; the piece strains (N, 3) 1/m,
-        rad/m and their profile (ValueError, as :meth:`ChainKinematics.profile_of` raises it,
-        if they are not finite)."""
+    def readout_arguments(self) -> tuple:
+        """The chain's arguments of :func:`~fbg_env.sim.readout_kernels.scope_readout` after
+        the joint angles: joint offsets, piece lengths, the node and tip points' layout and the
+        nodes' cell-average map."""
         k = self.kinematics
+        return (k.joint_offsets_mm, k.piece_length_mm, *self._point_layout, self._node_average)
+
+    def _readout(self, base_position: np.ndarray, base_rotation: np.ndarray) -> tuple:
+        """:func:`~fbg_env.sim.readout_kernels.scope_readout` of the joint angles now."""
         q = self._state[0]
-        if q.shape != (2 * k.num_joints,):
-            raise ValueError(f"q: expected shape ({2 * k.num_joints},), got {q.shape}")
-        seg, along, arcs = self._point_layout
-        points, last_frame, strains, knot_curvature, knot_twist, finite = chain_readout(
-            q, k.joint_offsets_mm, k.piece_length_mm, seg, along, arcs
-        )
-        if not finite:
-            k.profile_of(strains)  # raises its ValueError
-        return points, last_frame, strains, k.profile_of_knots(knot_curvature, knot_twist)
+        if q.shape != (2 * self.kinematics.num_joints,):
+            raise ValueError(
+                f"q: expected shape ({2 * self.kinematics.num_joints},), got {q.shape}"
+            )
+        return scope_readout(q, *self.readout_arguments(), base_position, base_rotation)
 
     def _base_quaternion(self, rotation: np.ndarray) -> np.ndarray:
         """Quaternion (x, y, z, w) of the base rotation, kept with it (it changes with roll)."""
@@ -652,10 +673,16 @@ class ScopeSimulator:
             self._base_quat = (rotation, matrix_to_quaternion(rotation))
         return self._base_quat[1].copy()
 
+    @property
+    def contact_merge_gap_mm(self) -> float:
+        """Contact elements closer than this along the tube (mm, one tube diameter) are one
+        contact in the ground truth."""
+        return 2 * self.config.tube_radius_mm
+
     def contacts(self) -> tuple[Contact, ...]:
         """Contacts on the tube now, merged per touching body and run along the tube (elements
         closer than one tube diameter are one contact), largest first."""
-        gap = 2 * self.config.tube_radius_mm
+        gap = self.contact_merge_gap_mm
         if self._contact is None and isinstance(self.contact_model, SdfContact):
             # Not evaluated yet at this state: the merged contacts in one compiled call.
             q, qd = self._state

@@ -12,11 +12,12 @@ from fbg_env.anatomy.clinical_kidney import sample_kidney
 from fbg_env.envs.observation import ObservationScales, make_observation
 from fbg_env.envs.task import point_distance_mm
 from fbg_env.estimation.interface import Estimate
+from fbg_env.sim.batched import BatchedPhysics
 from fbg_env.sim.chain_kinematics import ChainKinematics
 from fbg_env.sim.contact_kernels import element_centres
 from fbg_env.sim.contact_state import ContactState, merge_runs
 from fbg_env.sim.ground_truth import Contact
-from fbg_env.sim.readout_kernels import chain_readout
+from fbg_env.sim.readout_kernels import chain_readout, scope_readout
 from fbg_env.sim.scenes import KidneyScene, ProbeScene
 from fbg_env.sim.scope import LOCK_STIFFNESS_FACTOR
 from fbg_env.sim.scope_config import ScopeConfig
@@ -70,6 +71,82 @@ def test_chain_readout_flags_non_finite_strains_and_ground_truth_raises() -> Non
             sim.ground_truth()
     finally:
         sim.close()
+
+
+def _reference_readout(sim: ScopeSimulator, q: np.ndarray, position, rotation) -> dict:
+    """ScopeSimulator.ground_truth's kinematics before the fused read-out: chain_readout,
+    then the cell means, the world points and the tip quaternion in numpy."""
+    k = sim.kinematics
+    seg, along, arcs = sim._point_layout
+    points, last, strains, _, _, _ = chain_readout(
+        q, k.joint_offsets_mm, k.piece_length_mm, seg, along, arcs
+    )
+    means = sim._node_average @ strains
+    curvature = np.ascontiguousarray(means[:, :2])
+    world = points @ rotation.T + position
+    return {
+        "points": points, "world": world, "curvature": curvature,
+        "magnitude": np.hypot(curvature[:, 0], curvature[:, 1]),
+        "twist": np.ascontiguousarray(means[:, 2]),
+        "orientation": matrix_to_quaternion(rotation @ last),
+    }  # fmt: skip
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_scope_readout_is_the_numpy_readout(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    sim = ScopeSimulator()
+    try:
+        q = rng.normal(0.0, 0.2, 2 * sim.kinematics.num_joints)
+        position = rng.normal(0.0, 50.0, 3)
+        rotation = rot_z(rng.uniform(-3, 3)) @ rot_x(rng.uniform(-3, 3))
+        out = scope_readout(q, *sim.readout_arguments(), position, rotation)
+        points, world, _, _, _, curvature, magnitude, twist, orientation, finite = out
+        expected = _reference_readout(sim, q, position, rotation)
+        assert finite
+        for name, value in zip(
+            ("points", "world", "curvature", "magnitude", "twist", "orientation"),
+            (points, world, curvature, magnitude, twist, orientation),
+            strict=True,
+        ):
+            assert same(value, expected[name]), name
+        position[1] = np.inf  # a non-finite world point is flagged
+        assert not scope_readout(q, *sim.readout_arguments(), position, rotation)[-1]
+    finally:
+        sim.close()
+
+
+def test_batched_readout_is_each_simulators_ground_truth() -> None:
+    sims = [
+        ScopeSimulator(scene=KidneyScene(sample_kidney(np.random.default_rng(s))),
+                       dynamics="compiled")
+        for s in (0, 1, 2)
+    ]  # fmt: skip
+    physics = BatchedPhysics(sims)
+    try:
+        for sim in sims:
+            sim.reset(ActuatorState(insertion_mm=sim.config.insertion_range_mm[0]))
+        touched = 0
+        for step in range(40):
+            targets = [
+                ActuatorState(s.actuators.insertion_mm + 1.0, 0.03 * step, 0.8 * np.sin(step))
+                for s in sims
+            ]
+            physics.step([0, 1, 2], targets, 0.05)
+            batched = physics.ground_truths([2, 0])  # a subset, in another order
+            assert sorted(batched) == [0, 2]
+            for i, truth in batched.items():
+                alone = sims[i].ground_truth()
+                for name, value in vars(alone).items():
+                    if isinstance(value, np.ndarray):
+                        assert same(getattr(truth, name), value), name
+                _assert_same_contacts(truth.contacts, alone.contacts)
+                assert truth.is_finite()
+                touched += len(truth.contacts)
+        assert touched > 0
+    finally:
+        for sim in sims:
+            sim.close()
 
 
 # ---------------------------------------------------------------- contacts
@@ -276,6 +353,10 @@ def test_ground_truth_is_finite_sees_contact_points_and_forces() -> None:
         sim.reset()
         truth = sim.ground_truth()
         assert truth.is_finite()
+        # The simulator's record carries its producer's check; rebuilt, the record checks anew.
+        assert truth.__dict__["_known_finite"] is True
+        assert "_known_finite" not in type(truth).trusted(**vars(truth)).__dict__
+        assert type(truth).trusted(**vars(truth), known_finite=False).is_finite() is False
         contact = Contact(0.1, np.array([0.0, np.nan, 0.0]), np.zeros(3), 1.0, 0, "wall",
                           np.zeros(3))  # fmt: skip
         for bad in (contact, Contact(np.inf, np.zeros(3), np.zeros(3), 1.0, 0, "wall",

@@ -99,7 +99,8 @@ def test_a_physics_fault_truncates_that_sub_env_only(monkeypatch) -> None:
     venv = _make_vec(2, estimator="oracle")
     venv.reset(seed=0)
     last, *_ = venv.step(np.zeros((2, 3)))
-    monkeypatch.setattr(venv.envs[1], "read_truth", lambda: None)  # a blow-up in sub-env 1
+    # A blow-up in sub-env 1.
+    monkeypatch.setattr(venv.envs[1], "read_truth", lambda truth=None: None)
     obs, rewards, terminated, truncated, info = venv.step(np.zeros((2, 3)))
     assert truncated.tolist() == [False, True] and not terminated.any()
     assert info["physics_fault"].tolist() == [False, True] and rewards[1] == 0.0
