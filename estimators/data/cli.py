@@ -63,6 +63,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="one device for every sample/trajectory, its calibration drawn from this seed (the "
         "paper's platform); default: a new device per sample (static, kidney) or trajectory",
     )
+    parser.add_argument(
+        "--max-force",
+        type=float,
+        default=None,
+        help="largest probe force, N (static and dynamic only; default: the task's 0.5 N force "
+        "limit, the paper's sensing range)",
+    )
     kidney = parser.add_argument_group("kidney only")
     kidney.add_argument(
         "--motion",
@@ -135,6 +142,10 @@ def main_dataset(argv: Sequence[str] | None = None) -> int:
     if device and args.kind == "dynamic":
         parser.error("--transfer-std and --angle-std-deg apply to static and kidney sets")
     options.update(device)
+    if args.max_force is not None:
+        if args.kind == "kidney":
+            parser.error("--max-force applies to static and dynamic sets")
+        options["max_force_n"] = args.max_force
     try:
         if args.temperature_std_c is not None:
             options["noise"] = SensorNoiseConfig(temperature_offset_std_c=args.temperature_std_c)

@@ -368,6 +368,22 @@ def test_dataset_cli_rejects_kidney_flags_for_other_kinds(tmp_path: Path) -> Non
         main_dataset(["static", "--out", str(tmp_path / "s.npz"), "--waypoints", "3"])
 
 
+def test_dataset_cli_max_force_reaches_the_generator(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "strong.npz"
+    argv = ["static", "--out", str(out), "--samples", "1", "--workers", "1", "--no-progress"]
+    assert main_dataset([*argv, "--max-force", "1.2"]) == 0
+    assert StrainDataset.load(out).metadata["generator"]["max_force_n"] == 1.2
+    capsys.readouterr()
+    with pytest.raises(SystemExit):  # the generator's range check, as a usage error
+        main_dataset([*argv, "--max-force", "0"])
+    assert "max_force_n must lie in (0, 5] N" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # kidney sets turn back at a force instead
+        main_dataset(["kidney", "--out", str(tmp_path / "k.npz"), "--max-force", "1"])
+    assert "--max-force applies to static and dynamic sets" in capsys.readouterr().err
+
+
 def test_load_datasets_concatenates_files_in_order(
     static_set: StrainDataset, dynamic_set: StrainDataset, tmp_path: Path
 ) -> None:
