@@ -5,8 +5,10 @@ reports no contact has location 0) and with the paper's rule applied always (the
 force distribution, whatever the force).
 
 Run: ``python examples/errors_by_force.py --data data/static_paper.npz
---estimator paper_conv1d_components`` (``--all-rows`` scores every row; by default a static set
-is scored on the 20 % the networks never trained on, as ``fbg evaluate-estimators`` does).
+--estimator paper_conv1d_components`` (or ``--checkpoint FILE.pt`` for a network trained with
+``fbg train-estimator --out``; ``--all-rows`` scores every row; by default a static set is
+scored on the 20 % the shipped networks never trained on, as ``fbg evaluate-estimators``
+does).
 Prints a table: per force bin (rows without contact first), the rows in it and their errors,
 then every row and the rows within the probe bench's 0.5 N training range.
 """
@@ -66,14 +68,25 @@ def _row(label: str, errors: dict[str, np.ndarray], rows: np.ndarray) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, required=True, help="a StrainDataset (.npz)")
-    parser.add_argument("--estimator", required=True, help="a learned estimator's name")
+    which = parser.add_mutually_exclusive_group(required=True)
+    which.add_argument("--estimator", help="a learned estimator's name")
+    which.add_argument("--checkpoint", type=Path, help="or a checkpoint file (.pt) of one")
     parser.add_argument("--all-rows", action="store_true", help="score every row, not a split")
     args = parser.parse_args()
     if not args.data.is_file():
         parser.error(f"--data: no such file {args.data}")
-    if args.estimator not in available_estimators():
+    if args.checkpoint is not None:
+        if not args.checkpoint.is_file():
+            parser.error(f"--checkpoint: no such file {args.checkpoint}")
+        try:
+            estimator = LearnedEstimator(args.checkpoint)
+        except ValueError as error:
+            parser.error(f"--checkpoint: {error}")
+        args.estimator = str(args.checkpoint)
+    elif args.estimator not in available_estimators():
         parser.error(f"--estimator: unknown {args.estimator!r}; valid: {available_estimators()}")
-    estimator = make_estimator(args.estimator)
+    else:
+        estimator = make_estimator(args.estimator)
     if not isinstance(estimator, LearnedEstimator):
         parser.error(f"--estimator must be a learned network (no '+kalman'), got {args.estimator}")
     dataset = StrainDataset.load(args.data)

@@ -11,6 +11,7 @@ import argparse
 import csv
 import io
 import math
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -64,13 +65,38 @@ def paper_row(name: str) -> str:
     return _DISPLAY[base] if base in ("model", "fc", "lstm", "conv1d") else ""
 
 
-def evaluate_all(names: Sequence[str], dataset: Any) -> dict[str, dict[str, Any]]:
-    """:func:`~estimators.evaluation.metrics.evaluate` for each estimator name on ``dataset``."""
+def evaluate_all(
+    names: Sequence[str],
+    dataset: Any,
+    checkpoints: dict[str, str | os.PathLike[str]] | None = None,
+) -> dict[str, dict[str, Any]]:
+    """:func:`~estimators.evaluation.metrics.evaluate` for each estimator name on ``dataset``;
+    a name in ``checkpoints`` is the learned estimator of that checkpoint file (.pt, e.g. one
+    ``fbg train-estimator --out`` wrote), the others come from the registry."""
     results = {}
     for name in names:
-        estimator = make_estimator(name, num_nodes=dataset.strains_ue.shape[1])
+        estimator = named_estimator(name, dataset.strains_ue.shape[1], checkpoints)
         results[name] = evaluate(estimator, dataset, temporal=name.endswith(KALMAN_SUFFIX))
     return results
+
+
+def named_estimator(
+    name: str, num_nodes: int, checkpoints: dict[str, str | os.PathLike[str]] | None = None
+) -> Any:
+    """The registry's estimator ``name``, or the learned estimator of the checkpoint file
+    ``checkpoints[name]`` named ``name`` (ValueError if it does not have ``num_nodes`` nodes)."""
+    if not checkpoints or name not in checkpoints:
+        return make_estimator(name, num_nodes=num_nodes)
+    from estimators.learned import LearnedEstimator  # lazy: torch costs seconds to import
+
+    path = checkpoints[name]
+    estimator = LearnedEstimator(path)
+    if estimator.num_nodes != num_nodes:
+        raise ValueError(
+            f"{name}: checkpoint {path} has {estimator.num_nodes} nodes, need {num_nodes}"
+        )
+    estimator.name = name
+    return estimator
 
 
 def _csv_rows(set_name: str, results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
@@ -90,10 +116,15 @@ def _csv_rows(set_name: str, results: dict[str, dict[str, Any]]) -> list[dict[st
 
 
 def plot_examples(
-    names: Sequence[str], dataset: Any, out: Path, count: int = 4, seed: int = 0
+    names: Sequence[str],
+    dataset: Any,
+    out: Path,
+    count: int = 4,
+    seed: int = 0,
+    checkpoints: dict[str, str | os.PathLike[str]] | None = None,
 ) -> Path:
     """Estimated vs true shape (x-z plane of the tube base frame) and force distribution for
-    ``count`` samples with contact."""
+    ``count`` samples with contact (``checkpoints``: as :func:`evaluate_all`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -103,7 +134,7 @@ def plot_examples(
     touching = np.flatnonzero(dataset.contact)
     rows = np.sort(rng.choice(touching, size=min(count, touching.size), replace=False))
     estimates = {
-        name: make_estimator(name, num_nodes=dataset.strains_ue.shape[1]).estimate(
+        name: named_estimator(name, dataset.strains_ue.shape[1], checkpoints).estimate(
             dataset.strains_ue[rows]
         )
         for name in names
@@ -188,6 +219,15 @@ def main_evaluate(argv: Sequence[str] | None = None) -> int:
         "reference networks, paper_*)",
     )
     parser.add_argument(
+        "--checkpoint",
+        dest="checkpoints",
+        action="append",
+        default=[],
+        metavar="NAME=PATH",
+        help="also evaluate the network of a checkpoint file (repeatable), e.g. "
+        "mine=runs/conv1d.pt (what fbg train-estimator --out wrote), as row NAME",
+    )
+    parser.add_argument(
         "--compare-paper",
         action="store_true",
         help="also write the static and dynamic tables side by side with the paper's Tables I "
@@ -200,6 +240,18 @@ def main_evaluate(argv: Sequence[str] | None = None) -> int:
     unknown = [n for n in names if n not in valid]
     if unknown:
         parser.error(f"unknown estimator(s) {unknown}; valid names: {', '.join(valid)}")
+    checkpoints: dict[str, Path] = {}
+    for item in args.checkpoints:
+        name, _, path = item.partition("=")
+        if not name or not path or not name.isidentifier() or name in valid or name in checkpoints:
+            parser.error(
+                "--checkpoint expects NAME=PATH with a new identifier NAME (not a registered "
+                f"estimator), got {item!r}"
+            )
+        if not Path(path).is_file():
+            parser.error(f"--checkpoint {name}: no such file {path}")
+        checkpoints[name] = Path(path)
+    names = [*names, *checkpoints]
     static = StrainDataset.load(args.static)
     static_rows = held_out(static)
     sets = {"static": static_rows}
@@ -219,7 +271,10 @@ def main_evaluate(argv: Sequence[str] | None = None) -> int:
         sets[name] = StrainDataset.load(path)
     csv_rows: list[dict[str, Any]] = []
     for set_name, dataset in sets.items():
-        results = evaluate_all(names, dataset)
+        try:
+            results = evaluate_all(names, dataset, checkpoints)
+        except ValueError as error:  # e.g. a checkpoint of another fiber layout
+            parser.error(str(error))
         labelled = {display_name(n): r for n, r in results.items()}
         table = format_table(
             labelled,
@@ -243,6 +298,6 @@ def main_evaluate(argv: Sequence[str] | None = None) -> int:
             )
 
     atomic_write(args.out / "estimators.csv", write_csv, binary=False)
-    plot = plot_examples(names, static_rows, args.out / "estimators.png")
+    plot = plot_examples(names, static_rows, args.out / "estimators.png", checkpoints=checkpoints)
     print(f"\nwrote {args.out}/estimators_*.md, estimators.csv and {plot}")
     return 0

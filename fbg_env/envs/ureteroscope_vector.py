@@ -12,6 +12,8 @@ all N with the expensive ones batched:
   ``stepSimulation`` reproduced to rounding by :mod:`fbg_env.sim.chain_dynamics`; with
   ``dynamics="pybullet"`` one compiled call per substep for contact and solve, and pybullet
   steps each scope's own world);
+* the ground truth of all N in one compiled call (:meth:`BatchedPhysics.ground_truths
+  <fbg_env.sim.batched.BatchedPhysics.ground_truths>`: kinematics and merged contacts);
 * one estimator call on the (N, M) strains (a stateless estimator is shared by all sub-envs; a
   stateful one, ``+kalman``, keeps one instance per sub-env and is called per sub-env);
 * the observations written into one (N, D) buffer.

@@ -22,6 +22,12 @@ simulator's bit for bit; only what the substeps leave is handed back to each sim
 
 A control step that faults or goes unsettled in any scope is redone for that scope alone by
 its own simulator (:meth:`ScopeSimulator.finish_step`), exactly as a single step would be.
+
+After the step, :meth:`BatchedPhysics.ground_truths` reads every scope's ground truth in one
+more compiled call (:func:`~fbg_env.sim.readout_kernels.batched_readout`: the kinematic read-out
+and the merged contacts of each scope, the single simulator's kernels in its order), and each
+simulator builds its record from its rows (:meth:`ScopeSimulator.truth_of_readout`), so the
+records equal :meth:`ScopeSimulator.ground_truth`'s bit for bit.
 """
 
 from __future__ import annotations

@@ -159,6 +159,30 @@ def test_evaluate_cli_writes_extra_sets_and_the_paper_comparison(data, tmp_path)
             main_evaluate([*args, "--set", bad])
 
 
+def test_cli_evaluates_a_checkpoint_file_as_the_registered_network(data, tmp_path) -> None:
+    import shutil
+
+    from estimators.evaluation.report import main_evaluate
+    from estimators.pretrained_files import checkpoint_path
+
+    path = data.save(tmp_path / "set.npz")
+    mine = shutil.copy(checkpoint_path("paper_fc"), tmp_path / "mine.pt")
+    out = tmp_path / "out"
+    args = ["--static", str(path), "--set", f"whole={path}", "--estimators", "paper_fc"]
+    assert main_evaluate([*args, "--checkpoint", f"mine={mine}", "--out", str(out)]) == 0
+    rows = [r for r in (out / "estimators.csv").read_text(encoding="utf-8").splitlines()[1:]]
+    by_name: dict[str, list[str]] = {}
+    for row in rows:
+        set_name, name, *values = row.split(",")
+        by_name.setdefault(name, []).append(",".join([set_name, *values]))
+    assert by_name["mine"] == by_name["paper_fc"] and len(by_name["mine"]) == 2
+    for bad in ("mine", "paper_fc=" + str(mine), "2x=" + str(mine), "k=missing.pt"):
+        with pytest.raises(SystemExit):
+            main_evaluate([*args, "--checkpoint", bad])
+    with pytest.raises(SystemExit):  # not a checkpoint: a usage error, not a traceback
+        main_evaluate([*args, "--checkpoint", f"bad={path}"])
+
+
 def test_location_error_over_strong_contacts_leaves_out_the_light_ones(data) -> None:
     from estimators.evaluation.metrics import STRONG_CONTACT_N
 
@@ -232,3 +256,12 @@ def test_errors_by_force_example_scores_misses_as_the_tables_do(tmp_path) -> Non
         capture_output=True, text=True, timeout=120, cwd=root,
     )  # fmt: skip
     assert result.returncode == 2 and "no such file" in result.stderr
+    for flags, message in (
+        (["--checkpoint", str(tmp_path / "none.pt")], "--checkpoint: no such file"),
+        (["--checkpoint", str(path)], "not a checkpoint"),  # a file that is not one
+    ):
+        result = subprocess.run(
+            [sys.executable, str(path), "--data", str(path), *flags],
+            capture_output=True, text=True, timeout=120, cwd=root,
+        )  # fmt: skip
+        assert result.returncode == 2 and message in result.stderr, result.stderr
