@@ -11,10 +11,12 @@ Inside the vector step it also times (shares of the step): the batched physics
 (``BatchedPhysics.step``) and within it the pybullet calls (``stepSimulation``, joint states,
 torques, bias forces, mass matrices) and the one compiled contact-and-solve call per substep;
 the ground-truth read-out (``BatchedPhysics.ground_truths``, all sub-envs in one compiled
-call); the estimator call; the rest
-(sensor, observation, reward, info, Python glue). The vector env runs with each ``dynamics``:
-``"pybullet"`` (each scope's pybullet world steps it) and ``"compiled"`` (the vector env's
-default: the step in the compiled call, :mod:`fbg_env.sim.chain_dynamics`), and compiled over
+call); the estimator call; the sensor model of each sub-env (``measure``: strains and noise);
+each sub-env's output (``complete_step``: observation, reward and its ``info``); the rest
+(actions checked and turned into actuator targets, the vector ``info`` and autoreset, glue).
+The vector env runs with each ``dynamics``: ``"pybullet"`` (each scope's pybullet world steps
+it) and ``"compiled"`` (the vector env's default: the step in the compiled call,
+:mod:`fbg_env.sim.chain_dynamics`), and compiled over
 ``--workers`` worker processes (:mod:`fbg_env.envs.sharded_vector`; the parts are not timed
 there). The single env runs with its default, pybullet.
 
@@ -75,7 +77,10 @@ class VectorWorkload:
         self.rng = np.random.default_rng(seed)
         self.timers: dict[str, Timed] = {}
         if workers == 1:  # the parts are timed in this process only
-            self.timers = {name: Timed(lambda: None) for name in ("physics", "truth", "estimator")}
+            self.timers = {
+                name: Timed(lambda: None)
+                for name in ("physics", "truth", "estimator", "sensor", "output")
+            }
             self.timers["pybullet"] = Timed(lambda: None)
             self.timers["kernel"] = Timed(self.env.physics.kernel)
             self._instrument()
@@ -98,6 +103,8 @@ class VectorWorkload:
         env.physics.kernel = self.timers["kernel"]
         env.physics.ground_truths = _shared(self.timers["truth"], env.physics.ground_truths)
         for sub in env.envs:
+            sub.measure = _shared(self.timers["sensor"], sub.measure)
+            sub.complete_step = _shared(self.timers["output"], sub.complete_step)
             sim = sub.sim
             for name in PYBULLET_CALLS:
                 setattr(
@@ -258,7 +265,8 @@ def main() -> None:
     )
     header = (
         f"{'vector env':<36}{'env steps/s':>12}{'x Panda':>9}{'x single':>10}{'contact':>9}"
-        f"{'physics':>9}{'pybullet':>10}{'kernel':>8}{'truth':>7}{'estim.':>8}{'rest':>7}"
+        f"{'physics':>9}{'pybullet':>10}{'kernel':>8}{'truth':>7}{'estim.':>8}{'sensor':>8}"
+        f"{'output':>8}{'rest':>7}"
     )
     print(header)
     for (policy, dynamics, workers), load in vector.items():
@@ -271,7 +279,8 @@ def main() -> None:
             f"{100 * load.contact_steps / t.steps:>8.0f}%"
         )
         if workers == 1:
-            rest = t.seconds - s["physics"] - s["truth"] - s["estimator"]
+            parts = ("physics", "truth", "estimator", "sensor", "output")
+            rest = t.seconds - sum(s[name] for name in parts)
             row += "".join(
                 f"{100 * v / t.seconds:>{w}.0f}%"
                 for v, w in (
@@ -280,6 +289,8 @@ def main() -> None:
                     (s["kernel"], 7),
                     (s["truth"], 6),
                     (s["estimator"], 7),
+                    (s["sensor"], 7),
+                    (s["output"], 7),
                     (rest, 6),
                 )
             )
