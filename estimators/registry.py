@@ -75,8 +75,6 @@ def _learned(kind: str) -> Callable[..., Estimator]:
         layout: FiberLayout | None = None,
         **_: object,
     ) -> Estimator:
-        from estimators.learned import LearnedEstimator  # lazy: torch costs seconds to import
-
         if checkpoint is not None and not isinstance(checkpoint, (str, os.PathLike)):
             raise TypeError(f"{kind}: checkpoint must be a path, got {type(checkpoint).__name__}")
         path = Path(checkpoint) if checkpoint is not None else checkpoint_path(kind)
@@ -86,14 +84,25 @@ def _learned(kind: str) -> Callable[..., Estimator]:
                 f"{_TRAIN_FLAGS[kind]} --out {path}` (the README's accuracy section has the "
                 "data sets)"
             )
-        estimator = LearnedEstimator(path, expected_layout=layout)
-        if estimator.num_nodes != num_nodes:
-            raise ValueError(
-                f"{kind}: checkpoint has {estimator.num_nodes} nodes, need {num_nodes}"
-            )
-        return estimator
+        return estimator_from_checkpoint(kind, path, num_nodes, layout)
 
     return factory
+
+
+def estimator_from_checkpoint(
+    label: str,
+    path: str | os.PathLike[str],
+    num_nodes: int,
+    layout: FiberLayout | None = None,
+) -> Estimator:
+    """The learned estimator of checkpoint file ``path`` (ValueError, naming ``label``, if it
+    does not have ``num_nodes`` nodes or does not fit ``layout``)."""
+    from estimators.learned import LearnedEstimator  # lazy: torch costs seconds to import
+
+    estimator = LearnedEstimator(path, expected_layout=layout)
+    if estimator.num_nodes != num_nodes:
+        raise ValueError(f"{label}: checkpoint has {estimator.num_nodes} nodes, need {num_nodes}")
+    return estimator
 
 
 _FACTORIES: dict[str, Callable[..., Estimator]] = {"oracle": _oracle, "model": _model}

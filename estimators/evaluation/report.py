@@ -26,6 +26,7 @@ from estimators.registry import (
     KALMAN_SUFFIX,
     available_estimators,
     default_estimators,
+    estimator_from_checkpoint,
     make_estimator,
 )
 from fbg_env.utils.atomic_files import atomic_write
@@ -87,14 +88,7 @@ def named_estimator(
     ``checkpoints[name]`` named ``name`` (ValueError if it does not have ``num_nodes`` nodes)."""
     if not checkpoints or name not in checkpoints:
         return make_estimator(name, num_nodes=num_nodes)
-    from estimators.learned import LearnedEstimator  # lazy: torch costs seconds to import
-
-    path = checkpoints[name]
-    estimator = LearnedEstimator(path)
-    if estimator.num_nodes != num_nodes:
-        raise ValueError(
-            f"{name}: checkpoint {path} has {estimator.num_nodes} nodes, need {num_nodes}"
-        )
+    estimator = estimator_from_checkpoint(name, checkpoints[name], num_nodes)
     estimator.name = name
     return estimator
 
@@ -187,6 +181,22 @@ def _print_and_write(path: Path, heading: str, table: str) -> None:
     atomic_write(path, lambda stream: stream.write(f"## {heading}\n\n{table}\n"), binary=False)
 
 
+def _named_file(
+    parser: argparse.ArgumentParser, flag: str, item: str, taken: Sequence[str]
+) -> tuple[str, Path]:
+    """``flag``'s ``NAME=PATH`` value ``item``: NAME a new identifier (not in ``taken``), PATH an
+    existing file (a usage error otherwise)."""
+    name, _, path = item.partition("=")
+    if not name or not path or not name.isidentifier() or name in taken:
+        parser.error(
+            f"{flag} expects NAME=PATH with a new identifier NAME (not one of {list(taken)}), "
+            f"got {item!r}"
+        )
+    if not Path(path).is_file():
+        parser.error(f"{flag} {name}: no such file {path}")
+    return name, Path(path)
+
+
 def main_evaluate(argv: Sequence[str] | None = None) -> int:
     """``fbg evaluate-estimators --static S.npz [--dynamic D.npz] [--robust R.npz]
     [--set NAME=PATH ...] [--compare-paper] ...``"""
@@ -242,15 +252,8 @@ def main_evaluate(argv: Sequence[str] | None = None) -> int:
         parser.error(f"unknown estimator(s) {unknown}; valid names: {', '.join(valid)}")
     checkpoints: dict[str, Path] = {}
     for item in args.checkpoints:
-        name, _, path = item.partition("=")
-        if not name or not path or not name.isidentifier() or name in valid or name in checkpoints:
-            parser.error(
-                "--checkpoint expects NAME=PATH with a new identifier NAME (not a registered "
-                f"estimator), got {item!r}"
-            )
-        if not Path(path).is_file():
-            parser.error(f"--checkpoint {name}: no such file {path}")
-        checkpoints[name] = Path(path)
+        name, path = _named_file(parser, "--checkpoint", item, taken=[*valid, *checkpoints])
+        checkpoints[name] = path
     names = [*names, *checkpoints]
     static = StrainDataset.load(args.static)
     static_rows = held_out(static)
@@ -260,14 +263,7 @@ def main_evaluate(argv: Sequence[str] | None = None) -> int:
     if args.robust is not None:
         sets["robust"] = StrainDataset.load(args.robust)
     for item in args.sets:
-        name, _, path = item.partition("=")
-        if not name or not path or not name.isidentifier() or name in sets:
-            parser.error(
-                f"--set expects NAME=PATH with a new identifier NAME (not {sorted(sets)}), "
-                f"got {item!r}"
-            )
-        if not Path(path).is_file():
-            parser.error(f"--set {name}: no such file {path}")
+        name, path = _named_file(parser, "--set", item, taken=sorted(sets))
         sets[name] = StrainDataset.load(path)
     csv_rows: list[dict[str, Any]] = []
     for set_name, dataset in sets.items():
