@@ -48,7 +48,6 @@ from fbg_env.sim.scope import LOCK_STIFFNESS_FACTOR, MAX_JOINT_SPEED, implicit_s
 from fbg_env.sim.sdf_contact import SPECULATIVE_GAP_MM, SdfContact
 from fbg_env.sim.simulator import ActuatorState, ScopeSimulator, StepPlan
 from fbg_env.sim.substep_kernel import substep_torques
-from fbg_env.utils.rotations import rot_z
 
 
 def batchable(sim: ScopeSimulator) -> bool:
@@ -135,7 +134,6 @@ class BatchedPhysics:
         self._counts = np.zeros(count, dtype=np.int64)
         self._resistance = np.zeros(count)
         self._entry_position = np.zeros((count, 3))
-        self._entry_rotation = np.zeros((count, 3, 3))
         self._rotations = np.zeros((count, 0, 3, 3))
 
     # ------------------------------------------------------------------ stepping
@@ -200,17 +198,16 @@ class BatchedPhysics:
             self._counts[i] = sim.substeps
             self._resistance[i] = sim._resistance_n
             self._entry_position[i] = sim.scene.entry_position_mm  # the scene's, not the plan's
-            self._entry_rotation[i] = sim.scene.entry_rotation
             self._load_system(i)
         # The rolls the substeps reach, added one increment at a time as next_substep_state
-        # does (a cumulative sum adds in that order), and their base rotations
-        # (ScopeSimulator.base_rotation: the same products, slice by slice).
+        # does (a cumulative sum adds in that order), and their base rotations.
         rows = np.asarray(batch, dtype=np.int64)
         rolls = np.empty((len(batch), substeps + 1))
         rolls[:, 0] = self._actuators[rows, 1]
         rolls[:, 1:] = self._increment[rows, 1][:, None]
-        turns = rot_z(np.cumsum(rolls, axis=1)[:, 1:])
-        self._rotations[rows] = self._entry_rotation[rows][:, None] @ turns
+        rolls = np.cumsum(rolls, axis=1)[:, 1:]
+        for row, i in enumerate(batch):
+            self._rotations[i] = self.sims[i].base_rotation(rolls[row])
         config = first.config
         q_next, qd_next, actuators, speed, resistance, torques, done, peak, fault, updated = (
             self.kernel(

@@ -14,6 +14,7 @@ Everything here is plain numpy and immutable; nothing imports pybullet. Conventi
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -272,6 +273,13 @@ class GroundTruth:
         if known is not None:
             return known
         arrays = [v.ravel() for v in vars(self).values() if isinstance(v, np.ndarray)]
-        arrays += [c.point_world_mm for c in self.contacts]
-        arrays.append(np.array([c.force_n for c in self.contacts]))
-        return bool(np.isfinite(np.concatenate(arrays)).all())
+        return bool(np.isfinite(np.concatenate(arrays)).all()) and contacts_are_finite(
+            self.contacts
+        )
+
+
+def contacts_are_finite(contacts: tuple[Contact, ...]) -> bool:
+    """True when every contact's force (N) and point (mm) are finite."""
+    return all(
+        math.isfinite(value) for c in contacts for value in (c.force_n, *c.point_world_mm.tolist())
+    )

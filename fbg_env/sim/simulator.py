@@ -6,14 +6,13 @@ This is the physics without Gym: tests, data generation and the environment all 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from fbg_env.sim.chain_kinematics import ChainKinematics
 from fbg_env.sim.contact_state import ContactState, contacts_from_rows
-from fbg_env.sim.ground_truth import Contact, GroundTruth
+from fbg_env.sim.ground_truth import Contact, GroundTruth, contacts_are_finite
 from fbg_env.sim.mesh_contact import MeshContact
 from fbg_env.sim.physics_client import PhysicsClient
 from fbg_env.sim.readout_kernels import scope_readout
@@ -238,8 +237,9 @@ class ScopeSimulator:
         )
         return position, rotation
 
-    def base_rotation(self, roll_rad: float) -> np.ndarray:
-        """Rotation matrix (3, 3) of the tube base in the world at roll ``roll_rad`` (rad)."""
+    def base_rotation(self, roll_rad: float | np.ndarray) -> np.ndarray:
+        """Rotation matrix (3, 3) of the tube base in the world at roll ``roll_rad`` (rad), or
+        (..., 3, 3) for an array of rolls (each slice the same bits as for its roll alone)."""
         return self.scene.entry_rotation @ rot_z(roll_rad)
 
     def _place_base(self, state: ActuatorState) -> None:
@@ -625,9 +625,7 @@ class ScopeSimulator:
         twist, tip_orientation, finite = readout[7:]
         if not finite and not np.isfinite(strains).all():
             self.kinematics.profile_of(strains)  # raises its ValueError
-        for contact in contacts:
-            if not math.isfinite(contact.force_n + sum(contact.point_world_mm.tolist())):
-                finite = False
+        finite = finite and contacts_are_finite(contacts)
         # The record's other values are finite by construction: the node arcs are checked at
         # construction, the base pose comes from finite actuators, directions from finite
         # curvature.
