@@ -16,6 +16,7 @@ from estimators.data.generation import (
     generate_kidney,
     generate_static,
 )
+from estimators.data.protocols import SWEEPS
 from fbg_env.sensing.sensor_noise import SensorNoiseConfig
 from fbg_env.utils.cli_args import non_negative_int, positive_int
 from fbg_env.utils.execution import (
@@ -69,6 +70,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="largest probe force, N (static and dynamic only; default: the task's 0.5 N force "
         "limit, the paper's sensing range)",
+    )
+    parser.add_argument(
+        "--sweep",
+        choices=SWEEPS,
+        default=None,
+        help="dynamic only: turn-back (the default) bends back where the contact passes "
+        "--max-force, keeping the forces in the static range as the paper's dynamic setups; "
+        "full always sweeps to 270 deg and back against the held probe",
     )
     kidney = parser.add_argument_group("kidney only")
     kidney.add_argument(
@@ -142,6 +151,10 @@ def main_dataset(argv: Sequence[str] | None = None) -> int:
     if device and args.kind == "dynamic":
         parser.error("--transfer-std and --angle-std-deg apply to static and kidney sets")
     options.update(device)
+    if args.sweep is not None:
+        if args.kind != "dynamic":
+            parser.error("--sweep applies to dynamic sets only")
+        options["sweep"] = args.sweep
     if args.max_force is not None:
         if args.kind == "kidney":
             parser.error("--max-force applies to static and dynamic sets")

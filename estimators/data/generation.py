@@ -10,6 +10,9 @@ Three kinds, all stored as one :class:`StrainDataset` (one row per strain measur
 * ``dynamic`` (:func:`generate_dynamic`, paper Sec. IV-C): from an initial bend of 30, 85, 120 or
   185 deg in contact with the probe, the probe holds its position while the bend sweeps at the rate
   limit to 270 deg and back; every control step is a row. Contacts come and go as in the paper.
+  A sweep that presses the tube into the fixture beyond the static set's largest force turns
+  back there (the paper's dynamic setups are "similar to those in the static experiments
+  concerning ... force magnitude"), unless ``sweep="full"``.
 * ``kidney`` (:func:`generate_kidney`): trajectories inside procedural kidneys (insert, then sweep
   the bend out and back with some roll; wall contacts occur).
 
@@ -46,7 +49,12 @@ from estimators.data.container import (
     summarize,
 )
 from estimators.data.pool import generate_rows
-from estimators.data.protocols import GeneratorSettings, build_anatomies
+from estimators.data.protocols import (
+    DEFAULT_SWEEP,
+    SWEEPS,
+    GeneratorSettings,
+    build_anatomies,
+)
 from fbg_env import __version__
 from fbg_env.envs.task import TaskConfig
 from fbg_env.sensing.calibration import (
@@ -315,6 +323,7 @@ def generate_dynamic(
     bend_jitter_deg: float = 5.0,
     min_force_n: float = 0.05,
     max_force_n: float = TaskConfig.force_limit_n,
+    sweep: str = DEFAULT_SWEEP,
     contact_span_mm: float = 90.0,
     control_period_s: float = 0.05,
     settle_s: float = 0.5,
@@ -333,8 +342,12 @@ def generate_dynamic(
     ``max_force_n``] N from a random side, the chain settles, then the probe holds its position
     (:meth:`~fbg_env.sim.scenes.ProbeScene.hold`) while the bend sweeps at the rate limit to 270 deg
     and back, one row per ``control_period_s`` (s) step (the temperature drifts between rows).
-    Forces beyond ``max_force_n`` or lost contacts are what the held fixture gives.
-    ``device_seed``: one device for every trajectory (as :func:`generate_static`).
+    Lost contacts are what the held fixture gives. ``sweep``: ``"turn-back"`` (default) bends
+    back toward the initial bend from the first row whose contact passes ``max_force_n``, so
+    the forces stay in the static set's range as the paper describes its dynamic setups (a row
+    may pass it by one control step's increase); ``"full"`` always sweeps to 270 deg (a sweep
+    toward the held probe then presses up to about 2.3x ``max_force_n``). ``device_seed``: one
+    device for every trajectory (as :func:`generate_static`).
 
     Returns:
         A :class:`StrainDataset` of kind "dynamic"; ``sequence_id`` is the trajectory.
@@ -346,6 +359,8 @@ def generate_dynamic(
         raise ValueError(f"need 0 <= min_force_n < max_force_n, got {min_force_n}, {max_force_n}")
     if not control_period_s > 0:
         raise ValueError(f"control_period_s must be > 0, got {control_period_s}")
+    if sweep not in SWEEPS:
+        raise ValueError(f"sweep must be one of {', '.join(SWEEPS)}; got {sweep!r}")
     _check_common(max_force_n, contact_span_mm, settle_s, max_settle_s)
     settings = _settings(
         "dynamic",
@@ -359,6 +374,7 @@ def generate_dynamic(
         initial_bends_deg=bends,
         bend_jitter_deg=float(bend_jitter_deg),
         min_force_n=float(min_force_n),
+        sweep=sweep,
         device_seed=_check_device_seed(device_seed),
     )
     return _generate(

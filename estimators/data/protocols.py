@@ -21,6 +21,11 @@ from fbg_env.sensing.sensor_noise import SensorNoiseConfig
 from fbg_env.sim.scenes import KidneyScene, ProbeScene
 from fbg_env.sim.simulator import ActuatorState, ScopeSimulator
 
+#: The dynamic protocol's sweeps: out to 270 deg and back, turning back early where the contact
+#: passes the set's largest probe force (``"turn-back"``), or always the whole way (``"full"``).
+SWEEPS = ("turn-back", "full")
+DEFAULT_SWEEP = "turn-back"
+
 
 # ---------------------------------------------------------------------- generation settings
 @dataclass(frozen=True)
@@ -44,6 +49,7 @@ class GeneratorSettings:
     initial_bends_deg: tuple[float, ...] = PAPER_INITIAL_BENDS_DEG
     bend_jitter_deg: float = 0.0
     min_force_n: float = 0.0
+    sweep: str = DEFAULT_SWEEP
     # kidney
     anatomy_seeds: tuple[tuple[int, ...], ...] = ()
     voxel_mm: float = 0.75
@@ -224,12 +230,17 @@ class SimulationProtocol:
         dropped = 0
         if row is not None:
             rows.append(row)
+            limit = s.max_force_n if s.sweep == "turn-back" else math.inf
             for goal in (sign * max_bend, initial):
                 while row is not None and abs(self.sim.actuators.bend_rad - goal) > 1e-9:
                     self.sim.step(ActuatorState(bend_rad=goal), s.control_period_s)
                     row = self._record(rng, s.control_period_s, index, len(rows), force, arc)
                     if row is not None:
                         rows.append(row)
+                        if row["force_n"] > limit:
+                            break  # past the set's range: bend back from here (or stop)
+                if rows[-1]["force_n"] > limit and goal == initial:
+                    break
         if row is None:
             dropped = 1
         return rows, {"settle_s": settle, "retries": 0, "dropped_steps": dropped}

@@ -164,6 +164,36 @@ def test_kidney_trajectory_records_every_step(kidney_cache: Path) -> None:
         np.testing.assert_array_equal(value, getattr(two, name)[first], err_msg=name)
 
 
+def test_dynamic_sweep_turns_back_where_the_force_passes_the_range() -> None:
+    # A low range so that the sweeps toward the held probe pass it (seed 4: two of three).
+    limit, bends = 0.2, (120.0,)
+    kwargs = {"seed": 4, "workers": 1, "initial_bends_deg": bends, "max_force_n": limit, **FAST}
+    turn = generate_dynamic(3, sweep="turn-back", **kwargs)
+    full = generate_dynamic(3, sweep="full", **kwargs)
+    assert turn.metadata["generator"]["sweep"] == "turn-back"
+    passed = 0
+    for k in range(3):
+        t, f = turn.sequence_id == k, full.sequence_id == k
+        bend, force = turn.actuators[t, 2], turn.force_n[t]
+        above = np.flatnonzero(force > limit)
+        # At most one row past the range per leg, and each is where its leg ends: the next row
+        # bends back toward the initial bend, or the trajectory stops there.
+        assert len(above) <= 2
+        for i in above:
+            if i + 1 < len(bend):
+                assert abs(bend[i + 1]) < abs(bend[i])
+        # Turning back only cuts the full sweep short: the same rows up to the turn.
+        n = int(above[0]) + 1 if len(above) else int(t.sum())
+        for name, value in turn.subset(t)._rows().items():
+            np.testing.assert_array_equal(value[:n], getattr(full.subset(f), name)[:n])
+        # The full sweep always reaches 270 deg, however hard it presses.
+        assert np.max(np.abs(full.actuators[f, 2])) == pytest.approx(1.5 * math.pi)
+        passed += int(np.sum(full.force_n[f] > limit) > len(above))
+    assert passed == 2
+    with pytest.raises(ValueError, match="sweep must be one of"):
+        generate_dynamic(1, sweep="half", **kwargs)
+
+
 def test_dynamic_is_identical_for_any_worker_count(dynamic_set: StrainDataset) -> None:
     two = generate_dynamic(2, seed=2, workers=2, initial_bends_deg=(185.0,), **FAST)
     _assert_same(dynamic_set, two)
@@ -382,6 +412,12 @@ def test_dataset_cli_max_force_reaches_the_generator(
     with pytest.raises(SystemExit):  # kidney sets turn back at a force instead
         main_dataset(["kidney", "--out", str(tmp_path / "k.npz"), "--max-force", "1"])
     assert "--max-force applies to static and dynamic sets" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main_dataset([*argv, "--sweep", "full"])
+    assert "--sweep applies to dynamic sets only" in capsys.readouterr().err
+    dynamic = ["dynamic", "--out", str(out), "--samples", "1", "--workers", "1", "--no-progress"]
+    assert main_dataset([*dynamic, "--sweep", "full"]) == 0
+    assert StrainDataset.load(out).metadata["generator"]["sweep"] == "full"
 
 
 def test_load_datasets_concatenates_files_in_order(
