@@ -343,10 +343,11 @@ def generate_dynamic(
     (:meth:`~fbg_env.sim.scenes.ProbeScene.hold`) while the bend sweeps at the rate limit to 270 deg
     and back, one row per ``control_period_s`` (s) step (the temperature drifts between rows).
     Lost contacts are what the held fixture gives. ``sweep``: ``"turn-back"`` (default) bends
-    back toward the initial bend from the first row whose contact passes ``max_force_n``, so
-    the forces stay in the static set's range as the paper describes its dynamic setups (a row
-    may pass it by one control step's increase); ``"full"`` always sweeps to 270 deg (a sweep
-    toward the held probe then presses up to about 2.3x ``max_force_n``). ``device_seed``: one
+    back toward the initial bend from the first row whose contact passes ``max_force_n`` on the
+    way out, and ends the trajectory at such a row on the way back, so the forces stay in the
+    static set's range as the paper describes its dynamic setups (that row passes it by one
+    control step's increase); ``"full"`` always sweeps to 270 deg and back (a sweep toward the
+    held probe then presses up to about 2.3x ``max_force_n``). ``device_seed``: one
     device for every trajectory (as :func:`generate_static`).
 
     Returns:

@@ -331,3 +331,31 @@ def test_float32_inputs_are_integrated_in_double_precision() -> None:
     assert nodes.dtype == tip.dtype == np.float64
     np.testing.assert_allclose(nodes, nodes64, rtol=0, atol=1e-10)
     np.testing.assert_allclose(tip, tip64, rtol=0, atol=1e-10)
+
+
+def test_integrator_takes_float32_inputs_as_their_float64_values() -> None:
+    from estimators.shape_integration import ShapeIntegrator
+
+    rng = np.random.default_rng(3)
+    arcs = np.linspace(3.0, 117.0, 40)
+    integrate = ShapeIntegrator(arcs, 120.0)
+    kappa = rng.uniform(0.0, 60.0, (2, 40)).astype(np.float32)
+    phi = rng.uniform(-math.pi, math.pi, (2, 40)).astype(np.float32)
+    tau = rng.normal(0.0, 2.0, (2, 40)).astype(np.float32)
+    nodes32, tip32 = integrate(kappa, phi, tau)
+    nodes64, tip64 = integrate(*(a.astype(np.float64) for a in (kappa, phi, tau)))
+    assert nodes32.dtype == np.float64
+    np.testing.assert_array_equal(nodes32, nodes64)
+    np.testing.assert_array_equal(tip32, tip64)
+
+
+def test_integrator_node_layouts_at_their_limits() -> None:
+    from estimators.shape_integration import ShapeIntegrator
+
+    one = ShapeIntegrator(np.array([60.0]), 120.0)  # a single node is a layout
+    nodes, tip = one(np.zeros(1), np.zeros(1), np.zeros(1))
+    np.testing.assert_allclose(tip, [[0.0, 0.0, 120.0]])
+    np.testing.assert_allclose(nodes, [[[0.0, 0.0, 60.0]]])
+    for arcs in (np.zeros(0), np.ones((2, 2))):
+        with pytest.raises(ValueError, match=r"node_arc_mm must have shape \(M,\), got"):
+            ShapeIntegrator(arcs, 120.0)

@@ -259,3 +259,63 @@ def test_factory_arguments_are_checked() -> None:
         ObservationScales(force_scale_n=0.0)
     with pytest.deprecated_call():
         assert ObservationBuilder("raw", 4, SCOPE).kind == "raw"
+
+
+def test_decode_gives_every_estimated_block_back() -> None:
+    builder = make_observation("estimate", M, SCOPE)
+    est = estimate()
+    seen = builder.decode(builder.encode(np.zeros(M), est, TARGET_BASE, ACTUATORS, index=1))
+    np.testing.assert_allclose(seen.tip_direction, [0.6, 0.8, 0.0], atol=1e-6)
+    # Row 1's bins (see estimate()): their mean (c_x, c_y), 1/m.
+    bins = [(30, 0), (0, 60), (-60, 0), (0, -75), (15, 15), (15, 15), (15, 15), (15, 15)]
+    assert seen.curvature_profile_per_m.shape == (8, 2)
+    np.testing.assert_allclose(seen.curvature_profile_per_m, bins, atol=1e-4)
+    assert seen.force_location_mm == pytest.approx(90.0, abs=1e-4)
+
+
+def test_encode_reads_row_0_unless_told() -> None:
+    builder = make_observation("estimate", M, SCOPE)
+    est = estimate()
+    first = builder.encode(np.zeros(M), est, TARGET_BASE, ACTUATORS)
+    np.testing.assert_array_equal(first, builder.from_estimate(est, 0, TARGET_BASE, ACTUATORS))
+    assert not np.array_equal(first, builder.from_estimate(est, 1, TARGET_BASE, ACTUATORS))
+
+
+def test_insertion_decodes_over_a_range_that_does_not_start_at_zero() -> None:
+    scope = ScopeConfig(insertion_range_mm=(10.0, 70.0))
+    raw = make_observation("raw", 4, scope)
+    block = raw.actuator_block(25.0, 0.5, 1.0)
+    assert block[0] == pytest.approx(2.0 * 15.0 / 60.0 - 1.0)
+    seen = raw.decode(raw.encode(np.zeros(4), None, np.zeros(3), block))
+    assert seen.insertion_mm == pytest.approx(25.0, abs=1e-5)
+
+
+def test_raw_observation_reads_a_nan_target_as_zero_in_float32() -> None:
+    raw = make_observation("raw", 4, SCOPE)
+    obs = raw.encode(np.array([np.nan, 600.0, 0.0, 0.0]), None, np.array([np.nan, 15.0, 0.0]),
+                     np.array([0.5, np.nan, 0.0]))  # fmt: skip
+    assert obs.dtype == np.float32
+    np.testing.assert_array_equal(obs[:4], np.float32([0.0, 0.1, 0.0, 0.0]))
+    np.testing.assert_array_equal(obs[4:7], np.float32([0.0, 0.1, 0.0]))
+    np.testing.assert_array_equal(obs[7:], np.float32([0.5, 0.0, 0.0]))
+
+
+def test_sizes_and_bins_at_their_limits() -> None:
+    assert make_observation("estimate", 1, SCOPE).size == 15 + 2 * 8
+    assert make_observation("raw", 1, SCOPE).size == 1 + 3 + 3
+    one = make_observation("estimate", M, SCOPE, ObservationScales(curvature_bins=1))
+    assert one.blocks["curvature_profile"] == 2
+    for bins in (0, 1.5, True):
+        with pytest.raises(ValueError, match="curvature_bins must be an int >= 1"):
+            ObservationScales(curvature_bins=bins)
+    for nodes in (0, 2.5, True):
+        with pytest.raises(ValueError, match="num_nodes must be an int >= 1"):
+            make_observation("estimate", nodes, SCOPE)
+    with pytest.raises(TypeError, match="got object"):
+        make_observation("estimate", M, object())
+    with pytest.raises(TypeError, match="got dict"):
+        make_observation("estimate", M, SCOPE, scales={"force_scale_n": 1.0})
+    with pytest.deprecated_call():
+        built = ObservationBuilder("estimate", M, SCOPE, ObservationScales(force_scale_n=1.0))
+    assert isinstance(built, EstimatedObservation)
+    assert built.num_nodes == M and built.scope is SCOPE and built.scales.force_scale_n == 1.0

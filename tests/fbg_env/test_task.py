@@ -198,3 +198,18 @@ def test_zero_weights_are_allowed() -> None:
     )
     step = started(config).evaluate(truth([6.0, 8.0, 0.0], forces=(1.0,)))
     assert step.reward == 0.0 and step.cost == 1.0
+
+
+def test_task_config_from_a_mapping_names_unknown_fields() -> None:
+    from fbg_env.envs.task import task_config_from
+
+    assert task_config_from({"force_penalty_per_n": 0.0}) == TaskConfig(force_penalty_per_n=0.0)
+    assert task_config_from({}) == TaskConfig()
+    config = TaskConfig(force_limit_n=0.3)
+    assert task_config_from(config) is config  # not a mapping: unchanged
+    assert task_config_from(None) is None
+    with pytest.raises(ValueError) as error:
+        task_config_from({"force_limit_n": 0.3, "nope": 1})
+    message = str(error.value)
+    assert "unknown field(s) ['nope']" in message
+    assert "'force_limit_n'" in message and "'force_penalty_per_n'" in message

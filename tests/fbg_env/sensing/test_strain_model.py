@@ -425,3 +425,25 @@ def test_float32_inputs_are_computed_in_double_precision(layout: FiberLayout) ->
     weights = interpolation_matrix(grid, query)
     expected = interpolation_matrix(grid.astype(np.float64), query.astype(np.float64))
     np.testing.assert_allclose(weights, expected, rtol=0, atol=1e-13)
+
+
+def test_local_curvature_is_the_magnitude_of_the_gauge_mean(
+    layout: FiberLayout, nominal: Calibration
+) -> None:
+    model = HelixStrainModel(layout)
+    for phi in (0.0, math.pi / 2, 2.5):  # along x, along y, and a mix of both
+        _, local = model.evaluate(CurvatureProfile.constant(120.0, 40.0, phi), nominal)
+        np.testing.assert_allclose(local, 40.0, rtol=1e-12)
+
+
+def test_operator_cache_tells_apart_grids_of_the_same_shape(
+    layout: FiberLayout, nominal: Calibration
+) -> None:
+    rng = np.random.default_rng(12)
+    cached = HelixStrainModel(layout)
+    curv = rng.normal(0, 60, size=(2, 12, 2))
+    zeros = np.zeros((2, 12))
+    for shift in (0.0, 7.0, 0.0):  # same shape, other knots, then the first ones again
+        arc = np.linspace(shift, 120.0 - 7.0 + shift, 12)
+        fresh = HelixStrainModel(layout).strains_batch(arc, curv, zeros, zeros, nominal)
+        np.testing.assert_array_equal(cached.strains_batch(arc, curv, zeros, zeros, nominal), fresh)
