@@ -298,3 +298,13 @@ def test_sac_resume_loads_its_replay_buffer_and_ppo_never_does(tmp_path: Path, m
 def test_steps_of_a_checkpoint_name() -> None:
     assert training._steps(Path("agent_96_steps.zip")) == 96
     assert training._steps(Path("model.zip")) == 0
+
+
+def test_output_folders_must_be_paths_named_in_the_error(tmp_path: Path) -> None:
+    assert latest_checkpoint(tmp_path) is None  # no checkpoints folder yet
+    assert latest_checkpoint(str(tmp_path)) is None
+    for call in (lambda: latest_checkpoint(3), lambda: train_agent(AgentTrainConfig(), 3)):
+        with pytest.raises(TypeError, match=r"out_dir must be a str or os\.PathLike, got int"):
+            call()
+    with pytest.raises(ValueError, match="out_dir must not be empty"):
+        train_agent(AgentTrainConfig(), "")
