@@ -315,7 +315,9 @@ def test_sizes_and_bins_at_their_limits() -> None:
         make_observation("estimate", M, object())
     with pytest.raises(TypeError, match="got dict"):
         make_observation("estimate", M, SCOPE, scales={"force_scale_n": 1.0})
-    with pytest.deprecated_call():
+    with pytest.warns(
+        DeprecationWarning, match=r"^ObservationBuilder is deprecated; use .*\.make_o"
+    ):
         built = ObservationBuilder("estimate", M, SCOPE, ObservationScales(force_scale_n=1.0))
     assert isinstance(built, EstimatedObservation)
     assert built.num_nodes == M and built.scope is SCOPE and built.scales.force_scale_n == 1.0
