@@ -308,3 +308,39 @@ def test_output_folders_must_be_paths_named_in_the_error(tmp_path: Path) -> None
             call()
     with pytest.raises(ValueError, match="out_dir must not be empty"):
         train_agent(AgentTrainConfig(), "")
+
+
+def test_resume_restores_the_observation_statistics(tmp_path: Path, monkeypatch) -> None:
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from agents.rollout import OBS_NORMALIZATION_ATTR
+
+    # The training env wrapped as make_train_env wraps it with --normalize-obs.
+    def normalized(config, lambda_init=None, seed_offset=0):
+        env = _stand_in_env(config, lambda_init, seed_offset)
+        return VecNormalize(env, norm_obs=True, norm_reward=False, gamma=config.gamma)
+
+    def frozen(config):
+        env = _stand_in_env(config, None, 99)
+        return VecNormalize(env, training=False, norm_obs=True, norm_reward=False)
+
+    monkeypatch.setattr(training, "make_train_env", normalized)
+    monkeypatch.setattr(training, "make_eval_env", frozen)
+    train_agent(config(64, normalize_obs=True), tmp_path, progress=False)
+    checkpoints = tmp_path / "checkpoints"
+    (checkpoints / "agent_64_steps.zip").unlink()
+    (tmp_path / "model.zip").unlink()
+    train_agent(config(48, normalize_obs=True), tmp_path, progress=False)
+
+    def statistics(path: Path) -> dict:
+        return getattr(PPO.load(path, device="cpu"), OBS_NORMALIZATION_ATTR)
+
+    at_checkpoint, final = (
+        statistics(checkpoints / "agent_32_steps.zip"),
+        statistics(tmp_path / "model.zip"),
+    )
+    # The resumed env went on from the checkpoint's statistics: 16 more steps (and its reset)
+    # on top of them; statistics started afresh would have counted those alone.
+    assert at_checkpoint["count"] > 17
+    assert final["count"] == pytest.approx(at_checkpoint["count"] + 17, abs=1.0)
