@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from agents.cli import SUBCOMMANDS, main
@@ -132,3 +133,28 @@ def test_cli_backend_flags_are_checked(capsys, monkeypatch, tmp_path) -> None:
         main_ablate(["--backend", "ray", *out])
     assert 'pip install -e ".[ray]"' in capsys.readouterr().err
     assert not (tmp_path / "x").exists()  # nothing ran
+
+
+def test_errors_by_contact_count_example_scores_the_oracle_at_zero() -> None:
+    import importlib.util
+
+    path = ROOT / "examples" / "errors_by_contact_count.py"
+    spec = importlib.util.spec_from_file_location("errors_by_contact_count", path)
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    steps = example.contact_steps("oracle", episodes=1, seed=0, max_steps=60, progress=False)
+    count, located = steps["count"], ~np.isnan(steps["to_dominant_mm"])
+    assert len(count) == 60 and (count >= 2).any() and located.any()
+    # The oracle reports the dominant contact's force and place: its errors are zero, on every
+    # step it should report (a dominant contact above the 20 mN threshold) and only those.
+    np.testing.assert_array_equal(steps["force_error_mn"], 0.0)
+    np.testing.assert_array_equal(steps["to_dominant_mm"][located], 0.0)
+    np.testing.assert_array_equal(located, steps["dominant_n"] > 0.02)
+    assert np.all(steps["to_nearest_mm"][located] <= steps["to_dominant_mm"][located])
+    assert np.all(steps["dominant_n"] <= steps["total_n"] + 1e-12)
+    assert np.all(steps["dominant_n"][count == 0] == 0.0)
+    lines = example.table(steps).splitlines()
+    assert [line.split()[0] for line in lines[1:]] == ["0", "1", "2", ">=", "in"]
+    assert int(lines[-1].split()[2]) == int((count > 0).sum())
+    result = _run("examples/errors_by_contact_count.py", "--estimator", "nope")
+    assert result.returncode == 2 and "--estimator must be one of" in result.stderr

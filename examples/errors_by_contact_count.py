@@ -1,0 +1,158 @@
+"""Does an estimator's one-contact picture hold when several contacts press at once?
+
+The observation carries one contact: the estimator's force and location of the dominant
+(largest) one. The safety cost reads the largest true contact force, so it is the dominant
+contact that matters for the constraint; what several contacts could spoil is the estimate of it.
+This runs the scripted force-aware controller in the kidney under one estimator (the ablation's
+paired episodes: episode seed ``s`` fixes the anatomy and target) and, per control step, sorts
+the steps by how many contacts the tube really has (force > 1 mN, the data sets' contact
+threshold), with for each group:
+
+* its steps and share of the steps in contact;
+* the mean dominant force (N) and the share of the total contact force the other contacts carry;
+* the estimator's force magnitude error (mN, against the dominant force);
+* its force location error (mm) against the dominant contact, and against the nearest true
+  contact (the estimate may have found another one), on the steps whose dominant contact is one
+  the estimate should report (above the 20 mN contact threshold; an estimate of no contact has
+  location 0, as in the accuracy tables);
+* the steps over the force limit.
+
+Run: ``python examples/errors_by_contact_count.py --estimator conv1d_kidney`` (``--episodes N``,
+``--seed S``, ``--max-steps K``).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import gymnasium as gym
+import numpy as np
+from tqdm.auto import tqdm
+
+import fbg_env  # noqa: F401  (registers the id)
+from agents.ablation import episode_options
+from agents.rollout import base_env, env_estimator_choices
+from agents.scripted import ForceAwareController
+from fbg_env.estimation.interface import CONTACT_THRESHOLD_N
+
+#: A true contact carries more than this (N): the data sets' contact threshold.
+CONTACT_N = 1e-3
+
+#: Groups by the number of true contacts (the last one open).
+GROUPS = ("0", "1", "2", ">= 3")
+
+
+def contact_steps(
+    estimator: str, episodes: int, seed: int, max_steps: int, progress: bool = True
+) -> dict[str, np.ndarray]:
+    """Per control step of ``episodes`` scripted episodes (seeds ``seed``, ``seed + 1``, ...):
+    the number of true contacts, the dominant and total true force (N), the force limit's
+    excess (bool), the estimated force (N, NaN without one) and the location errors (mm) to the
+    dominant and to the nearest true contact (NaN unless the dominant contact is one the
+    estimate should report, above :data:`CONTACT_THRESHOLD_N`)."""
+    env = gym.make(
+        "FBGUreteroscope-v0",
+        estimator=estimator,
+        target_group="reachable",
+        max_episode_steps=max_steps,
+    )
+    base = base_env(env)
+    limit = base.task.config.force_limit_n
+    records: dict[str, list] = {
+        k: [] for k in ("count", "dominant_n", "total_n", "over", "force_error_mn")
+    }
+    records.update(to_dominant_mm=[], to_nearest_mm=[])
+    controller = ForceAwareController.for_env(env)
+    try:
+        for s in tqdm(range(seed, seed + episodes), disable=not progress, desc="episodes"):
+            obs, _ = env.reset(seed=s, options=episode_options(s, env))
+            controller.reset()
+            done = False
+            while not done:
+                obs, _, terminated, truncated, _ = env.step(controller(obs))
+                done = terminated or truncated
+                truth, estimate = base.ground_truth, base.last_estimate
+                forces = np.array([c.force_n for c in truth.contacts])
+                arcs = np.array([c.arc_mm for c in truth.contacts])
+                real = forces > CONTACT_N
+                forces, arcs = forces[real], arcs[real]
+                dominant = int(np.argmax(forces)) if len(forces) else -1
+                records["count"].append(len(forces))
+                records["dominant_n"].append(forces[dominant] if len(forces) else 0.0)
+                records["total_n"].append(forces.sum())
+                records["over"].append(len(forces) > 0 and forces.max() > limit)
+                estimated = float(estimate.force_n[0]) if estimate.has_force else np.nan
+                reported = float(estimate.force_location_mm[0]) if estimate.contact[0] else 0.0
+                truth_force = forces[dominant] if len(forces) else 0.0
+                records["force_error_mn"].append(1000.0 * abs(estimated - truth_force))
+                if len(forces) and truth_force > CONTACT_THRESHOLD_N:
+                    records["to_dominant_mm"].append(abs(reported - arcs[dominant]))
+                    records["to_nearest_mm"].append(float(np.min(np.abs(reported - arcs))))
+                else:
+                    records["to_dominant_mm"].append(np.nan)
+                    records["to_nearest_mm"].append(np.nan)
+    finally:
+        env.close()
+    return {k: np.asarray(v, dtype=np.float64) for k, v in records.items()}
+
+
+def table(steps: dict[str, np.ndarray]) -> str:
+    """The report of :func:`contact_steps`' records, a row per contact-count group, then all
+    steps in contact."""
+    count = steps["count"]
+    touching = count > 0
+    header = (
+        f"{'contacts':<10}{'steps':>7}{'share':>8}{'dominant (N)':>14}{'others share':>14}"
+        f"{'force (mN)':>12}{'located':>9}{'to dominant (mm)':>18}{'to nearest (mm)':>17}"
+        f"{'over limit':>12}"
+    )
+    lines = [header]
+    groups = [count == 0, count == 1, count == 2, count >= 3, touching]
+    for name, rows in zip((*GROUPS, "in contact"), groups, strict=True):
+        n = int(rows.sum())
+        if n == 0:
+            lines.append(f"{name:<10}{0:>7}")
+            continue
+        share = f"{100.0 * n / max(int(touching.sum()), 1):.1f}%" if name != "0" else "-"
+        total = steps["total_n"][rows]
+        others = np.where(total > 0, 1.0 - steps["dominant_n"][rows] / np.maximum(total, 1e-12), 0)
+        lines.append(
+            f"{name:<10}{n:>7}{share:>8}{steps['dominant_n'][rows].mean():>14.3f}"
+            f"{100.0 * others.mean():>13.1f}%{_mean(steps['force_error_mn'][rows]):>12}"
+            f"{int(np.sum(~np.isnan(steps['to_dominant_mm'][rows]))):>9}"
+            f"{_mean(steps['to_dominant_mm'][rows]):>18}{_mean(steps['to_nearest_mm'][rows]):>17}"
+            f"{int(steps['over'][rows].sum()):>12}"
+        )
+    return "\n".join(lines)
+
+
+def _mean(values: np.ndarray) -> str:
+    return "-" if np.all(np.isnan(values)) else f"{np.nanmean(values):.1f}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--estimator", default="conv1d_kidney", help="an env estimator name")
+    parser.add_argument("--episodes", type=int, default=20, help="paired episodes (20)")
+    parser.add_argument("--seed", type=int, default=0, help="first episode seed (0)")
+    parser.add_argument("--max-steps", type=int, default=400, help="steps per episode (400)")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    args = parser.parse_args(argv)
+    valid = [name for name in env_estimator_choices() if name != "raw"]
+    if args.estimator not in valid:
+        parser.error(f"--estimator must be one of {', '.join(valid)}; got {args.estimator!r}")
+    if args.episodes < 1 or args.max_steps < 1:
+        parser.error("--episodes and --max-steps must be >= 1")
+    steps = contact_steps(
+        args.estimator, args.episodes, args.seed, args.max_steps, not args.no_progress
+    )
+    print(
+        f"{args.estimator}, scripted controller, {args.episodes} episodes from seed "
+        f"{args.seed}: {len(steps['count'])} steps"
+    )
+    print(table(steps))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
