@@ -4,9 +4,9 @@ The observation carries one contact: the estimator's force and location of the d
 (largest) one. The safety cost reads the largest true contact force, so it is the dominant
 contact that matters for the constraint; what several contacts could spoil is the estimate of it.
 This runs the scripted force-aware controller in the kidney under one estimator (the ablation's
-paired episodes: episode seed ``s`` fixes the anatomy and target) and, per control step, sorts
-the steps by how many contacts the tube really has (force > 1 mN, the data sets' contact
-threshold), with for each group:
+paired episodes on its defaults: episode seed ``s`` fixes the anatomy and target) and, per
+control step, sorts the steps by how many contacts the tube really has (force > 1 mN, the data
+sets' contact threshold), with for each group:
 
 * its steps and share of the steps in contact;
 * the mean dominant force (N) and the share of the total contact force the other contacts carry;
@@ -18,7 +18,7 @@ threshold), with for each group:
 * the steps over the force limit.
 
 Run: ``python examples/errors_by_contact_count.py --estimator conv1d_kidney`` (``--episodes N``,
-``--seed S``, ``--max-steps K``).
+``--seed S``, ``--max-steps K``, ``--target-group``).
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ import fbg_env  # noqa: F401  (registers the id)
 from agents.ablation import episode_options
 from agents.rollout import base_env, env_estimator_choices
 from agents.scripted import ForceAwareController
+from fbg_env.envs.ureteroscope_v0 import TARGET_GROUPS
 from fbg_env.estimation.interface import CONTACT_THRESHOLD_N
 
 #: A true contact carries more than this (N): the data sets' contact threshold.
@@ -43,7 +44,12 @@ GROUPS = ("0", "1", "2", ">= 3")
 
 
 def contact_steps(
-    estimator: str, episodes: int, seed: int, max_steps: int, progress: bool = True
+    estimator: str,
+    episodes: int,
+    seed: int,
+    max_steps: int,
+    progress: bool = True,
+    target_group: str = "any",
 ) -> dict[str, np.ndarray]:
     """Per control step of ``episodes`` scripted episodes (seeds ``seed``, ``seed + 1``, ...):
     the number of true contacts, the dominant and total true force (N), the force limit's
@@ -53,7 +59,7 @@ def contact_steps(
     env = gym.make(
         "FBGUreteroscope-v0",
         estimator=estimator,
-        target_group="reachable",
+        target_group=target_group,
         max_episode_steps=max_steps,
     )
     base = base_env(env)
@@ -136,6 +142,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=20, help="paired episodes (20)")
     parser.add_argument("--seed", type=int, default=0, help="first episode seed (0)")
     parser.add_argument("--max-steps", type=int, default=400, help="steps per episode (400)")
+    parser.add_argument(
+        "--target-group",
+        choices=TARGET_GROUPS,
+        default="any",
+        help="the env's (any, as the ablation)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     args = parser.parse_args(argv)
     valid = [name for name in env_estimator_choices() if name != "raw"]
@@ -144,7 +156,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.episodes < 1 or args.max_steps < 1:
         parser.error("--episodes and --max-steps must be >= 1")
     steps = contact_steps(
-        args.estimator, args.episodes, args.seed, args.max_steps, not args.no_progress
+        args.estimator,
+        args.episodes,
+        args.seed,
+        args.max_steps,
+        not args.no_progress,
+        args.target_group,
     )
     print(
         f"{args.estimator}, scripted controller, {args.episodes} episodes from seed "
