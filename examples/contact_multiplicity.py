@@ -1,6 +1,7 @@
 """How often does the tube touch the kidney in more than one place at once, and how close is the
 second contact to the first? The estimators report one (the dominant) contact; this measures
-what that leaves out, over the scripted force-aware controller's episodes on the default task.
+what that leaves out, over the scripted force-aware controller's episodes on the default task
+(``examples/errors_by_contact_count.py`` measures what the contacts do to an estimator's errors).
 
 Run: ``python examples/contact_multiplicity.py [--episodes 20] [--anatomies 3]``; prints a table
 (per step in contact: the share with a second contact above 0.1 N and above half the largest,

@@ -17,6 +17,9 @@ sets' contact threshold), with for each group:
   location 0, as in the accuracy tables);
 * the steps over the force limit.
 
+(``examples/contact_multiplicity.py`` measures the true contacts alone: how often a second one
+is large, and how far from the first.)
+
 Run: ``python examples/errors_by_contact_count.py --estimator conv1d_kidney`` (``--episodes N``,
 ``--seed S``, ``--max-steps K``, ``--target-group``).
 """
