@@ -32,18 +32,54 @@ import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
-import fbg_env  # noqa: F401  (registers the id)
 from agents.ablation import episode_options
-from agents.rollout import base_env, env_estimator_choices
+from agents.rollout import base_env, env_estimator_choices, make_env, run_episode
 from agents.scripted import ForceAwareController
+from estimators.data.container import DEFAULT_CONTACT_THRESHOLD_N
 from fbg_env.envs.ureteroscope_v0 import TARGET_GROUPS
 from fbg_env.estimation.interface import CONTACT_THRESHOLD_N
 
-#: A true contact carries more than this (N): the data sets' contact threshold.
-CONTACT_N = 1e-3
-
 #: Groups by the number of true contacts (the last one open).
 GROUPS = ("0", "1", "2", ">= 3")
+
+#: What :class:`ContactErrorLog` records per step (see :func:`contact_steps`).
+RECORDS = ("count", "dominant_n", "total_n", "over", "force_error_mn", "to_dominant_mm",
+           "to_nearest_mm")  # fmt: skip
+
+
+class ContactErrorLog(gym.Wrapper):
+    """Records, after every step, the true contacts (force above the data sets' contact
+    threshold) and the estimate's errors against them (see :func:`contact_steps`)."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.records: dict[str, list] = {name: [] for name in RECORDS}
+        self._limit_n = base_env(env).task.config.force_limit_n
+
+    def step(self, action):
+        result = self.env.step(action)
+        base = base_env(self.env)
+        truth, estimate = base.ground_truth, base.last_estimate
+        forces = np.array([c.force_n for c in truth.contacts])
+        arcs = np.array([c.arc_mm for c in truth.contacts])
+        real = forces > DEFAULT_CONTACT_THRESHOLD_N
+        forces, arcs = forces[real], arcs[real]
+        dominant = int(np.argmax(forces)) if len(forces) else -1
+        largest = float(forces[dominant]) if len(forces) else 0.0
+        estimated = float(estimate.force_n[0]) if estimate.has_force else np.nan
+        reported = float(estimate.force_location_mm[0]) if estimate.contact[0] else 0.0
+        located = largest > CONTACT_THRESHOLD_N  # a contact the estimate should report
+        for name, value in (
+            ("count", len(forces)),
+            ("dominant_n", largest),
+            ("total_n", forces.sum()),
+            ("over", largest > self._limit_n),
+            ("force_error_mn", 1000.0 * abs(estimated - largest)),
+            ("to_dominant_mm", abs(reported - arcs[dominant]) if located else np.nan),
+            ("to_nearest_mm", float(np.min(np.abs(reported - arcs))) if located else np.nan),
+        ):
+            self.records[name].append(value)
+        return result
 
 
 def contact_steps(
@@ -59,50 +95,21 @@ def contact_steps(
     excess (bool), the estimated force (N, NaN without one) and the location errors (mm) to the
     dominant and to the nearest true contact (NaN unless the dominant contact is one the
     estimate should report, above :data:`CONTACT_THRESHOLD_N`)."""
-    env = gym.make(
-        "FBGUreteroscope-v0",
-        estimator=estimator,
-        target_group=target_group,
-        max_episode_steps=max_steps,
-    )
-    base = base_env(env)
-    limit = base.task.config.force_limit_n
-    records: dict[str, list] = {
-        k: [] for k in ("count", "dominant_n", "total_n", "over", "force_error_mn")
-    }
-    records.update(to_dominant_mm=[], to_nearest_mm=[])
+    env = ContactErrorLog(make_env(estimator=estimator, target_group=target_group))
     controller = ForceAwareController.for_env(env)
     try:
         for s in tqdm(range(seed, seed + episodes), disable=not progress, desc="episodes"):
-            obs, _ = env.reset(seed=s, options=episode_options(s, env))
-            controller.reset()
-            done = False
-            while not done:
-                obs, _, terminated, truncated, _ = env.step(controller(obs))
-                done = terminated or truncated
-                truth, estimate = base.ground_truth, base.last_estimate
-                forces = np.array([c.force_n for c in truth.contacts])
-                arcs = np.array([c.arc_mm for c in truth.contacts])
-                real = forces > CONTACT_N
-                forces, arcs = forces[real], arcs[real]
-                dominant = int(np.argmax(forces)) if len(forces) else -1
-                records["count"].append(len(forces))
-                records["dominant_n"].append(forces[dominant] if len(forces) else 0.0)
-                records["total_n"].append(forces.sum())
-                records["over"].append(len(forces) > 0 and forces.max() > limit)
-                estimated = float(estimate.force_n[0]) if estimate.has_force else np.nan
-                reported = float(estimate.force_location_mm[0]) if estimate.contact[0] else 0.0
-                truth_force = forces[dominant] if len(forces) else 0.0
-                records["force_error_mn"].append(1000.0 * abs(estimated - truth_force))
-                if len(forces) and truth_force > CONTACT_THRESHOLD_N:
-                    records["to_dominant_mm"].append(abs(reported - arcs[dominant]))
-                    records["to_nearest_mm"].append(float(np.min(np.abs(reported - arcs))))
-                else:
-                    records["to_dominant_mm"].append(np.nan)
-                    records["to_nearest_mm"].append(np.nan)
+            run_episode(
+                env,
+                controller,
+                seed=s,
+                options=episode_options(s, env),
+                on_reset=controller.reset,
+                max_steps=max_steps,
+            )
     finally:
         env.close()
-    return {k: np.asarray(v, dtype=np.float64) for k, v in records.items()}
+    return {k: np.asarray(v, dtype=np.float64) for k, v in env.records.items()}
 
 
 def table(steps: dict[str, np.ndarray]) -> str:
