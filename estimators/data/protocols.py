@@ -239,8 +239,6 @@ class SimulationProtocol:
                         rows.append(row)
                         if row["force_n"] > limit:
                             break  # past the set's range: bend back from here (or stop)
-                if rows[-1]["force_n"] > limit and goal == initial:
-                    break
         if row is None:
             dropped = 1
         return rows, {"settle_s": settle, "retries": 0, "dropped_steps": dropped}
