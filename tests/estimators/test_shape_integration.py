@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from estimators.shape_integration import integrate_shape
+from estimators.shape_integration import ShapeIntegrator, integrate_shape
 
 ARCS = np.linspace(1.0, 118.0, 40)
 TIP = 120.0
@@ -334,8 +334,6 @@ def test_float32_inputs_are_integrated_in_double_precision() -> None:
 
 
 def test_integrator_takes_float32_inputs_as_their_float64_values() -> None:
-    from estimators.shape_integration import ShapeIntegrator
-
     rng = np.random.default_rng(3)
     arcs = np.linspace(3.0, 117.0, 40)
     integrate = ShapeIntegrator(arcs, 120.0)
@@ -350,8 +348,6 @@ def test_integrator_takes_float32_inputs_as_their_float64_values() -> None:
 
 
 def test_integrator_node_layouts_at_their_limits() -> None:
-    from estimators.shape_integration import ShapeIntegrator
-
     one = ShapeIntegrator(np.array([60.0]), 120.0)  # a single node is a layout
     nodes, tip = one(np.zeros(1), np.zeros(1), np.zeros(1))
     np.testing.assert_allclose(tip, [[0.0, 0.0, 120.0]])

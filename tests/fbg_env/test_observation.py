@@ -249,16 +249,26 @@ def test_raw_decode_gives_strains_and_target() -> None:
 
 
 def test_factory_arguments_are_checked() -> None:
-    with pytest.raises(TypeError, match="ScopeConfig"):
+    with pytest.raises(TypeError, match="ScopeConfig, got object"):
         make_observation("estimate", M, object())
-    with pytest.raises(ValueError, match="num_nodes"):
-        make_observation("estimate", 0, SCOPE)
-    with pytest.raises(TypeError, match="ObservationScales"):
+    for nodes in (0, 2.5, True):
+        with pytest.raises(ValueError, match="num_nodes must be an int >= 1"):
+            make_observation("estimate", nodes, SCOPE)
+    with pytest.raises(TypeError, match="ObservationScales, got dict"):
         make_observation("estimate", M, SCOPE, scales={"force_scale_n": 1.0})
     with pytest.raises(ValueError, match="force_scale_n"):
         ObservationScales(force_scale_n=0.0)
+    for bins in (0, 1.5, True):
+        with pytest.raises(ValueError, match="curvature_bins must be an int >= 1"):
+            ObservationScales(curvature_bins=bins)
     with pytest.deprecated_call():
         assert ObservationBuilder("raw", 4, SCOPE).kind == "raw"
+    with pytest.warns(
+        DeprecationWarning, match=r"^ObservationBuilder is deprecated; use .*\.make_o"
+    ):
+        built = ObservationBuilder("estimate", M, SCOPE, ObservationScales(force_scale_n=1.0))
+    assert isinstance(built, EstimatedObservation)
+    assert built.num_nodes == M and built.scope is SCOPE and built.scales.force_scale_n == 1.0
 
 
 def test_decode_gives_every_estimated_block_back() -> None:
@@ -305,19 +315,3 @@ def test_sizes_and_bins_at_their_limits() -> None:
     assert make_observation("raw", 1, SCOPE).size == 1 + 3 + 3
     one = make_observation("estimate", M, SCOPE, ObservationScales(curvature_bins=1))
     assert one.blocks["curvature_profile"] == 2
-    for bins in (0, 1.5, True):
-        with pytest.raises(ValueError, match="curvature_bins must be an int >= 1"):
-            ObservationScales(curvature_bins=bins)
-    for nodes in (0, 2.5, True):
-        with pytest.raises(ValueError, match="num_nodes must be an int >= 1"):
-            make_observation("estimate", nodes, SCOPE)
-    with pytest.raises(TypeError, match="got object"):
-        make_observation("estimate", M, object())
-    with pytest.raises(TypeError, match="got dict"):
-        make_observation("estimate", M, SCOPE, scales={"force_scale_n": 1.0})
-    with pytest.warns(
-        DeprecationWarning, match=r"^ObservationBuilder is deprecated; use .*\.make_o"
-    ):
-        built = ObservationBuilder("estimate", M, SCOPE, ObservationScales(force_scale_n=1.0))
-    assert isinstance(built, EstimatedObservation)
-    assert built.num_nodes == M and built.scope is SCOPE and built.scales.force_scale_n == 1.0

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from fbg_env.envs.task import ReachTargetTask, TaskConfig, TaskStep
+from fbg_env.envs.task import ReachTargetTask, TaskConfig, TaskStep, task_config_from
 from fbg_env.sim.ground_truth import Contact, CurvatureProfile, GroundTruth
 
 
@@ -201,8 +201,6 @@ def test_zero_weights_are_allowed() -> None:
 
 
 def test_task_config_from_a_mapping_names_unknown_fields() -> None:
-    from fbg_env.envs.task import task_config_from
-
     assert task_config_from({"force_penalty_per_n": 0.0}) == TaskConfig(force_penalty_per_n=0.0)
     assert task_config_from({}) == TaskConfig()
     config = TaskConfig(force_limit_n=0.3)
