@@ -170,6 +170,24 @@ class ObservationType(ABC):
     def _encode(self, strains_ue, estimate, target_base_mm, actuators, index) -> np.ndarray:
         """:meth:`encode` of this layout."""
 
+    def encode_rows(
+        self,
+        strains_ue: np.ndarray,
+        estimate: Estimate | None,
+        target_base_mm: np.ndarray,
+        actuators: np.ndarray,
+        rows: np.ndarray,
+    ) -> np.ndarray:
+        """:meth:`encode` of B readings at once, (B, size) float32, each row the bits
+        :meth:`encode` gives it: the (B, M) strains, rows ``rows`` (B,) of the estimate, the
+        (B, 3) targets in the tube base frame (mm) and the (B, 3) output of
+        :meth:`actuator_rows` (the native vector env's sub-envs, one call)."""
+        return self._encode_rows(strains_ue, estimate, target_base_mm, actuators, rows)
+
+    @abstractmethod
+    def _encode_rows(self, strains_ue, estimate, target_base_mm, actuators, rows) -> np.ndarray:
+        """:meth:`encode_rows` of this layout."""
+
     @abstractmethod
     def decode(self, observation: np.ndarray) -> DecodedObservation:
         """``observation`` (shape ``(size,)``) back in mm, N, rad and microstrain."""
@@ -192,6 +210,16 @@ class ObservationType(ABC):
                 bend_rad / self.scope.max_bend_rad,
             ]
         )
+
+    def actuator_rows(self, actuators: np.ndarray) -> np.ndarray:
+        """:meth:`actuator_block` of each row of (B, 3) actuator states (insertion mm, roll
+        rad, bend rad), (B, 3): the same arithmetic element by element."""
+        low, high = self.scope.insertion_range_mm
+        out = np.empty((actuators.shape[0], 3))
+        out[:, 0] = 2.0 * (actuators[:, 0] - low) / (high - low) - 1.0
+        out[:, 1] = actuators[:, 1] / np.pi
+        out[:, 2] = actuators[:, 2] / self.scope.max_bend_rad
+        return out
 
     def _as_vector(self, observation: np.ndarray) -> np.ndarray:
         o = np.asarray(observation, dtype=np.float64)
@@ -275,20 +303,49 @@ class EstimatedObservation(ObservationType):
         ``target_base_mm`` is the target in the tube base frame (mm); ``actuators`` the output
         of :meth:`actuator_block`.
         """
-        tip = estimate.tip_mm[index]
-        offset = tip - estimate.node_positions_mm[index, -1]
-        norm = math.sqrt(float(offset @ offset))
-        kappa = estimate.curvature_per_m[index]
-        phi = estimate.bend_direction_rad[index]
-        # The products stay numpy's (its BLAS sums in its own order, its sin/cos are its own);
-        # the compiled kernel only divides, places and clips.
-        return _estimate_vector(
-            tip, offset, norm, self._bin_mean @ (kappa * np.cos(phi)),
-            self._bin_mean @ (kappa * np.sin(phi)), float(estimate.force_n[index]),
-            float(estimate.force_location_mm[index]), float(estimate.contact[index]),
-            np.asarray(target_base_mm, dtype=np.float64), actuators, self._divisors,
-            self._low64, self._high64,
+        target = np.asarray(target_base_mm, dtype=np.float64)
+        return self.from_estimate_rows(
+            estimate, np.array([index]), target[None, :], np.asarray(actuators)[None, :]
+        )[0]
+
+    def from_estimate_rows(
+        self,
+        estimate: Estimate,
+        rows: np.ndarray,
+        target_base_mm: np.ndarray,
+        actuators: np.ndarray,
+    ) -> np.ndarray:
+        """:meth:`from_estimate` of rows ``rows`` (B,) of ``estimate``, with (B, 3) targets
+        (mm) and (B, 3) actuator blocks: (B, size) float32."""
+        rows = np.asarray(rows, dtype=np.int64)
+        tips = estimate.tip_mm[rows]
+        offsets = tips - estimate.node_positions_mm[rows, -1]
+        kappa = estimate.curvature_per_m[rows]
+        phi = estimate.bend_direction_rad[rows]
+        along_x = kappa * np.cos(phi)
+        along_y = kappa * np.sin(phi)
+        k = self.scales.curvature_bins
+        norms = np.empty(rows.shape[0])
+        means = np.empty((rows.shape[0], 2, k))
+        # The products stay numpy's, row by row (its BLAS sums a matrix-vector product in
+        # another order than a matrix-matrix one); the compiled kernel divides, places, clips.
+        for b in range(rows.shape[0]):
+            offset = offsets[b]
+            norms[b] = math.sqrt(float(offset @ offset))
+            means[b, 0] = self._bin_mean @ along_x[b]
+            means[b, 1] = self._bin_mean @ along_y[b]
+        return _estimate_vectors(
+            tips, offsets, norms, means, estimate.force_n[rows].astype(np.float64),
+            estimate.force_location_mm[rows].astype(np.float64),
+            estimate.contact[rows].astype(np.float64),
+            np.asarray(target_base_mm, dtype=np.float64), np.asarray(actuators, np.float64),
+            self._divisors, self._low64, self._high64,
         )  # fmt: skip
+
+    def _encode_rows(self, strains_ue, estimate, target_base_mm, actuators, rows) -> np.ndarray:
+        if estimate is None:
+            raise TypeError("an 'estimate' observation needs an Estimate, got None")
+        return self.from_estimate_rows(estimate, rows, target_base_mm, actuators)
 
     def decode(self, observation: np.ndarray) -> DecodedObservation:
         o = self._as_vector(observation)
@@ -332,6 +389,18 @@ class RawStrainObservation(ObservationType):
         return self._bounded(
             np.concatenate([np.ravel(np.asarray(p, dtype=np.float64)) for p in parts])
         )
+
+    def _encode_rows(self, strains_ue, estimate, target_base_mm, actuators, rows) -> np.ndarray:
+        strains = np.nan_to_num(np.asarray(strains_ue, dtype=np.float64), nan=0.0)
+        vectors = np.concatenate(
+            [
+                strains / self.scales.strain_scale_ue,
+                np.asarray(target_base_mm, dtype=np.float64) / self.scales.target_scale_mm,
+                np.asarray(actuators, dtype=np.float64),
+            ],
+            axis=1,
+        )
+        return self._bounded(vectors)
 
     def decode(self, observation: np.ndarray) -> DecodedObservation:
         o = self._as_vector(observation)
@@ -378,6 +447,32 @@ def _bounded_value(value: float, low: float, high: float) -> float:
         return 0.0
     value = value if value > low else low
     return value if value < high else high
+
+
+@numba.njit(cache=True)
+def _estimate_vectors(
+    tips: np.ndarray,
+    offsets: np.ndarray,
+    norms: np.ndarray,
+    means: np.ndarray,
+    force: np.ndarray,
+    location: np.ndarray,
+    contact: np.ndarray,
+    target_base: np.ndarray,
+    actuators: np.ndarray,
+    divisors: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+) -> np.ndarray:
+    """:func:`_estimate_vector` of B rows, (B, size) float32: ``means`` (B, 2, K) holds each
+    row's mean curvature components, the other arguments are the rows of its own."""
+    out = np.empty((tips.shape[0], low.shape[0]), dtype=np.float32)
+    for b in range(tips.shape[0]):
+        out[b] = _estimate_vector(
+            tips[b], offsets[b], norms[b], means[b, 0], means[b, 1], force[b], location[b],
+            contact[b], target_base[b], actuators[b], divisors, low, high,
+        )  # fmt: skip
+    return out
 
 
 @numba.njit(cache=True)

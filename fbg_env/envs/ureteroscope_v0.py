@@ -29,6 +29,16 @@ from fbg_env.sim.simulator import ActuatorState, ScopeSimulator
 TARGET_GROUPS = ("any", "upper", "middle", "lower", "reachable")
 
 
+def actuator_targets(
+    current: np.ndarray, actions: np.ndarray, max_rates: np.ndarray, period_s: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The actuator targets (B, 3) of finite ``actions`` (B, 3) (fractions of ``max_rates``,
+    mm/s and rad/s, held for ``period_s`` s) from the ``current`` states (B, 3) (insertion mm,
+    roll rad, bend rad), and each row's count of components clipped to [-1, 1] (B,)."""
+    clipped = np.count_nonzero(np.abs(actions) > 1.0, axis=1)
+    return current + actions.clip(-1.0, 1.0) * max_rates * period_s, clipped
+
+
 def check_target_group(target_group: str) -> str:
     """``target_group`` if it is one of :data:`TARGET_GROUPS`, else a ``ValueError`` naming them."""
     if target_group not in TARGET_GROUPS:
@@ -270,13 +280,26 @@ class FBGUreteroscopeEnv(gym.Env):
     def prepare_step(self, action: np.ndarray) -> tuple[ActuatorState, int]:
         """Check ``action`` and turn it into the actuator target of this step; returns the
         target and the number of clipped components."""
+        self._require_reset()
+        a = self._checked_action(action)
+        targets, clipped = actuator_targets(
+            self.sim.actuators.as_array()[None, :], a[None, :], self._max_rates,
+            self.control_period_s,
+        )  # fmt: skip
+        self.count_clipped(int(clipped[0]))
+        return ActuatorState.from_array(targets[0]), int(clipped[0])
+
+    def count_clipped(self, clipped: int) -> None:
+        """Start a step whose action had ``clipped`` components clipped (:meth:`prepare_step`,
+        or the native vector env, which computes all its sub-envs' targets at once with
+        :func:`actuator_targets`): RuntimeError before a reset, else the count is kept for
+        ``info["action_clipped_total"]``."""
+        self._require_reset()
+        self._clipped_total += clipped
+
+    def _require_reset(self) -> None:
         if self._needs_reset:
             raise RuntimeError("call reset() before step() (and after a physics fault)")
-        clipped_action, clipped = self._check_action(action)
-        target = ActuatorState.from_array(
-            self.sim.actuators.as_array() + clipped_action * self._max_rates * self.control_period_s
-        )
-        return target, clipped
 
     def read_truth(self, truth: GroundTruth | None = None) -> GroundTruth | None:
         """The ground truth after the physics of a step, None on a physics fault; ``truth``:
@@ -301,10 +324,21 @@ class FBGUreteroscopeEnv(gym.Env):
         return self.estimator.estimate(strains, truth=truth)
 
     def complete_step(
-        self, truth: GroundTruth, estimate: Estimate | None, row: int, clipped: int
+        self,
+        truth: GroundTruth,
+        estimate: Estimate | None,
+        row: int,
+        clipped: int,
+        observation: np.ndarray | None = None,
     ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        """Observation (from row ``row`` of ``estimate``), reward, flags and info of a step."""
-        obs = self._encode(estimate, row)
+        """Observation (from row ``row`` of ``estimate``), reward, flags and info of a step;
+        ``observation``: the observation when the caller encoded it already (the native vector
+        env encodes all its sub-envs' in one call, :meth:`observation_inputs`)."""
+        if observation is None:
+            obs = self._encode(estimate, row)
+        else:
+            self._estimate, self._estimate_row = estimate, row
+            obs = self._last_obs = observation
         verdict = self.task.evaluate(truth)
         info = self._info(
             truth, verdict.reward_terms, verdict.cost, False, clipped, verdict.distance_mm
@@ -376,19 +410,28 @@ class FBGUreteroscopeEnv(gym.Env):
         self._candidates[anatomy_index] = indices
         return indices
 
-    def _check_action(self, action: np.ndarray) -> tuple[np.ndarray, int]:
+    def _checked_action(self, action: np.ndarray) -> np.ndarray:
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (3,):
             raise ValueError(f"action must have shape (3,), got {a.shape}")
         if not np.isfinite(a).all():
             raise ValueError(f"action must be finite, got {a}")
-        clipped = int(np.count_nonzero(np.abs(a) > 1.0))
-        self._clipped_total += clipped
-        return a.clip(-1.0, 1.0), clipped
+        return a
 
     def _target_in_base_frame(self) -> np.ndarray:
         position, rotation = self.sim.base_pose(self.sim.actuators)
         return rotation.T @ (self.scene.target_mm - position)
+
+    def observation_inputs(
+        self,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """What the observation of this step is encoded from besides the estimate: the latest
+        strains (M,) µε, the actuator state (3,) (insertion mm, roll rad, bend rad), the target
+        (3,) mm and the tube base position (3,) mm and rotation (3, 3), in the world."""
+        a = self.sim.actuators
+        position, rotation = self.sim.base_pose(a)
+        actuators = np.array([a.insertion_mm, a.roll_rad, a.bend_rad])
+        return self._strains, actuators, self.scene.target_mm, position, rotation
 
     def _observe(self, truth: GroundTruth) -> np.ndarray:
         strains = self.measure(truth)

@@ -45,7 +45,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from fbg_env.envs.ureteroscope_v0 import FBGUreteroscopeEnv
+from fbg_env.envs.ureteroscope_v0 import FBGUreteroscopeEnv, actuator_targets
 from fbg_env.estimation.interface import Estimate, Estimator
 from fbg_env.sim.batched import BatchedPhysics
 from fbg_env.sim.ground_truth import GroundTruth
@@ -132,6 +132,7 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.render_mode = None
         self.control_period_s = first.control_period_s
+        self._max_rates = first.scope_config.max_rates
         self._observations = np.zeros(
             (self.num_envs, *self.single_observation_space.shape), dtype=np.float32
         )
@@ -184,6 +185,7 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
                 "them with reset(options={'reset_mask': mask}) (autoreset is disabled)"
             )
         results = self._step_batch(np.flatnonzero(stepping), actions)
+        entries: list[tuple[int, dict[str, Any]]] = []
         for i, (obs, reward, term, trunc, info) in results.items():
             self._elapsed[i] += 1
             if self.max_episode_steps is not None and self._elapsed[i] >= self.max_episode_steps:
@@ -191,9 +193,10 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
             self._observations[i] = obs
             rewards[i], terminated[i], truncated[i] = reward, term, trunc
             if self.autoreset_mode is AutoresetMode.SAME_STEP and (term or trunc):
-                infos = self._add_info(infos, {"final_obs": obs, "final_info": info}, i)
+                entries.append((i, {"final_obs": obs, "final_info": info}))
                 self._observations[i], info = self._reset_one(i, None, None)
-            infos = self._add_info(infos, info, i)
+            entries.append((i, info))
+        infos = self._add_infos(infos, entries)
         ended = terminated | truncated
         if self.autoreset_mode is AutoresetMode.SAME_STEP:
             self._autoreset[:] = False
@@ -237,32 +240,49 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         self, vector_infos: dict[str, Any], env_info: dict[str, Any], env_num: int
     ) -> dict[str, Any]:
         """Gymnasium's ``VectorEnv._add_info`` to the same arrays, masks and dtypes, without
-        its fresh zero mask per key and call (a third of the info time at N=16); the test
-        holds the two equal."""
+        its fresh zero mask per key and call; the test holds the two equal."""
+        return self._add_infos(vector_infos, [(env_num, env_info)])
+
+    def _add_infos(
+        self, vector_infos: dict[str, Any], entries: list[tuple[int, dict[str, Any]]]
+    ) -> dict[str, Any]:
+        """:meth:`_add_info` of every ``(env_num, info)`` of ``entries`` in their order (a
+        later entry's value for the same key and sub-env wins), each key's values written
+        into its array in one assignment: the same arrays, masks, dtypes and key order as one
+        call per entry."""
         n = self.num_envs
-        for key, value in env_info.items():
+        per_key: dict[str, list[tuple[int, Any]]] = {}
+        for env_num, env_info in entries:
+            for key, value in env_info.items():
+                per_key.setdefault(key, []).append((env_num, value))
+        for key, pairs in per_key.items():
+            first = pairs[0][1]
+            array = vector_infos.get(key)
             if key == "final_obs":
-                array = vector_infos.get(key)
                 if array is None:
                     array = np.full(n, fill_value=None, dtype=object)
-                array[env_num] = value
-            elif isinstance(value, dict):
-                array = self._add_info(vector_infos.get(key, {}), value, env_num)
+                for env_num, value in pairs:
+                    array[env_num] = value
+            elif isinstance(first, dict):
+                array = self._add_infos(vector_infos.get(key, {}), pairs)
             else:
-                array = vector_infos.get(key)
                 if array is None:
-                    kind = type(value)
+                    kind = type(first)
                     if kind in (int, float, bool) or issubclass(kind, np.number):
                         array = np.zeros(n, dtype=kind)
-                    elif isinstance(value, np.ndarray):
-                        array = np.zeros((n, *value.shape), dtype=value.dtype)
+                    elif isinstance(first, np.ndarray):
+                        array = np.zeros((n, *first.shape), dtype=first.dtype)
                     else:
                         array = np.full(n, fill_value=None, dtype=object)
-                array[env_num] = value
+                if array.dtype == object or len(pairs) == 1:
+                    for env_num, value in pairs:
+                        array[env_num] = value
+                else:
+                    array[[env_num for env_num, _ in pairs]] = [value for _, value in pairs]
             mask = vector_infos.get(f"_{key}")
             if mask is None:
                 mask = np.zeros(n, dtype=np.bool_)
-            mask[env_num] = True
+            mask[[env_num for env_num, _ in pairs]] = True
             vector_infos[key], vector_infos[f"_{key}"] = array, mask
         return vector_infos
 
@@ -281,28 +301,62 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         rows = [int(i) for i in rows]
         if not rows:
             return {}
-        prepared = [self.envs[i].prepare_step(actions[i]) for i in rows]
-        self.physics.step(rows, [target for target, _ in prepared], self.control_period_s)
+        # The single env's prepare_step for all rows at once: the same arithmetic per row.
+        targets, clipped = actuator_targets(
+            self.physics.actuator_rows(rows), actions[rows], self._max_rates,
+            self.control_period_s,
+        )  # fmt: skip
+        clipped_of = dict(zip(rows, clipped.tolist(), strict=True))
+        for i in rows:
+            self.envs[i].count_clipped(clipped_of[i])
+        self.physics.step(rows, targets, self.control_period_s)
         results: dict[int, tuple] = {}
         good: list[int] = []
         truths: list[GroundTruth] = []
         strains: list[np.ndarray] = []
         read = self.physics.ground_truths(rows)
-        for i, (_, clipped) in zip(rows, prepared, strict=True):
+        for i in rows:
             env = self.envs[i]
             truth = env.read_truth(read[i])
             if truth is None:
-                results[i] = env._fault(clipped)
+                results[i] = env._fault(clipped_of[i])
                 continue
             good.append(i)
             truths.append(truth)
             strains.append(env.measure(truth))
         estimates = self._estimates(good, strains, truths)
-        clipped_of = dict(zip(rows, (c for _, c in prepared), strict=True))
+        observations = self._encode(good, estimates)
         for row, (i, truth) in enumerate(zip(good, truths, strict=True)):
             estimate, index = estimates[row]
-            results[i] = self.envs[i].complete_step(truth, estimate, index, clipped_of[i])
+            results[i] = self.envs[i].complete_step(
+                truth, estimate, index, clipped_of[i], observations[row]
+            )
         return dict(sorted(results.items()))
+
+    def _encode(
+        self, rows: list[int], estimates: list[tuple[Estimate | None, int]]
+    ) -> list[np.ndarray | None]:
+        """The observations of the stepped sub-envs ``rows`` in one call of the observation's
+        ``encode_rows`` (each row the bits the sub-env's own encoding gives it); None for a
+        sub-env that encodes its own (one with its own stateful estimator)."""
+        if not rows:
+            return []
+        if self.shared_estimator is None and self.envs[rows[0]].estimator is not None:
+            return [None] * len(rows)
+        inputs = [self.envs[i].observation_inputs() for i in rows]
+        strains, actuators, targets, positions, rotations = (
+            np.stack(part) for part in zip(*inputs, strict=True)
+        )
+        # rotation.T @ (target - position) of each sub-env: numpy's 3x3 products matrix by
+        # matrix, the same bits stacked.
+        relative = np.matmul(np.swapaxes(rotations, 1, 2), (targets - positions)[:, :, None])
+        observer = self.envs[rows[0]].observer
+        batch = estimates[0][0]
+        encoded = observer.encode_rows(
+            strains, batch, relative[:, :, 0], observer.actuator_rows(actuators),
+            np.array([index for _, index in estimates]),
+        )  # fmt: skip
+        return list(encoded)
 
     def _estimates(
         self, rows: list[int], strains: list[np.ndarray], truths: list[GroundTruth]

@@ -39,7 +39,12 @@ import numpy as np
 from numba.typed import List as TypedList
 
 from fbg_env.sim import simulator as simulator_module
-from fbg_env.sim.chain_dynamics import bias_torques, euler_step, mass_matrix
+from fbg_env.sim.chain_dynamics import (
+    bias_torques_of_frames,
+    euler_step_with_matrix,
+    link_frames,
+    mass_matrix_of_frames,
+)
 from fbg_env.sim.contact_state import contacts_from_rows
 from fbg_env.sim.ground_truth import GroundTruth
 from fbg_env.sim.readout_kernels import batched_readout
@@ -48,6 +53,7 @@ from fbg_env.sim.scope import LOCK_STIFFNESS_FACTOR, MAX_JOINT_SPEED, implicit_s
 from fbg_env.sim.sdf_contact import SPECULATIVE_GAP_MM, SdfContact
 from fbg_env.sim.simulator import ActuatorState, ScopeSimulator, StepPlan
 from fbg_env.sim.substep_kernel import substep_torques
+from fbg_env.utils.rotations import rot_z
 
 
 def batchable(sim: ScopeSimulator) -> bool:
@@ -127,6 +133,7 @@ class BatchedPhysics:
         self._laws = np.zeros((count, 2, 5))
         self._field_of = np.zeros((count, 3), dtype=np.int64)
         self._entry_axis = np.zeros((count, 3))
+        self._entry_rotation = np.zeros((count, 3, 3))
         # The compiled control step's per-scope inputs (actuators, increments, substep counts,
         # drive resistance, entry position; base rotations per substep).
         self._actuators = np.zeros((count, 3))
@@ -138,37 +145,39 @@ class BatchedPhysics:
 
     # ------------------------------------------------------------------ stepping
     def step(
-        self, indices: Sequence[int], targets: Sequence[ActuatorState], duration_s: float
+        self,
+        indices: Sequence[int],
+        targets: Sequence[ActuatorState] | np.ndarray,
+        duration_s: float,
     ) -> None:
-        """Advance simulators ``indices`` by ``duration_s`` toward ``targets`` (one each), as
-        :meth:`ScopeSimulator.step` would one by one. A simulator whose substep this class does
-        not compute (:func:`batchable`) steps on its own."""
+        """Advance simulators ``indices`` by ``duration_s`` toward ``targets`` (one each: an
+        :class:`ActuatorState`, or a row of a (len(indices), 3) array of insertion mm, roll rad,
+        bend rad), as :meth:`ScopeSimulator.step` would one by one. A simulator whose substep
+        this class does not compute (:func:`batchable`) steps on its own."""
         if len(indices) != len(targets):
             raise ValueError(f"{len(indices)} indices but {len(targets)} targets")
+        goals = _target_rows(targets)
         batch: list[int] = []
-        for i, target in zip(indices, targets, strict=True):
+        picked: list[int] = []
+        for k, i in enumerate(indices):
             if batchable(self.sims[i]):
                 batch.append(i)
+                picked.append(k)
             else:
-                self.sims[i].step(target, duration_s)
+                self.sims[i].step(ActuatorState(*goals[k].tolist()), duration_s)
         if not batch:
             return
-        plans: dict[int, StepPlan] = {}
-        for i, target in zip(indices, targets, strict=True):
-            if i in batch:
-                plans[i] = self.sims[i].begin_step(target, duration_s)
+        plans = self._begin_steps(batch, goals[picked], duration_s)
         self._refresh_fields(batch)
-        substeps = {plans[i].substeps for i in batch}
-        if len(substeps) != 1:
-            raise ValueError("BatchedPhysics: every simulator needs the same substep count")
         h = plans[batch[0]].timestep_s
+        substeps = plans[batch[0]].substeps
         if self.compiled:
-            self._control_step(batch, plans, h, substeps.pop())
+            self._control_step(batch, plans, h, substeps)
             for i in batch:
                 self.sims[i].finish_step(plans[i])
             return
         running = batch
-        for _ in range(substeps.pop()):
+        for _ in range(substeps):
             self._substep(running, plans, h)
             running = [i for i in running if self.sims[i].settled]
             if not running:
@@ -176,38 +185,69 @@ class BatchedPhysics:
         for i in batch:
             self.sims[i].finish_step(plans[i])
 
+    def actuator_rows(self, indices: Sequence[int]) -> np.ndarray:
+        """The actuator states now of simulators ``indices``, (len, 3): insertion mm, roll rad,
+        bend rad."""
+        out = np.empty((len(indices), 3))
+        for row, i in enumerate(indices):
+            a = self.sims[i].actuators
+            out[row] = (a.insertion_mm, a.roll_rad, a.bend_rad)
+        return out
+
+    def _begin_steps(
+        self, batch: list[int], targets: np.ndarray, duration_s: float
+    ) -> dict[int, StepPlan]:
+        """:meth:`ScopeSimulator.begin_step` of the simulators ``batch`` toward the rows of
+        ``targets`` (len, 3), computed as arrays: the same clips, differences and quotients
+        element by element, so the same goals and increments to the bit. The current actuators
+        and increments are left in the compiled step's input rows."""
+        config = self.sims[batch[0]].config
+        h = config.physics_timestep_s
+        n = max(1, round(duration_s / h))
+        current = self.actuator_rows(batch)
+        clamped = np.empty_like(targets)
+        clamped[:, 0] = np.clip(targets[:, 0], *config.insertion_range_mm)
+        clamped[:, 1] = np.clip(targets[:, 1], *config.roll_range_rad)
+        clamped[:, 2] = np.clip(targets[:, 2], -config.max_bend_rad, config.max_bend_rad)
+        limits = config.max_rates * (n * h)
+        goals = current + np.clip(clamped - current, -limits, limits)
+        increments = (goals - current) / n
+        rows = np.asarray(batch, dtype=np.int64)
+        self._actuators[rows] = current
+        self._increment[rows] = increments
+        return {
+            i: StepPlan(ActuatorState(*goal), n, h, increment, self.sims[i]._snapshot())
+            for i, goal, increment in zip(batch, goals.tolist(), increments, strict=True)
+        }
+
     def _control_step(
         self, batch: list[int], plans: dict[int, StepPlan], h: float, substeps: int
     ) -> None:
         """All ``substeps`` substeps of the scopes ``batch`` with compiled dynamics in one
         compiled call (:func:`batched_control_step`), then each simulator's state after them,
         as its own substeps would leave it (a scope that faults or goes unsettled stops there,
-        for :meth:`ScopeSimulator.finish_step` to redo)."""
+        for :meth:`ScopeSimulator.finish_step` to redo). The actuator rows are
+        :meth:`_begin_steps`'."""
         if self._rotations.shape[1] != substeps:
             self._rotations = np.zeros((len(self.sims), substeps, 3, 3))
         first = self.sims[batch[0]]
         for i in batch:
             sim = self.sims[i]
-            q, qd = sim.joint_state_now
-            self._q[i] = q
-            self._qd[i] = qd
-            now = sim.actuators
-            self._actuators[i] = (now.insertion_mm, now.roll_rad, now.bend_rad)
-            increment = plans[i].increment
-            self._increment[i] = increment
+            self._q[i], self._qd[i] = sim.joint_state_now
             self._counts[i] = sim.substeps
             self._resistance[i] = sim._resistance_n
             self._entry_position[i] = sim.scene.entry_position_mm  # the scene's, not the plan's
             self._load_system(i)
         # The rolls the substeps reach, added one increment at a time as next_substep_state
-        # does (a cumulative sum adds in that order), and their base rotations.
+        # does (a cumulative sum adds in that order), and their base rotations (the entry
+        # rotation times rot_z of each roll: ScopeSimulator.base_rotation, whose stacked 3x3
+        # products numpy computes matrix by matrix, the same bits for a batch).
         rows = np.asarray(batch, dtype=np.int64)
         rolls = np.empty((len(batch), substeps + 1))
         rolls[:, 0] = self._actuators[rows, 1]
         rolls[:, 1:] = self._increment[rows, 1][:, None]
         rolls = np.cumsum(rolls, axis=1)[:, 1:]
-        for row, i in enumerate(batch):
-            self._rotations[i] = self.sims[i].base_rotation(rolls[row])
+        self._rotations[rows] = np.matmul(self._entry_rotation[rows][:, None], rot_z(rolls))
         config = first.config
         q_next, qd_next, actuators, speed, resistance, torques, done, peak, fault, updated = (
             self.kernel(
@@ -223,6 +263,10 @@ class BatchedPhysics:
                 *_step_limits(),
             )
         )  # fmt: skip
+        reached = actuators.tolist()
+        speeds = speed.tolist()
+        drives = resistance.tolist()
+        peaks = peak.tolist()
         for i in batch:
             sim, scope = self.sims[i], self.sims[i].scope
             if updated[i]:
@@ -230,11 +274,10 @@ class BatchedPhysics:
                 scope._system = self._system[i].copy()
                 scope._damping = self._damping[i].copy()
                 self._mass_source[i] = scope._mass
-            insertion, roll, bend = actuators[i].tolist()
             sim.end_control_substeps(
-                ActuatorState(insertion, roll, bend), (q_next[i].copy(), qd_next[i].copy()),
-                (float(speed[i, 0]), float(speed[i, 1])), float(resistance[i]), torques[i].copy(),
-                int(done[i]), h, float(peak[i]), bool(fault[i]),
+                ActuatorState(*reached[i]), (q_next[i].copy(), qd_next[i].copy()),
+                tuple(speeds[i]), drives[i], torques[i].copy(), int(done[i]), h, peaks[i],
+                bool(fault[i]),
             )  # fmt: skip
 
     # ------------------------------------------------------------------ read-out
@@ -249,16 +292,27 @@ class BatchedPhysics:
         truths: dict[int, GroundTruth] = {}
         if batch:
             self._refresh_fields(batch)
-            poses = {}
             for i in batch:
                 sim = self.sims[i]
-                q, qd = sim.joint_state_now
-                self._q[i] = q
-                self._qd[i] = qd
-                poses[i] = position, rotation = sim.base_pose(sim.actuators)
-                self._position[i] = position
-                self._rotation[i] = rotation
+                self._q[i], self._qd[i] = sim.joint_state_now
                 self._speed[i] = sim._base_speed
+                self._entry_position[i] = sim.scene.entry_position_mm
+            # Each base pose as ScopeSimulator.base_pose computes it (element by element, and
+            # numpy's 3x3 products matrix by matrix), for all scopes at once; each simulator
+            # keeps its own (its env reads it next).
+            rows = np.asarray(batch, dtype=np.int64)
+            states = [self.sims[i].actuators for i in batch]
+            insertion = np.array([[state.insertion_mm] for state in states])
+            positions = self._entry_position[rows] + self._entry_axis[rows] * insertion
+            rotations = np.matmul(
+                self._entry_rotation[rows], rot_z(np.array([state.roll_rad for state in states]))
+            )
+            self._position[rows] = positions
+            self._rotation[rows] = rotations
+            poses = {
+                i: self.sims[i].hold_base_pose(state, positions[k], rotations[k])
+                for k, (i, state) in enumerate(zip(batch, states, strict=True))
+            }
             first = self.sims[batch[0]]
             _, segment, along, arc, weight = self._geometry
             out = batched_readout(
@@ -345,6 +399,7 @@ class BatchedPhysics:
             self._laws[i] = plan.kernel_laws
             self._field_of[i] = plan.field_of
             self._entry_axis[i] = sim.scene.entry_rotation[:, 2]
+            self._entry_rotation[i] = sim.scene.entry_rotation
         if changed or len(self._grids) == 0:
             grids = TypedList()
             for plan in self._field_plans:
@@ -354,6 +409,21 @@ class BatchedPhysics:
 
 
 _EMPTY_GRID = np.zeros((2, 2, 2), dtype=np.float32)
+
+
+def _target_rows(targets: Sequence[ActuatorState] | np.ndarray) -> np.ndarray:
+    """Actuator targets as a float64 (len, 3) array (insertion mm, roll rad, bend rad)."""
+    if isinstance(targets, np.ndarray):
+        rows = np.asarray(targets, dtype=np.float64)
+        if rows.ndim != 2 or rows.shape[1] != 3:
+            raise ValueError(f"targets must have shape (len(indices), 3), got {rows.shape}")
+        return rows
+    rows = np.empty((len(targets), 3))
+    for k, target in enumerate(targets):
+        if not isinstance(target, ActuatorState):
+            raise TypeError(f"targets must be ActuatorStates, got {type(target).__name__}")
+        rows[k] = (target.insertion_mm, target.roll_rad, target.bend_rad)
+    return rows
 
 
 def _step_limits() -> tuple[float, float, float]:
@@ -522,16 +592,19 @@ def batched_control_step(
             insertion = insertion + step_in
             roll = roll + increment[b, 1]
             bend = bend + increment[b, 2]
+            # The link frames at qb, once for the substep's mass matrix (the step's, and the
+            # implicit system's when it is refreshed: the same q) and its bias torques.
+            p, z, c, inertia_world = link_frames(qb, axis, joint_position, link_inertia, link_com)
+            matrix = mass_matrix_of_frames(p, z, c, inertia_world, link_mass)
             if (counts[b] + s) % mass_every == 0:
                 # ScopeChain.update_mass_matrix with compiled dynamics, into the rows.
-                matrix = mass_matrix(qb, axis, joint_position, link_mass, link_inertia, link_com)
                 damping_b, system_b = implicit_system(matrix, stiffness, relaxation_time_s, drag, h)
                 mass[b] = matrix
                 damping[b] = damping_b
                 system[b] = system_b
                 updated[b] = True
             position = entry_position[b] + entry_axis[b] * insertion
-            bias = bias_torques(qb, qdb, axis, joint_position, link_mass, link_inertia, link_com)
+            bias = bias_torques_of_frames(qdb, p, z, c, inertia_world, link_mass)
             torque, res = substep_torques(
                 qb, qdb, offsets, segment_all, along_all, arc_all, weight_all, position,
                 rotations[b, s], speed[b, 0], speed[b, 1], h, gap, radius, has_wall[b], grids[b],
@@ -540,10 +613,7 @@ def batched_control_step(
                 laws[b], mass[b], system[b], damping[b], stiffness, angle_limit, bend_joints,
                 push_limit, bend / bend_segments, bias, entry_axis[b], lock_factor,
             )  # fmt: skip
-            qb, qdb = euler_step(
-                qb, qdb, torque, bias, h, max_speed, axis, joint_position, link_mass,
-                link_inertia, link_com,
-            )  # fmt: skip
+            qb, qdb = euler_step_with_matrix(qb, qdb, torque, bias, matrix, h, max_speed)
             torques[b] = torque
             done[b] = s + 1
             fastest = _abs_max(qdb)

@@ -129,7 +129,7 @@ def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _frames(
+def link_frames(
     q: np.ndarray,
     axis: np.ndarray,
     joint_position: np.ndarray,
@@ -194,8 +194,19 @@ def mass_matrix(
     """Joint-space mass matrix (n, n) kg*mm^2 of the serial chain at ``q`` (composite rigid
     bodies: joint k moving at unit rate carries links k..n-1 as one body; its momentum's moment
     about joint j, along j's axis, is M[j, k])."""
-    n = q.shape[0]
-    p, z, c, inertia_world = _frames(q, axis, joint_position, inertia, com)
+    p, z, c, inertia_world = link_frames(q, axis, joint_position, inertia, com)
+    return mass_matrix_of_frames(p, z, c, inertia_world, mass)
+
+
+@numba.njit(cache=True)
+def mass_matrix_of_frames(
+    p: np.ndarray, z: np.ndarray, c: np.ndarray, inertia_world: np.ndarray, mass: np.ndarray
+) -> np.ndarray:
+    """:func:`mass_matrix` from the link frames ``link_frames`` gives at ``q`` (joint positions,
+    axes and centres of mass (n, 3) mm, inertias (n, 3, 3) kg*mm^2, all in the base frame): a
+    substep that also needs :func:`bias_torques_of_frames` at the same ``q`` computes the
+    frames once."""
+    n = p.shape[0]
     out = np.empty((n, n))
     # Composite bodies k..n-1, from the tip: mass, first moment, inertia about the base origin.
     total_mass = 0.0
@@ -259,8 +270,22 @@ def bias_torques(
 ) -> np.ndarray:
     """Joint torques (n,) mN*mm that hold the chain at zero joint acceleration at ``(q, qd)``
     with no gravity: the Coriolis and centrifugal terms (recursive Newton-Euler)."""
-    n = q.shape[0]
-    p, z, c, inertia_world = _frames(q, axis, joint_position, inertia, com)
+    p, z, c, inertia_world = link_frames(q, axis, joint_position, inertia, com)
+    return bias_torques_of_frames(qd, p, z, c, inertia_world, mass)
+
+
+@numba.njit(cache=True)
+def bias_torques_of_frames(
+    qd: np.ndarray,
+    p: np.ndarray,
+    z: np.ndarray,
+    c: np.ndarray,
+    inertia_world: np.ndarray,
+    mass: np.ndarray,
+) -> np.ndarray:
+    """:func:`bias_torques` at joint rates ``qd`` (rad/s) from the link frames at ``q`` (as
+    :func:`mass_matrix_of_frames` takes them)."""
+    n = qd.shape[0]
     omega = np.zeros(3)
     alpha = np.zeros(3)
     accel = np.zeros(3)  # acceleration of the current joint's origin
@@ -344,6 +369,21 @@ def euler_step(
     +-``max_speed``), q+ = q + h qd+; ``bias`` is :func:`bias_torques` at ``(q, qd)`` (the
     substep computed it already for its torques)."""
     matrix = mass_matrix(q, axis, joint_position, mass, inertia, com)
+    return euler_step_with_matrix(q, qd, torque, bias, matrix, h, max_speed)
+
+
+@numba.njit(cache=True)
+def euler_step_with_matrix(
+    q: np.ndarray,
+    qd: np.ndarray,
+    torque: np.ndarray,
+    bias: np.ndarray,
+    matrix: np.ndarray,
+    h: float,
+    max_speed: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`euler_step` with the mass ``matrix`` (n, n) kg*mm^2 at ``q`` already computed
+    (:func:`mass_matrix_of_frames`)."""
     acceleration = np.linalg.solve(matrix, torque - bias)
     velocity = qd + h * acceleration
     for i in range(velocity.shape[0]):

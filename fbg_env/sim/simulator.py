@@ -224,7 +224,17 @@ class ScopeSimulator:
         key = (state, self.scene.entry_position_mm.tobytes(), self.scene.entry_rotation.tobytes())
         if self._pose_cache is not None and self._pose_cache[0] == key:
             return self._pose_cache[1]
-        pose = self._base_pose(state)
+        return self.hold_base_pose(state, *self._base_pose(state))
+
+    def hold_base_pose(
+        self, state: ActuatorState, position: np.ndarray, rotation: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Keep ``position`` (3,) mm and ``rotation`` (3, 3) as :meth:`base_pose` of ``state``
+        (frozen in place; a batched caller that computed them as :meth:`base_pose` does,
+        :meth:`BatchedPhysics.ground_truths <fbg_env.sim.batched.BatchedPhysics.ground_truths>`)
+        and return them."""
+        key = (state, self.scene.entry_position_mm.tobytes(), self.scene.entry_rotation.tobytes())
+        pose = (position, rotation)
         for array in pose:
             array.setflags(write=False)
         self._pose_cache = (key, pose)

@@ -95,6 +95,54 @@ def test_sub_env_i_reproduces_the_single_env_across_autoresets(estimator: str) -
     venv.close()
 
 
+def _info_equal(vector_info: dict, i: int, single_info: dict) -> None:
+    """Every key of a single env's step info holds the same value in sub-env ``i``'s entries."""
+    for key, value in single_info.items():
+        assert vector_info[f"_{key}"][i], key
+        got = vector_info[key]
+        if isinstance(value, dict):
+            _info_equal(got, i, value)
+        elif isinstance(value, np.ndarray):
+            np.testing.assert_array_equal(got[i], value, err_msg=key)
+        elif isinstance(value, list):  # the contacts: one dict each
+            assert len(got[i]) == len(value), key
+            for got_contact, contact in zip(got[i], value, strict=True):
+                assert got_contact.keys() == contact.keys()
+                for name, item in contact.items():
+                    np.testing.assert_array_equal(got_contact[name], item, err_msg=name)
+        else:
+            assert got[i] == value, key
+
+
+@pytest.mark.parametrize("estimator", ["conv1d", "raw"])
+def test_sub_env_i_is_the_single_env_bit_for_bit_with_the_same_dynamics(estimator: str) -> None:
+    """With compiled dynamics on both sides, every observation bit, reward and info value of
+    sub-env i is the single env's: the batched actuator targets (actions past [-1, 1]
+    included, and counted), physics, base poses, estimate and observation encoding change no
+    bit of what each sub-env would compute alone."""
+    n, seed, steps = 3, 21, 12
+    venv = _make_vec(n, estimator=estimator, max_episode_steps=steps + 1)
+    singles = [
+        gym.make(ID, estimator=estimator, dynamics="compiled", max_episode_steps=steps + 1)
+        for _ in range(n)
+    ]
+    obs, _ = venv.reset(seed=seed)
+    np.testing.assert_array_equal(obs, [s.reset(seed=seed + i)[0] for i, s in enumerate(singles)])
+    actions = 1.3 * _actions(np.random.default_rng(7), steps, n)  # some clip
+    touched = 0
+    for action in actions:
+        obs, rewards, terminated, truncated, info = venv.step(action)
+        for i, single in enumerate(singles):
+            s_obs, s_reward, s_term, s_trunc, s_info = single.step(action[i])
+            np.testing.assert_array_equal(obs[i], s_obs)
+            assert (rewards[i], terminated[i], truncated[i]) == (s_reward, s_term, s_trunc)
+            _info_equal(info, i, s_info)
+            touched += s_info["contact_force_n"] > 0
+    assert touched > 0
+    assert info["action_clipped_total"].min() > 0
+    venv.close()
+
+
 def test_a_physics_fault_truncates_that_sub_env_only(monkeypatch) -> None:
     venv = _make_vec(2, estimator="oracle")
     venv.reset(seed=0)
