@@ -53,7 +53,7 @@ from fbg_env.sim.scope import LOCK_STIFFNESS_FACTOR, MAX_JOINT_SPEED, implicit_s
 from fbg_env.sim.sdf_contact import SPECULATIVE_GAP_MM, SdfContact
 from fbg_env.sim.simulator import ActuatorState, ScopeSimulator, StepPlan
 from fbg_env.sim.substep_kernel import substep_torques
-from fbg_env.utils.rotations import rot_z
+from fbg_env.utils.rotations import matrices_to_quaternions, rot_z
 
 
 def batchable(sim: ScopeSimulator) -> bool:
@@ -62,7 +62,8 @@ def batchable(sim: ScopeSimulator) -> bool:
     actuated bodies."""
     if not isinstance(sim.contact_model, SdfContact) or not sim._engine_pose_lazy:
         return False
-    if type(sim.scene).before_substep is not Scene.before_substep or sim.tip_load_n.any():
+    # any() of the load's Python floats: NaN counts as a load, -0.0 does not, as in numpy's.
+    if type(sim.scene).before_substep is not Scene.before_substep or any(sim.tip_load_n.tolist()):
         return False
     plan = sim.contact_model._plan(sim.scene.contact_fields())
     return plan.compiled and not plan.points
@@ -122,6 +123,7 @@ class BatchedPhysics:
         # Per scope, its scene's fields as the kernel reads them (refreshed when they change).
         self._field_plans: list[object] = [None] * count
         self._grids = TypedList()
+        self._grids_loaded = False
         self._has_wall = np.zeros(count, dtype=np.bool_)
         self._has_sheath = np.zeros(count, dtype=np.bool_)
         self._origin = np.zeros((count, 3))
@@ -324,12 +326,21 @@ class BatchedPhysics:
                 first.contact_merge_gap_mm,
             )  # fmt: skip
             values, index_rows, counts = out[10:]
-            for i in batch:
+            # What each record derives from its rows, for all scopes at once (element by
+            # element, and the quaternions by the same arithmetic compiled).
+            curvature = out[5][rows]
+            directions = np.arctan2(curvature[:, :, 1], curvature[:, :, 0])
+            quaternions = matrices_to_quaternions(rotations)
+            # contacts_are_finite: the force and point columns of the rows each scope fills
+            # (the rest are zeros).
+            contacts_finite = np.isfinite(values[rows][:, :, [0, 2, 3, 4]]).all(axis=(1, 2))
+            for k, i in enumerate(batch):
                 n = int(counts[i])
                 names = self._field_plans[i].names
                 contacts = contacts_from_rows(names, values[i, :n], index_rows[i, :n])
                 readout = tuple(array[i] for array in out[:10])
-                truths[i] = self.sims[i].truth_of_readout(readout, contacts, *poses[i])
+                derived = (directions[k], quaternions[k], bool(contacts_finite[k]))
+                truths[i] = self.sims[i].truth_of_readout(readout, contacts, *poses[i], derived)
         for i in indices:
             if i not in truths:
                 truths[i] = self.sims[i].ground_truth()
@@ -400,12 +411,13 @@ class BatchedPhysics:
             self._field_of[i] = plan.field_of
             self._entry_axis[i] = sim.scene.entry_rotation[:, 2]
             self._entry_rotation[i] = sim.scene.entry_rotation
-        if changed or len(self._grids) == 0:
+        if changed or not self._grids_loaded:
             grids = TypedList()
             for plan in self._field_plans:
                 grid = plan.kernel_wall.grid if plan is not None else None
                 grids.append(grid.values if grid is not None else _EMPTY_GRID)
             self._grids = grids
+            self._grids_loaded = True  # (a typed list's len() costs a compiled call)
 
 
 _EMPTY_GRID = np.zeros((2, 2, 2), dtype=np.float32)

@@ -626,16 +626,26 @@ class ScopeSimulator:
         contacts: tuple[Contact, ...],
         base_position: np.ndarray,
         base_rotation: np.ndarray,
+        derived: tuple[np.ndarray, np.ndarray, bool] | None = None,
     ) -> GroundTruth:
         """The :class:`GroundTruth` of a :func:`~fbg_env.sim.readout_kernels.scope_readout`
         result (its arrays are frozen in place), ``contacts`` and the base pose it was read at
         (ValueError, as :meth:`ChainKinematics.profile_of` raises it, if the strains are not
-        finite)."""
+        finite). ``derived``: the record's values computed from those, when a batched caller
+        computed them for many scopes at once: the bend directions (M,) rad (``arctan2`` of
+        the curvature components), the base quaternion (4,) (``matrix_to_quaternion``) and
+        whether every contact is finite (``contacts_are_finite``)."""
         points, world, strains, knot_curvature, knot_twist, curvature, magnitude = readout[:7]
         twist, tip_orientation, finite = readout[7:]
         if not finite and not np.isfinite(strains).all():
             self.kinematics.profile_of(strains)  # raises its ValueError
-        finite = finite and contacts_are_finite(contacts)
+        if derived is None:
+            direction = np.arctan2(curvature[:, 1], curvature[:, 0])
+            quaternion = self._base_quaternion(base_rotation)
+            contacts_finite = contacts_are_finite(contacts)
+        else:
+            direction, quaternion, contacts_finite = derived
+        finite = finite and contacts_finite
         # The record's other values are finite by construction: the node arcs are checked at
         # construction, the base pose comes from finite actuators, directions from finite
         # curvature.
@@ -646,14 +656,14 @@ class ScopeSimulator:
             node_positions_world_mm=world[:-1],
             curvature_vector_per_m=curvature,
             curvature_per_m=magnitude,
-            bend_direction_rad=np.arctan2(curvature[:, 1], curvature[:, 0]),
+            bend_direction_rad=direction,
             twist_rate_rad_per_m=twist,
             axial_strain=np.zeros(len(twist)),
             tip_position_world_mm=world[-1],
             tip_position_base_mm=points[-1],
             tip_orientation_world=tip_orientation,
             base_position_world_mm=base_position,
-            base_orientation_world=self._base_quaternion(base_rotation),
+            base_orientation_world=quaternion,
             contacts=contacts,
             profile=self.kinematics.profile_of_knots(knot_curvature, knot_twist),
             time_s=self.time_s,

@@ -24,7 +24,7 @@ from fbg_env.sim.scope_config import ScopeConfig
 from fbg_env.sim.simulator import ActuatorState, ScopeSimulator, clip_scalar
 from fbg_env.sim.substep_kernel import _clip as kernel_clip
 from fbg_env.sim.substep_kernel import substep_torques
-from fbg_env.utils.rotations import matrix_to_quaternion, rot_x, rot_z
+from fbg_env.utils.rotations import matrices_to_quaternions, matrix_to_quaternion, rot_x, rot_z
 
 
 def same(a: np.ndarray, b: np.ndarray) -> bool:
@@ -345,6 +345,22 @@ def test_matrix_to_quaternion_is_the_reference_in_every_branch() -> None:
     for r in (np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
               np.diag([-1.0, -1.0, 1.0])):  # fmt: skip
         assert same(matrix_to_quaternion(r), _reference_quaternion(r))
+
+
+def test_matrices_to_quaternions_is_matrix_to_quaternion_in_every_branch() -> None:
+    """The compiled batch (the vector env's base orientations) gives each matrix's bits."""
+    rng = np.random.default_rng(6)
+    turns = [rot_z(a) @ rot_x(b) for a, b in rng.uniform(-np.pi, np.pi, (300, 2))]
+    corners = [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
+               np.diag([-1.0, -1.0, 1.0])]  # fmt: skip
+    matrices = np.stack(turns + corners)
+    batch = matrices_to_quaternions(matrices)
+    for r, q in zip(matrices, batch, strict=True):
+        assert same(q, matrix_to_quaternion(r))
+    # every branch was taken: a positive trace, and each diagonal element the largest
+    traces = np.trace(matrices, axis1=1, axis2=2)
+    largest = np.argmax(np.diagonal(matrices, axis1=1, axis2=2), axis=1)
+    assert (traces > 0).any() and set(largest[traces <= 0].tolist()) == {0, 1, 2}
 
 
 def test_ground_truth_is_finite_sees_contact_points_and_forces() -> None:
