@@ -7,13 +7,17 @@ sub-env) and of the single env (random actions) are alternated in one process, s
 same machine load; the ratios are what to read. Only the ``step`` calls are timed. Env steps
 count every sub-env: a vector step of N sub-envs is N env steps.
 
-Inside the vector step it also times (shares of the step): the batched physics
+A twin of each in-process vector workload, stepped in the same blocks, carries timers on the
+parts of its step (the shares below; the throughput columns come from the untimed one, since
+the timers' own calls cost a few per cent). Inside the vector step they time (shares of the
+step): the batched physics
 (``BatchedPhysics.step``) and within it the pybullet calls (``stepSimulation``, joint states,
 torques, bias forces, mass matrices) and the one compiled contact-and-solve call per substep;
 the ground-truth read-out (``BatchedPhysics.ground_truths``, all sub-envs in one compiled
 call); the estimator call; the sensor model of each sub-env (``measure``: strains and noise);
-each sub-env's output (``complete_step``: observation, reward and its ``info``); the rest
-(actions checked and turned into actuator targets, the vector ``info`` and autoreset, glue).
+each sub-env's output (``complete_step``: its reward and ``info``); the rest (actions checked
+and turned into actuator targets, the observations of all sub-envs in one ``encode_rows``
+call, the vector ``info`` and autoreset, glue).
 The vector env runs with each ``dynamics``: ``"pybullet"`` (each scope's pybullet world steps
 it) and ``"compiled"`` (the vector env's default: the step in the compiled call,
 :mod:`fbg_env.sim.chain_dynamics`), and compiled over
@@ -60,6 +64,7 @@ class VectorWorkload:
         workers: int = 1,
         reference: gym.Env | None = None,
         dynamics: str = "compiled",
+        timed: bool = False,
     ) -> None:
         self.env = gym.make_vec(
             "FBGUreteroscope-v0",
@@ -76,7 +81,7 @@ class VectorWorkload:
         self.workers = workers
         self.rng = np.random.default_rng(seed)
         self.timers: dict[str, Timed] = {}
-        if workers == 1:  # the parts are timed in this process only
+        if timed and workers == 1:  # the parts are timed in this process only
             self.timers = {
                 name: Timed(lambda: None)
                 for name in ("physics", "truth", "estimator", "sensor", "output")
@@ -235,10 +240,16 @@ def main() -> None:
     panda_rng = np.random.default_rng(0)
     panda_tally = Tally()
     single = SingleWorkload(args.estimator)
+    # Each in-process row twice: as it is (its throughput) and with timers on the parts of its
+    # step (their shares; the timers' own calls slow it by a few per cent).
     vector = {
         (p, d, 1): VectorWorkload(args.num_envs, args.estimator, p, dynamics=d)
         for d in ("pybullet", "compiled")
         for p in ("random", "scripted")
+    }
+    timed = {
+        key: VectorWorkload(args.num_envs, args.estimator, key[0], dynamics=key[1], timed=True)
+        for key in vector
     }
     if args.workers > 1:
         for p in ("random", "scripted"):
@@ -246,7 +257,7 @@ def main() -> None:
                 args.num_envs, args.estimator, p, workers=args.workers, reference=single.env
             )
     vector_steps = max(1, args.steps // args.num_envs)
-    for load in vector.values():  # warm up (compiled kernels, caches, the workers)
+    for load in [*vector.values(), *timed.values()]:  # warm up (kernels, caches, workers)
         load.run(30)
         load.tally, load.shares, load.contact_steps = Tally(), dict.fromkeys(load.timers, 0.0), 0
     single.run(20)
@@ -255,7 +266,7 @@ def main() -> None:
     for _ in range(args.blocks):
         panda_block(panda, args.steps, panda_rng, panda_tally)
         single.run(args.steps)
-        for load in vector.values():
+        for load in [*vector.values(), *timed.values()]:
             load.run(vector_steps)
     reference = panda_tally.per_second
     print(f"PandaReach-v3 (random actions): {reference:.0f} steps/s")
@@ -279,6 +290,7 @@ def main() -> None:
             f"{100 * load.contact_steps / t.steps:>8.0f}%"
         )
         if workers == 1:
+            t, s = timed[policy, dynamics, workers].tally, timed[policy, dynamics, workers].shares
             parts = ("physics", "truth", "estimator", "sensor", "output")
             rest = t.seconds - sum(s[name] for name in parts)
             row += "".join(
@@ -297,7 +309,7 @@ def main() -> None:
         print(row)
     refined = sum(sum(load.env.get_attr("refined_steps")) for load in vector.values())
     print(f"refined redos: {refined} of {sum(v.tally.steps for v in vector.values())} env steps")
-    for load in vector.values():
+    for load in [*vector.values(), *timed.values()]:
         load.env.close()
 
 

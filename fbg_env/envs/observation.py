@@ -303,10 +303,19 @@ class EstimatedObservation(ObservationType):
         ``target_base_mm`` is the target in the tube base frame (mm); ``actuators`` the output
         of :meth:`actuator_block`.
         """
-        target = np.asarray(target_base_mm, dtype=np.float64)
-        return self.from_estimate_rows(
-            estimate, np.array([index]), target[None, :], np.asarray(actuators)[None, :]
-        )[0]
+        tip = estimate.tip_mm[index]
+        offset = tip - estimate.node_positions_mm[index, -1]
+        kappa = estimate.curvature_per_m[index]
+        phi = estimate.bend_direction_rad[index]
+        # The products stay numpy's (its BLAS sums in its own order, its sin/cos are its own);
+        # the compiled kernel only divides, places and clips.
+        return _estimate_vector(
+            tip, offset, math.sqrt(float(offset @ offset)),
+            self._bin_mean @ (kappa * np.cos(phi)), self._bin_mean @ (kappa * np.sin(phi)),
+            float(estimate.force_n[index]), float(estimate.force_location_mm[index]),
+            float(estimate.contact[index]), np.asarray(target_base_mm, dtype=np.float64),
+            actuators, self._divisors, self._low64, self._high64,
+        )  # fmt: skip
 
     def from_estimate_rows(
         self,
@@ -322,18 +331,12 @@ class EstimatedObservation(ObservationType):
         offsets = tips - estimate.node_positions_mm[rows, -1]
         kappa = estimate.curvature_per_m[rows]
         phi = estimate.bend_direction_rad[rows]
-        along_x = kappa * np.cos(phi)
-        along_y = kappa * np.sin(phi)
-        k = self.scales.curvature_bins
-        norms = np.empty(rows.shape[0])
-        means = np.empty((rows.shape[0], 2, k))
-        # The products stay numpy's, row by row (its BLAS sums a matrix-vector product in
-        # another order than a matrix-matrix one); the compiled kernel divides, places, clips.
-        for b in range(rows.shape[0]):
-            offset = offsets[b]
-            norms[b] = math.sqrt(float(offset @ offset))
-            means[b, 0] = self._bin_mean @ along_x[b]
-            means[b, 1] = self._bin_mean @ along_y[b]
+        # from_estimate's products, stacked: numpy computes a stacked product matrix by matrix
+        # with the BLAS call of one (a matrix-matrix product would sum in another order), and
+        # the compiled kernel divides, places and clips each row as from_estimate's does.
+        components = np.stack([kappa * np.cos(phi), kappa * np.sin(phi)], axis=1)  # (B, 2, M)
+        means = np.matmul(self._bin_mean, components[..., None])[..., 0]  # (B, 2, K)
+        norms = np.sqrt(np.matmul(offsets[:, None, :], offsets[:, :, None])[:, 0, 0])
         return _estimate_vectors(
             tips, offsets, norms, means, estimate.force_n[rows].astype(np.float64),
             estimate.force_location_mm[rows].astype(np.float64),

@@ -32,10 +32,11 @@ TARGET_GROUPS = ("any", "upper", "middle", "lower", "reachable")
 def actuator_targets(
     current: np.ndarray, actions: np.ndarray, max_rates: np.ndarray, period_s: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The actuator targets (B, 3) of finite ``actions`` (B, 3) (fractions of ``max_rates``,
-    mm/s and rad/s, held for ``period_s`` s) from the ``current`` states (B, 3) (insertion mm,
-    roll rad, bend rad), and each row's count of components clipped to [-1, 1] (B,)."""
-    clipped = np.count_nonzero(np.abs(actions) > 1.0, axis=1)
+    """The actuator targets (..., 3) of finite ``actions`` (..., 3) (fractions of
+    ``max_rates``, mm/s and rad/s, held for ``period_s`` s) from the ``current`` states
+    (..., 3) (insertion mm, roll rad, bend rad), and each row's count of components clipped to
+    [-1, 1] (...)."""
+    clipped = np.count_nonzero(np.abs(actions) > 1.0, axis=-1)
     return current + actions.clip(-1.0, 1.0) * max_rates * period_s, clipped
 
 
@@ -282,12 +283,11 @@ class FBGUreteroscopeEnv(gym.Env):
         target and the number of clipped components."""
         self._require_reset()
         a = self._checked_action(action)
-        targets, clipped = actuator_targets(
-            self.sim.actuators.as_array()[None, :], a[None, :], self._max_rates,
-            self.control_period_s,
-        )  # fmt: skip
-        self.count_clipped(int(clipped[0]))
-        return ActuatorState.from_array(targets[0]), int(clipped[0])
+        target, clipped = actuator_targets(
+            self.sim.actuators.as_array(), a, self._max_rates, self.control_period_s
+        )
+        self.count_clipped(int(clipped))
+        return ActuatorState.from_array(target), int(clipped)
 
     def count_clipped(self, clipped: int) -> None:
         """Start a step whose action had ``clipped`` components clipped (:meth:`prepare_step`,
@@ -313,9 +313,17 @@ class FBGUreteroscopeEnv(gym.Env):
 
     def measure(self, truth: GroundTruth) -> np.ndarray:
         """The sensor's strains (M,) µε of ``truth`` (drawn from the env's generator)."""
+        return self.record_measurement(
+            truth, self.sensor.measure(truth.profile, self.control_period_s, self.np_random)
+        )
+
+    def record_measurement(self, truth: GroundTruth, strains: np.ndarray) -> np.ndarray:
+        """Keep ``truth`` and the strains (M,) µε its sensor measured of it (:meth:`measure`, or
+        the native vector env, which measures all its sub-envs' sensors in one call,
+        :class:`~fbg_env.sensing.sensor_batch.SensorBatch`); returns the strains."""
         self._truth = truth
-        self._strains = self.sensor.measure(truth.profile, self.control_period_s, self.np_random)
-        return self._strains
+        self._strains = strains
+        return strains
 
     def estimate(self, strains: np.ndarray, truth: list[GroundTruth]) -> Estimate | None:
         """The estimator's output for (B, M) strains (None for ``"raw"``)."""
@@ -333,7 +341,7 @@ class FBGUreteroscopeEnv(gym.Env):
     ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Observation (from row ``row`` of ``estimate``), reward, flags and info of a step;
         ``observation``: the observation when the caller encoded it already (the native vector
-        env encodes all its sub-envs' in one call, :meth:`observation_inputs`)."""
+        env encodes all its sub-envs' in one ``encode_rows`` call)."""
         if observation is None:
             obs = self._encode(estimate, row)
         else:
@@ -421,17 +429,6 @@ class FBGUreteroscopeEnv(gym.Env):
     def _target_in_base_frame(self) -> np.ndarray:
         position, rotation = self.sim.base_pose(self.sim.actuators)
         return rotation.T @ (self.scene.target_mm - position)
-
-    def observation_inputs(
-        self,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """What the observation of this step is encoded from besides the estimate: the latest
-        strains (M,) µε, the actuator state (3,) (insertion mm, roll rad, bend rad), the target
-        (3,) mm and the tube base position (3,) mm and rotation (3, 3), in the world."""
-        a = self.sim.actuators
-        position, rotation = self.sim.base_pose(a)
-        actuators = np.array([a.insertion_mm, a.roll_rad, a.bend_rad])
-        return self._strains, actuators, self.scene.target_mm, position, rotation
 
     def _observe(self, truth: GroundTruth) -> np.ndarray:
         strains = self.measure(truth)

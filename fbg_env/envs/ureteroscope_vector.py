@@ -47,6 +47,7 @@ from gymnasium.vector.utils import batch_space
 
 from fbg_env.envs.ureteroscope_v0 import FBGUreteroscopeEnv, actuator_targets
 from fbg_env.estimation.interface import Estimate, Estimator
+from fbg_env.sensing.sensor_batch import SensorBatch
 from fbg_env.sim.batched import BatchedPhysics
 from fbg_env.sim.ground_truth import GroundTruth
 
@@ -126,6 +127,7 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         #: The estimator all sub-envs share, called once per step (None: per sub-env or raw).
         self.shared_estimator: Estimator | None = first.estimator if shared else None
         self.physics = BatchedPhysics([env.sim for env in self.envs])
+        self._sensors = SensorBatch([env.sensor for env in self.envs])
         self.single_observation_space = first.observation_space
         self.single_action_space = first.action_space
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
@@ -251,20 +253,46 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         into its array in one assignment: the same arrays, masks, dtypes and key order as one
         call per entry."""
         n = self.num_envs
-        per_key: dict[str, list[tuple[int, Any]]] = {}
-        for env_num, env_info in entries:
-            for key, value in env_info.items():
-                per_key.setdefault(key, []).append((env_num, value))
-        for key, pairs in per_key.items():
-            first = pairs[0][1]
+        if not entries:
+            return vector_infos
+        keys = entries[0][1].keys()
+        envs = [env_num for env_num, _ in entries]
+        if all(env_info.keys() == keys for _, env_info in entries):
+            # Every entry has the same keys (a step's sub-envs): gather each key's values once.
+            per_key = {key: [env_info[key] for _, env_info in entries] for key in keys}
+            env_nums = {key: envs for key in keys}
+        else:
+            per_key, env_nums = {}, {}
+            for env_num, env_info in entries:
+                for key, value in env_info.items():
+                    per_key.setdefault(key, []).append(value)
+                    env_nums.setdefault(key, []).append(env_num)
+        everyone = list(range(n))
+        for key, values in per_key.items():
+            rows = env_nums[key]
+            full = rows == everyone
+            first = values[0]
             array = vector_infos.get(key)
             if key == "final_obs":
                 if array is None:
                     array = np.full(n, fill_value=None, dtype=object)
-                for env_num, value in pairs:
+                for env_num, value in zip(rows, values, strict=True):
                     array[env_num] = value
             elif isinstance(first, dict):
-                array = self._add_infos(vector_infos.get(key, {}), pairs)
+                array = self._add_infos(
+                    vector_infos.get(key, {}), list(zip(rows, values, strict=True))
+                )
+            elif array is None and full and not isinstance(first, (str, list, tuple)):
+                # Every sub-env, a new key: the array in one go (the dtype as below).
+                kind = type(first)
+                if kind in (int, float, bool) or issubclass(kind, np.number):
+                    array = np.array(values, dtype=kind)
+                elif isinstance(first, np.ndarray):
+                    array = np.stack(values).astype(first.dtype, copy=False)
+                else:
+                    array = np.full(n, fill_value=None, dtype=object)
+                    for env_num, value in zip(rows, values, strict=True):
+                        array[env_num] = value
             else:
                 if array is None:
                     kind = type(first)
@@ -274,15 +302,20 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
                         array = np.zeros((n, *first.shape), dtype=first.dtype)
                     else:
                         array = np.full(n, fill_value=None, dtype=object)
-                if array.dtype == object or len(pairs) == 1:
-                    for env_num, value in pairs:
+                if array.dtype == object or len(values) == 1:
+                    for env_num, value in zip(rows, values, strict=True):
                         array[env_num] = value
+                elif isinstance(first, np.ndarray):
+                    array[rows] = np.stack(values)
                 else:
-                    array[[env_num for env_num, _ in pairs]] = [value for _, value in pairs]
+                    array[rows] = values
             mask = vector_infos.get(f"_{key}")
-            if mask is None:
-                mask = np.zeros(n, dtype=np.bool_)
-            mask[[env_num for env_num, _ in pairs]] = True
+            if mask is None and full:
+                mask = np.ones(n, dtype=np.bool_)
+            else:
+                if mask is None:
+                    mask = np.zeros(n, dtype=np.bool_)
+                mask[rows] = True
             vector_infos[key], vector_infos[f"_{key}"] = array, mask
         return vector_infos
 
@@ -313,7 +346,6 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         results: dict[int, tuple] = {}
         good: list[int] = []
         truths: list[GroundTruth] = []
-        strains: list[np.ndarray] = []
         read = self.physics.ground_truths(rows)
         for i in rows:
             env = self.envs[i]
@@ -323,9 +355,9 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
                 continue
             good.append(i)
             truths.append(truth)
-            strains.append(env.measure(truth))
+        strains = self._measure(good, truths)
         estimates = self._estimates(good, strains, truths)
-        observations = self._encode(good, estimates)
+        observations = self._encode(good, estimates, strains)
         for row, (i, truth) in enumerate(zip(good, truths, strict=True)):
             estimate, index = estimates[row]
             results[i] = self.envs[i].complete_step(
@@ -333,8 +365,26 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
             )
         return dict(sorted(results.items()))
 
+    def _measure(self, rows: list[int], truths: list[GroundTruth]) -> np.ndarray:
+        """The strains (len(rows), M) µε of the sub-envs ``rows`` measured of ``truths``, every
+        sensor in one :meth:`SensorBatch.measure
+        <fbg_env.sensing.sensor_batch.SensorBatch.measure>` call (each row the bits the
+        sub-env's own ``measure`` draws), kept by each sub-env."""
+        if not rows:
+            return np.zeros((0, self.envs[0].sensor.num_samples))
+        held = self._sensors.sensors
+        if any(env.sensor is not sensor for env, sensor in zip(self.envs, held, strict=True)):
+            self._sensors = SensorBatch([env.sensor for env in self.envs])  # a sensor was swapped
+        strains = self._sensors.measure(
+            rows, [truth.profile for truth in truths], self.control_period_s,
+            [self.envs[i].np_random for i in rows],
+        )  # fmt: skip
+        for i, truth, row in zip(rows, truths, strains, strict=True):
+            self.envs[i].record_measurement(truth, row)
+        return strains
+
     def _encode(
-        self, rows: list[int], estimates: list[tuple[Estimate | None, int]]
+        self, rows: list[int], estimates: list[tuple[Estimate | None, int]], strains: np.ndarray
     ) -> list[np.ndarray | None]:
         """The observations of the stepped sub-envs ``rows`` in one call of the observation's
         ``encode_rows`` (each row the bits the sub-env's own encoding gives it); None for a
@@ -343,12 +393,11 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
             return []
         if self.shared_estimator is None and self.envs[rows[0]].estimator is not None:
             return [None] * len(rows)
-        inputs = [self.envs[i].observation_inputs() for i in rows]
-        strains, actuators, targets, positions, rotations = (
-            np.stack(part) for part in zip(*inputs, strict=True)
-        )
-        # rotation.T @ (target - position) of each sub-env: numpy's 3x3 products matrix by
-        # matrix, the same bits stacked.
+        actuators = self.physics.actuator_rows(rows)
+        positions, rotations = self.physics.base_pose_rows(rows)
+        targets = np.stack([self.envs[i].scene.target_mm for i in rows])
+        # The single env's rotation.T @ (target - position) for each sub-env: numpy's 3x3
+        # products matrix by matrix, the same bits stacked.
         relative = np.matmul(np.swapaxes(rotations, 1, 2), (targets - positions)[:, :, None])
         observer = self.envs[rows[0]].observer
         batch = estimates[0][0]
@@ -359,14 +408,14 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         return list(encoded)
 
     def _estimates(
-        self, rows: list[int], strains: list[np.ndarray], truths: list[GroundTruth]
+        self, rows: list[int], strains: np.ndarray, truths: list[GroundTruth]
     ) -> list[tuple[Estimate | None, int]]:
         """Per stepped sub-env, its estimate batch and row in it: one call for all with a shared
-        estimator, one per sub-env otherwise."""
+        estimator, one per sub-env otherwise (``strains``: (len(rows), M) µε)."""
         if not rows:
             return []
         if self.shared_estimator is not None:
-            batch = self.shared_estimator.estimate(np.stack(strains), truth=truths)
+            batch = self.shared_estimator.estimate(strains, truth=truths)
             return [(batch, row) for row in range(len(rows))]
         return [
             (self.envs[i].estimate(s[None, :], [t]), 0)

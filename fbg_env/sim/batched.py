@@ -120,6 +120,8 @@ class BatchedPhysics:
         self._system = np.zeros((count, dof, dof))
         self._damping = np.zeros((count, dof, dof))
         self._mass_source: list[object] = [None] * count
+        # Per scope, the actuator state whose base pose ground_truths left in the pose rows.
+        self._posed: dict[int, ActuatorState] = {}
         # Per scope, its scene's fields as the kernel reads them (refreshed when they change).
         self._field_plans: list[object] = [None] * count
         self._grids = TypedList()
@@ -186,6 +188,16 @@ class BatchedPhysics:
                 break
         for i in batch:
             self.sims[i].finish_step(plans[i])
+
+    def base_pose_rows(self, indices: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        """The tube base poses now of simulators ``indices``: positions (len, 3) mm and rotations
+        (len, 3, 3), each :meth:`ScopeSimulator.base_pose`'s (those :meth:`ground_truths` read
+        at the same actuator states, else each simulator's own)."""
+        rows = np.asarray(indices, dtype=np.int64)
+        if all(self._posed.get(i) is self.sims[i].actuators for i in indices):
+            return self._position[rows], self._rotation[rows]
+        poses = [self.sims[i].base_pose(self.sims[i].actuators) for i in indices]
+        return np.stack([p for p, _ in poses]), np.stack([r for _, r in poses])
 
     def actuator_rows(self, indices: Sequence[int]) -> np.ndarray:
         """The actuator states now of simulators ``indices``, (len, 3): insertion mm, roll rad,
@@ -315,6 +327,7 @@ class BatchedPhysics:
                 i: self.sims[i].hold_base_pose(state, positions[k], rotations[k])
                 for k, (i, state) in enumerate(zip(batch, states, strict=True))
             }
+            self._posed.update(zip(batch, states, strict=True))
             first = self.sims[batch[0]]
             _, segment, along, arc, weight = self._geometry
             out = batched_readout(

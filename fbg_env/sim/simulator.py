@@ -221,19 +221,26 @@ class ScopeSimulator:
 
     def base_pose(self, state: ActuatorState) -> tuple[np.ndarray, np.ndarray]:
         """Tube base position (mm) and rotation matrix in the world for ``state`` (exact)."""
-        key = (state, self.scene.entry_position_mm.tobytes(), self.scene.entry_rotation.tobytes())
+        key = self._pose_key(state)
         if self._pose_cache is not None and self._pose_cache[0] == key:
             return self._pose_cache[1]
-        return self.hold_base_pose(state, *self._base_pose(state))
+        return self.hold_base_pose(state, *self._base_pose(state), key)
+
+    def _pose_key(self, state: ActuatorState) -> tuple:
+        return (state, self.scene.entry_position_mm.tobytes(), self.scene.entry_rotation.tobytes())
 
     def hold_base_pose(
-        self, state: ActuatorState, position: np.ndarray, rotation: np.ndarray
+        self,
+        state: ActuatorState,
+        position: np.ndarray,
+        rotation: np.ndarray,
+        key: tuple | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Keep ``position`` (3,) mm and ``rotation`` (3, 3) as :meth:`base_pose` of ``state``
         (frozen in place; a batched caller that computed them as :meth:`base_pose` does,
         :meth:`BatchedPhysics.ground_truths <fbg_env.sim.batched.BatchedPhysics.ground_truths>`)
         and return them."""
-        key = (state, self.scene.entry_position_mm.tobytes(), self.scene.entry_rotation.tobytes())
+        key = self._pose_key(state) if key is None else key
         pose = (position, rotation)
         for array in pose:
             array.setflags(write=False)

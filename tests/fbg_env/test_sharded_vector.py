@@ -73,6 +73,35 @@ def test_merge_infos_is_the_vector_envs_own_info_layout() -> None:
     _assert_infos_equal(merge_infos(parts, 3), expected)
 
 
+def test_add_infos_of_many_entries_is_gymnasiums_add_info_one_by_one() -> None:
+    """A step's infos for every sub-env (the one-assignment-per-key path), then a partial set
+    with other keys, a nested dict, strings, lists, None and a float32 array, and one sub-env
+    twice (the later value wins): the same arrays, dtypes, masks and key order as Gymnasium's
+    ``_add_info`` called entry by entry."""
+    rng = np.random.default_rng(0)
+
+    def step_info(i: int) -> dict:
+        return {
+            "cost": float(i % 2), "clipped": i, "fault": i == 2, "name": "conv1d",
+            "tip": rng.normal(size=3), "nodes": rng.normal(size=(4, 3)).astype(np.float32),
+            "contacts": [{"force_n": 0.1 * i}] * (i % 3), "terms": {"a": 0.5 * i, "b": -1.0},
+            "n": np.int32(i), "maybe": None if i else 1.0,
+        }  # fmt: skip
+
+    full = [(i, step_info(i)) for i in range(4)]
+    partial = [(2, {"final_obs": np.ones(2), "final_info": step_info(7)}),
+               (2, {"cost": 5.0, "extra": np.arange(3)}), (0, {"terms": {"c": 1.0}})]  # fmt: skip
+    whole = FBGUreteroscopeVectorEnv.__new__(FBGUreteroscopeVectorEnv)
+    whole.num_envs = 4
+    for batch in (full, partial, full + partial):
+        expected: dict = {}
+        for i, info in batch:
+            expected = VectorEnv._add_info(whole, expected, info, i)
+        ours = whole._add_infos({}, batch)
+        _assert_infos_equal(ours, expected)
+        assert list(ours) == list(expected)  # the key order too
+
+
 @pytest.mark.parametrize("mode", ["NextStep", "SameStep"])
 def test_sharded_env_steps_as_the_in_process_env(mode: str) -> None:
     """Three scopes in two workers against the same three in this process: observations,

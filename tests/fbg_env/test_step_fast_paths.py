@@ -285,12 +285,19 @@ def test_estimate_observation_is_the_numpy_reference(bins: int) -> None:
     scales = ObservationScales(curvature_bins=bins)
     observer = make_observation("estimate", 40, ScopeConfig(), scales)
     estimate = _random_estimate(rng, 8, 40)
+    targets = rng.normal(0.0, 200.0, (8, 3))
+    actuator_rows = rng.uniform(-1.5, 1.5, (8, 3))
+    actuator_rows[:, 0] = -0.0
     for index in range(8):
-        target = rng.normal(0.0, 200.0, 3)
-        actuators = rng.uniform(-1.5, 1.5, 3)
-        actuators[0] = -0.0
+        target, actuators = targets[index], actuator_rows[index]
         got = observer.from_estimate(estimate, index, target, actuators)
         expected = _reference_from_estimate(observer, estimate, index, target, actuators)
+        assert same(got, expected), index
+    # The vector env's batch of rows (in another order, one twice): each row's bits.
+    rows = np.array([5, 0, 7, 3, 3, 1])
+    batch = observer.from_estimate_rows(estimate, rows, targets[rows], actuator_rows[rows])
+    for got, index in zip(batch, rows, strict=True):
+        expected = observer.from_estimate(estimate, index, targets[index], actuator_rows[index])
         assert same(got, expected), index
 
 
