@@ -7,14 +7,15 @@ sub-env) and of the single env (random actions) are alternated in one process, s
 same machine load; the ratios are what to read. Only the ``step`` calls are timed. Env steps
 count every sub-env: a vector step of N sub-envs is N env steps.
 
-A twin of each in-process vector workload, stepped in the same blocks, carries timers on the
-parts of its step (the shares below; the throughput columns come from the untimed one, since
-the timers' own calls cost a few per cent). Inside the vector step they time (shares of the
-step): the batched physics
+Each in-process vector workload runs every block twice: as it is (the throughput columns) and
+with timers on the parts of its step (the shares; the timers' own calls cost a few per cent,
+so those steps are not counted in the throughput). The timers take (shares of the step): the
+batched physics
 (``BatchedPhysics.step``) and within it the pybullet calls (``stepSimulation``, joint states,
 torques, bias forces, mass matrices) and the one compiled contact-and-solve call per substep;
 the ground-truth read-out (``BatchedPhysics.ground_truths``, all sub-envs in one compiled
-call); the estimator call; the sensor model of each sub-env (``measure``: strains and noise);
+call); the estimator call; the sensor model (strains and noise of all sub-envs' sensors in
+one :class:`~fbg_env.sensing.sensor_batch.SensorBatch` call);
 each sub-env's output (``complete_step``: its reward and ``info``); the rest (actions checked
 and turned into actuator targets, the observations of all sub-envs in one ``encode_rows``
 call, the vector ``info`` and autoreset, glue).
@@ -64,7 +65,6 @@ class VectorWorkload:
         workers: int = 1,
         reference: gym.Env | None = None,
         dynamics: str = "compiled",
-        timed: bool = False,
     ) -> None:
         self.env = gym.make_vec(
             "FBGUreteroscope-v0",
@@ -81,7 +81,9 @@ class VectorWorkload:
         self.workers = workers
         self.rng = np.random.default_rng(seed)
         self.timers: dict[str, Timed] = {}
-        if timed and workers == 1:  # the parts are timed in this process only
+        # (object, attribute, the original and the timed callable) for each timed part
+        self._swaps: list[tuple[object, str, object, object]] = []
+        if workers == 1:  # the parts are timed in this process only
             self.timers = {
                 name: Timed(lambda: None)
                 for name in ("physics", "truth", "estimator", "sensor", "output")
@@ -97,29 +99,57 @@ class VectorWorkload:
         else:
             self.controllers = None
         self.obs, _ = self.env.reset(seed=seed)
+        self.reset_counts()
+
+    def reset_counts(self) -> None:
+        """Forget the steps run so far (after the warm-up)."""
         self.tally = Tally()
         self.shares = dict.fromkeys(self.timers, 0.0)
-        self.contact_steps = 0
+        self.timed_seconds = 0.0
+        self.contact_steps = self.all_steps = 0
 
     def _instrument(self) -> None:
+        """Prepare the timed versions of the step's parts (switched on by ``run(timed=True)``)."""
         env = self.env
-        self.timers["physics"].call = env.physics.step
-        env.physics.step = self.timers["physics"]
-        env.physics.kernel = self.timers["kernel"]
-        env.physics.ground_truths = _shared(self.timers["truth"], env.physics.ground_truths)
+        physics = env.physics
+        self.timers["physics"].call = physics.step
+        swaps = [
+            (env.physics, "step", self.timers["physics"]),
+            (env.physics, "kernel", self.timers["kernel"]),
+            (
+                env.physics,
+                "ground_truths",
+                _shared(self.timers["truth"], env.physics.ground_truths),
+            ),
+            (env, "_measure", _shared(self.timers["sensor"], env._measure)),
+        ]
         for sub in env.envs:
-            sub.measure = _shared(self.timers["sensor"], sub.measure)
-            sub.complete_step = _shared(self.timers["output"], sub.complete_step)
-            sim = sub.sim
+            swaps.append((sub, "complete_step", _shared(self.timers["output"], sub.complete_step)))
             for name in PYBULLET_CALLS:
-                setattr(
-                    sim.client, name, _shared(self.timers["pybullet"], getattr(sim.client, name))
-                )
+                call = getattr(sub.sim.client, name)
+                swaps.append((sub.sim.client, name, _shared(self.timers["pybullet"], call)))
         if env.shared_estimator is not None:
             estimator = env.shared_estimator
-            estimator.estimate = _shared(self.timers["estimator"], estimator.estimate)
+            swaps.append(
+                (estimator, "estimate", _shared(self.timers["estimator"], estimator.estimate))
+            )
+        self._swaps = [(owner, name, getattr(owner, name), timed) for owner, name, timed in swaps]
 
-    def run(self, steps: int) -> None:
+    def _timed(self, on: bool) -> None:
+        for owner, name, original, timed in self._swaps:
+            setattr(owner, name, timed if on else original)
+
+    def run(self, steps: int, timed: bool = False) -> None:
+        """``steps`` vector steps; ``timed``: with the timers on the parts (their shares), and
+        the throughput not counted (the timers' own calls cost a few per cent)."""
+        self._timed(timed)
+        try:
+            self._run(steps, timed)
+        finally:
+            self._timed(False)
+
+    def _run(self, steps: int, timed: bool) -> None:
+        tally = Tally() if timed else self.tally
         before = {name: t.seconds for name, t in self.timers.items()}
         for _ in range(steps):
             if self.controllers is not None:
@@ -129,7 +159,7 @@ class VectorWorkload:
                 actions[:, 0] = np.abs(actions[:, 0])
             start = time.perf_counter()
             self.obs, _, terminated, truncated, info = self.env.step(actions)
-            self.tally.seconds += time.perf_counter() - start
+            tally.seconds += time.perf_counter() - start
             force = np.array(info["contact_force_n"])
             if "final_info" in info:  # an ended episode's step info (the reset's is on top)
                 ended = info["_final_info"]
@@ -138,9 +168,12 @@ class VectorWorkload:
             if self.controllers is not None:
                 for i in np.flatnonzero(terminated | truncated):
                     self.controllers[i].reset()
-        self.tally.steps += steps * self.num_envs
-        for name, t in self.timers.items():
-            self.shares[name] += t.seconds - before[name]
+        tally.steps += steps * self.num_envs
+        self.all_steps += steps * self.num_envs
+        if timed:
+            self.timed_seconds += tally.seconds
+            for name, t in self.timers.items():
+                self.shares[name] += t.seconds - before[name]
 
 
 def _shared(timer: Timed, call):
@@ -240,16 +273,10 @@ def main() -> None:
     panda_rng = np.random.default_rng(0)
     panda_tally = Tally()
     single = SingleWorkload(args.estimator)
-    # Each in-process row twice: as it is (its throughput) and with timers on the parts of its
-    # step (their shares; the timers' own calls slow it by a few per cent).
     vector = {
         (p, d, 1): VectorWorkload(args.num_envs, args.estimator, p, dynamics=d)
         for d in ("pybullet", "compiled")
         for p in ("random", "scripted")
-    }
-    timed = {
-        key: VectorWorkload(args.num_envs, args.estimator, key[0], dynamics=key[1], timed=True)
-        for key in vector
     }
     if args.workers > 1:
         for p in ("random", "scripted"):
@@ -257,17 +284,20 @@ def main() -> None:
                 args.num_envs, args.estimator, p, workers=args.workers, reference=single.env
             )
     vector_steps = max(1, args.steps // args.num_envs)
-    for load in [*vector.values(), *timed.values()]:  # warm up (kernels, caches, workers)
+    for load in vector.values():  # warm up (compiled kernels, caches, the workers)
         load.run(30)
-        load.tally, load.shares, load.contact_steps = Tally(), dict.fromkeys(load.timers, 0.0), 0
+        load.run(5, timed=bool(load.timers))
+        load.reset_counts()
     single.run(20)
     single.tally = Tally()
     panda_block(panda, 20, panda_rng, Tally())
     for _ in range(args.blocks):
         panda_block(panda, args.steps, panda_rng, panda_tally)
         single.run(args.steps)
-        for load in [*vector.values(), *timed.values()]:
+        for load in vector.values():
             load.run(vector_steps)
+            if load.timers:  # the same steps again with the parts timed (in-process only)
+                load.run(vector_steps, timed=True)
     reference = panda_tally.per_second
     print(f"PandaReach-v3 (random actions): {reference:.0f} steps/s")
     print(
@@ -287,14 +317,14 @@ def main() -> None:
         row = (
             f"{label:<36}{t.per_second:>12.0f}"
             f"{t.per_second / reference:>8.2f}x{t.per_second / single.tally.per_second:>9.2f}x"
-            f"{100 * load.contact_steps / t.steps:>8.0f}%"
+            f"{100 * load.contact_steps / load.all_steps:>8.0f}%"
         )
         if workers == 1:
-            t, s = timed[policy, dynamics, workers].tally, timed[policy, dynamics, workers].shares
+            s, seconds = load.shares, load.timed_seconds
             parts = ("physics", "truth", "estimator", "sensor", "output")
-            rest = t.seconds - sum(s[name] for name in parts)
+            rest = seconds - sum(s[name] for name in parts)
             row += "".join(
-                f"{100 * v / t.seconds:>{w}.0f}%"
+                f"{100 * v / seconds:>{w}.0f}%"
                 for v, w in (
                     (s["physics"], 8),
                     (s["pybullet"], 9),
@@ -308,8 +338,8 @@ def main() -> None:
             )
         print(row)
     refined = sum(sum(load.env.get_attr("refined_steps")) for load in vector.values())
-    print(f"refined redos: {refined} of {sum(v.tally.steps for v in vector.values())} env steps")
-    for load in [*vector.values(), *timed.values()]:
+    print(f"refined redos: {refined} of {sum(v.all_steps for v in vector.values())} env steps")
+    for load in vector.values():
         load.env.close()
 
 

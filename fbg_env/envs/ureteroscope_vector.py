@@ -2,9 +2,9 @@
 
 ``gym.make_vec("FBGUreteroscope-v0", num_envs=N, vectorization_mode="vector_entry_point", ...)``
 makes a :class:`FBGUreteroscopeVectorEnv`. Sub-env ``i`` is an
-:class:`~fbg_env.envs.ureteroscope_v0.FBGUreteroscopeEnv` (its task, sensor, observation and
-info are the single env's own code), and a step runs the pieces of the single env's ``step`` for
-all N with the expensive ones batched:
+:class:`~fbg_env.envs.ureteroscope_v0.FBGUreteroscopeEnv` (its state, task, reward and info
+are the single env's own code), and a step runs the pieces of the single env's ``step`` for all
+N with the expensive ones batched:
 
 * the physics of all N control steps in lockstep (:class:`~fbg_env.sim.batched.BatchedPhysics`:
   with the default ``dynamics="compiled"``, one compiled call per control step for every scope,
@@ -14,9 +14,19 @@ all N with the expensive ones batched:
   steps each scope's own world);
 * the ground truth of all N in one compiled call (:meth:`BatchedPhysics.ground_truths
   <fbg_env.sim.batched.BatchedPhysics.ground_truths>`: kinematics and merged contacts);
+* the actions turned into actuator targets and step plans as (N, 3) arrays, the base rotations
+  and poses as stacked 3x3 products;
+* every sensor measured in one call (:class:`~fbg_env.sensing.sensor_batch.SensorBatch`: each
+  device's strain operators stacked, each generator's own draws);
 * one estimator call on the (N, M) strains (a stateless estimator is shared by all sub-envs; a
   stateful one, ``+kalman``, keeps one instance per sub-env and is called per sub-env);
-* the observations written into one (N, D) buffer.
+* the observations encoded in one call (the observation type's ``encode_rows``) into one
+  (N, D) buffer, and the infos gathered once per key.
+
+Each batched piece computes what the single env's own code computes, with the same floating
+point operations in the same order (numpy's stacked products are its matrix-by-matrix
+products), so the tests hold sub-env ``i`` to a single env with the same ``dynamics`` bit for
+bit; reward, task and info values are the sub-envs' own code.
 
 Seeding, episodes and numbers are the single env's: sub-env ``i`` reset with seed ``s`` and
 driven with the same actions reproduces ``gym.make("FBGUreteroscope-v0")`` reset with ``s``
@@ -66,7 +76,7 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
             :class:`~fbg_env.estimation.interface.Estimator`; a stateful instance can serve only
             ``num_envs=1``).
         dynamics: as the single env's; here ``"compiled"`` by default (pybullet's step
-            reproduced in the batched compiled call, equal to it to rounding and 1.9-2.0x as
+            reproduced in the batched compiled call, equal to it to rounding and 1.8-1.9x as
             fast as ``"pybullet"`` for N=16, see ``benchmarks/bench_vector_env.py``).
         **env_kwargs: the single env's other constructor arguments (``render_mode`` excepted:
             the vector env does not render).

@@ -23,6 +23,7 @@ import numpy as np
 from fbg_env.sim.chain_kinematics import _piece_strains, chain_frames
 from fbg_env.sim.contact_kernels import element_centres, wall_and_sheath_contact
 from fbg_env.sim.contact_state import merged_contacts
+from fbg_env.utils.rotations import quaternion_of
 
 #: Columns of a merged-contact value row (:func:`~fbg_env.sim.contact_state.merged_contacts`).
 CONTACT_VALUES = 11
@@ -117,30 +118,6 @@ def merged_wall_and_sheath_contacts(
         field_of[which], arc_all[index], segment_all[index], f_n, surface, normal, force,
         merge_gap_mm,
     )  # fmt: skip
-
-
-@numba.njit(cache=True)
-def quaternion_of(r: np.ndarray) -> np.ndarray:
-    """Quaternion (x, y, z, w) of a rotation matrix (3, 3): the operations of
-    :func:`fbg_env.utils.rotations.matrix_to_quaternion`, so the same bits."""
-    m00, m01, m02 = r[0, 0], r[0, 1], r[0, 2]
-    m10, m11, m12 = r[1, 0], r[1, 1], r[1, 2]
-    m20, m21, m22 = r[2, 0], r[2, 1], r[2, 2]
-    trace = m00 + m11 + m22
-    if trace > 0:
-        s = 2.0 * np.sqrt(trace + 1.0)
-        x, y, z, w = (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s
-    elif m00 > m11 and m00 > m22:
-        s = 2.0 * np.sqrt(1.0 + m00 - m11 - m22)
-        x, y, z, w = 0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s
-    elif m11 > m22:
-        s = 2.0 * np.sqrt(1.0 + m11 - m00 - m22)
-        x, y, z, w = (m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s
-    else:
-        s = 2.0 * np.sqrt(1.0 + m22 - m00 - m11)
-        x, y, z, w = (m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s
-    norm = np.sqrt(x * x + y * y + z * z + w * w)
-    return np.array([x / norm, y / norm, z / norm, w / norm])
 
 
 @numba.njit(cache=True)

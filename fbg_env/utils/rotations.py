@@ -64,29 +64,36 @@ def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True)
+def quaternion_of(r: np.ndarray) -> np.ndarray:
+    """Quaternion (x, y, z, w) of a rotation matrix (3, 3), compiled: the operations of
+    :func:`matrix_to_quaternion`, so the same bits (for the compiled read-out and batches)."""
+    m00, m01, m02 = r[0, 0], r[0, 1], r[0, 2]
+    m10, m11, m12 = r[1, 0], r[1, 1], r[1, 2]
+    m20, m21, m22 = r[2, 0], r[2, 1], r[2, 2]
+    trace = m00 + m11 + m22
+    if trace > 0:
+        s = 2.0 * np.sqrt(trace + 1.0)
+        x, y, z, w = (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * np.sqrt(1.0 + m00 - m11 - m22)
+        x, y, z, w = 0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s
+    elif m11 > m22:
+        s = 2.0 * np.sqrt(1.0 + m11 - m00 - m22)
+        x, y, z, w = (m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s
+    else:
+        s = 2.0 * np.sqrt(1.0 + m22 - m00 - m11)
+        x, y, z, w = (m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s
+    norm = np.sqrt(x * x + y * y + z * z + w * w)
+    return np.array([x / norm, y / norm, z / norm, w / norm])
+
+
+@numba.njit(cache=True)
 def matrices_to_quaternions(r: np.ndarray) -> np.ndarray:
-    """:func:`matrix_to_quaternion` of each rotation matrix of ``r`` (N, 3, 3), (N, 4): the
-    same branches and float operations, so the same bits, in one compiled call."""
+    """:func:`quaternion_of` of each rotation matrix of ``r`` (N, 3, 3), (N, 4), in one
+    compiled call."""
     out = np.empty((r.shape[0], 4))
     for k in range(r.shape[0]):
-        m00, m01, m02 = r[k, 0, 0], r[k, 0, 1], r[k, 0, 2]
-        m10, m11, m12 = r[k, 1, 0], r[k, 1, 1], r[k, 1, 2]
-        m20, m21, m22 = r[k, 2, 0], r[k, 2, 1], r[k, 2, 2]
-        trace = m00 + m11 + m22
-        if trace > 0:
-            s = 2.0 * math.sqrt(trace + 1.0)
-            x, y, z, w = (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s
-        elif m00 > m11 and m00 > m22:
-            s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
-            x, y, z, w = 0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s
-        elif m11 > m22:
-            s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
-            x, y, z, w = (m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s
-        else:
-            s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
-            x, y, z, w = (m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s
-        norm = math.sqrt(x * x + y * y + z * z + w * w)
-        out[k, 0], out[k, 1], out[k, 2], out[k, 3] = x / norm, y / norm, z / norm, w / norm
+        out[k] = quaternion_of(r[k])
     return out
 
 
