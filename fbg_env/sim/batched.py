@@ -161,6 +161,8 @@ class BatchedPhysics:
         if len(indices) != len(targets):
             raise ValueError(f"{len(indices)} indices but {len(targets)} targets")
         goals = _target_rows(targets)
+        for i in indices:  # their poses move: ground_truths reads them anew
+            self._posed.pop(i, None)
         batch: list[int] = []
         picked: list[int] = []
         for k, i in enumerate(indices):

@@ -340,6 +340,18 @@ def test_batched_physics_is_the_single_simulator_bit_for_bit(monkeypatch, dynami
     assert alone[0].contact_state().in_contact  # the kidney scopes touch the wall
     assert resistance > 2e-5  # and the insertion drive slipped
     assert physics.compiled == (dynamics == "compiled")
+    # The base poses as arrays: those the ground-truth pass read, else each simulator's own
+    # (after a step that moved them, and for the probe-bench scope, which reads its own).
+    for read_truths in (True, False):
+        if read_truths:
+            physics.ground_truths(range(4))
+        else:
+            _drive(together, physics, 1, seed=6)
+        positions, rotations = physics.base_pose_rows(range(4))
+        for sim, position, rotation in zip(together, positions, rotations, strict=True):
+            expected = sim.base_pose(sim.actuators)
+            np.testing.assert_array_equal(position, expected[0])
+            np.testing.assert_array_equal(rotation, expected[1])
     with pytest.raises(ValueError, match="same ScopeConfig"):
         BatchedPhysics([alone[0], ScopeSimulator(ScopeConfig(tube_length_mm=128.0))])
     other = "pybullet" if dynamics == "compiled" else "compiled"
