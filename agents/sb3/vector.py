@@ -27,6 +27,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvS
 
 from agents.constrained import DualAscent
 from agents.rollout import ENV_ID
+from fbg_env.envs.ureteroscope_vector import FBGUreteroscopeVectorEnv
 
 #: Keys of the vector info that are not per-env info entries.
 _FINAL_KEYS = ("final_obs", "final_info")
@@ -118,10 +119,7 @@ class NativeVecEnv(VecEnv):
         actions, self._actions = self._actions, None
         obs, rewards, terminated, truncated, info = self.venv.step(actions)
         dones = terminated | truncated
-        step_infos = unbatch_info(info, self.num_envs)
-        final_infos = (
-            unbatch_info(info["final_info"], self.num_envs) if "final_info" in info else None
-        )
+        step_infos, final_infos = self._per_env_infos(info)
         out_rewards = np.asarray(rewards, dtype=np.float64).copy()
         infos: list[dict[str, Any]] = []
         for i in range(self.num_envs):
@@ -155,6 +153,19 @@ class NativeVecEnv(VecEnv):
                 record["cost_rate_running"] = self.duals[i].cost_rate_running
             infos.append(record)
         return obs, out_rewards.astype(np.float32), dones, infos
+
+    def _per_env_infos(
+        self, info: dict[str, Any]
+    ) -> tuple[list[dict[str, Any]], list[dict[str, Any]] | None]:
+        """Each sub-env's step info and its ended episode's (None without any): the in-process
+        vector env's own per-env dicts (shallow copies), else the vector ``info`` unbatched."""
+        if isinstance(self.venv, FBGUreteroscopeVectorEnv):
+            held, finals = self.venv.sub_env_infos, self.venv.final_sub_env_infos
+            return [dict(d) for d in held], (
+                [dict(d) if d is not None else {} for d in finals] if "final_info" in info else None
+            )
+        final = unbatch_info(info["final_info"], self.num_envs) if "final_info" in info else None
+        return unbatch_info(info, self.num_envs), final
 
     def close(self) -> None:
         self.venv.close()

@@ -151,6 +151,12 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         self._elapsed = np.zeros(self.num_envs, dtype=np.int64)
         self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)
         self._started = np.zeros(self.num_envs, dtype=np.bool_)
+        #: Per sub-env, the info dict of the last ``reset`` or ``step`` that the vector ``info``
+        #: holds at its index ({} where it holds none), and the ended episode's last info
+        #: (``info["final_info"]``'s, SAME_STEP mode; None where none ended): the same values,
+        #: for an adapter that wants per-env dicts (SB3, :mod:`agents.sb3.vector`).
+        self.sub_env_infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        self.final_sub_env_infos: list[dict[str, Any] | None] = [None] * self.num_envs
 
     # ------------------------------------------------------------------ vector API
     def reset(
@@ -168,9 +174,12 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         if mask is None:
             mask = np.ones(self.num_envs, dtype=np.bool_)
         infos: dict[str, Any] = {}
+        self.sub_env_infos = [{} for _ in range(self.num_envs)]
+        self.final_sub_env_infos = [None] * self.num_envs
         for i in np.flatnonzero(mask):
             self._observations[i], info = self._reset_one(int(i), seeds[i], options or None)
             infos = self._add_info(infos, info, int(i))
+            self.sub_env_infos[int(i)] = info
         return self._observations.copy(), infos
 
     def step(
@@ -186,11 +195,15 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         truncated = np.zeros(self.num_envs, dtype=np.bool_)
         infos: dict[str, Any] = {}
         stepping = np.ones(self.num_envs, dtype=np.bool_)
+        # Per sub-env, its info dict as the vector info holds it, and its ended episode's.
+        self.sub_env_infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        self.final_sub_env_infos: list[dict[str, Any] | None] = [None] * self.num_envs
         if self.autoreset_mode is AutoresetMode.NEXT_STEP:
             stepping = ~self._autoreset
             for i in np.flatnonzero(self._autoreset):
                 self._observations[i], info = self._reset_one(int(i), None, None)
                 infos = self._add_info(infos, info, int(i))
+                self.sub_env_infos[int(i)] = info
         elif self.autoreset_mode is AutoresetMode.DISABLED and self._autoreset.any():
             raise RuntimeError(
                 f"sub-envs {np.flatnonzero(self._autoreset).tolist()} ended their episodes: reset "
@@ -206,8 +219,10 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
             rewards[i], terminated[i], truncated[i] = reward, term, trunc
             if self.autoreset_mode is AutoresetMode.SAME_STEP and (term or trunc):
                 entries.append((i, {"final_obs": obs, "final_info": info}))
+                self.final_sub_env_infos[i] = info
                 self._observations[i], info = self._reset_one(i, None, None)
             entries.append((i, info))
+            self.sub_env_infos[i] = info
         infos = self._add_infos(infos, entries)
         ended = terminated | truncated
         if self.autoreset_mode is AutoresetMode.SAME_STEP:

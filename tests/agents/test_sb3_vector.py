@@ -103,6 +103,47 @@ def test_unbatch_info_reads_the_masks() -> None:
     assert unbatch_info(info, 2) == [{"a": 1.0, "terms": {}}, {"terms": {"x": 2}}]
 
 
+def _same_values(a, b) -> None:
+    assert a.keys() == b.keys()
+    for key, value in a.items():
+        if isinstance(value, dict):
+            _same_values(value, b[key])
+        elif isinstance(value, list):  # the contacts
+            assert len(value) == len(b[key])
+            for x, y in zip(value, b[key], strict=True):
+                _same_values(x, y)
+        else:
+            np.testing.assert_array_equal(value, b[key], err_msg=key)
+
+
+@pytest.mark.parametrize("mode", ["SameStep", "NextStep"])
+def test_sub_env_infos_are_the_vector_info_unbatched(mode: str) -> None:
+    """The per-env dicts the adapter takes from the in-process env hold what unbatching the
+    vector info gives, through episode ends (the ended episode's in ``final_info``)."""
+    venv = gym.make_vec(
+        ID, num_envs=3, vectorization_mode="vector_entry_point", autoreset_mode=mode,
+        estimator="oracle", max_episode_steps=3,
+    )  # fmt: skip
+    _, info = venv.reset(seed=1)
+    for i, expected in enumerate(unbatch_info(info, 3)):
+        _same_values(venv.sub_env_infos[i], expected)
+    ended = 0
+    for _ in range(7):
+        *_, info = venv.step(np.tile([0.6, 0.2, 0.4], (3, 1)))
+        for i, expected in enumerate(unbatch_info(info, 3)):
+            _same_values(venv.sub_env_infos[i], expected)
+        if "final_info" in info:
+            finals = unbatch_info(info["final_info"], 3)
+            for i in range(3):
+                if info["_final_info"][i]:
+                    ended += 1
+                    _same_values(venv.final_sub_env_infos[i], finals[i])
+                else:
+                    assert venv.final_sub_env_infos[i] is None
+    assert ended == (6 if mode == "SameStep" else 0)
+    venv.close()
+
+
 def test_adapter_needs_same_step_autoreset() -> None:
     with pytest.raises(ValueError, match="SAME_STEP"):
         NativeVecEnv(FBGUreteroscopeVectorEnv(num_envs=1))
