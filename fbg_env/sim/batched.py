@@ -49,7 +49,7 @@ from fbg_env.sim.contact_state import contacts_from_rows
 from fbg_env.sim.ground_truth import GroundTruth
 from fbg_env.sim.readout_kernels import batched_readout
 from fbg_env.sim.scenes import Scene
-from fbg_env.sim.scope import LOCK_STIFFNESS_FACTOR, MAX_JOINT_SPEED, implicit_system
+from fbg_env.sim.scope import LOCK_STIFFNESS_FACTOR, MAX_JOINT_SPEED, abs_max, implicit_system
 from fbg_env.sim.sdf_contact import SPECULATIVE_GAP_MM, SdfContact
 from fbg_env.sim.simulator import ActuatorState, ScopeSimulator, StepPlan
 from fbg_env.sim.substep_kernel import substep_torques
@@ -643,9 +643,9 @@ def batched_control_step(
             qb, qdb = euler_step_with_matrix(qb, qdb, torque, bias, matrix, h, max_speed)
             torques[b] = torque
             done[b] = s + 1
-            fastest = _abs_max(qdb)
+            fastest = abs_max(qdb)
             peak[b] = fastest
-            if not (fastest < fault_speed and _abs_max(qb) < fault_angle):
+            if not (fastest < fault_speed and abs_max(qb) < fault_angle):
                 fault[b] = True
             if fault[b] or fastest > refine_speed:
                 break
@@ -654,16 +654,3 @@ def batched_control_step(
         reached[b, 0], reached[b, 1], reached[b, 2] = insertion, roll, bend
         drive[b] = res
     return q_out, qd_out, reached, speed, drive, torques, done, peak, fault, updated
-
-
-@numba.njit(cache=True)
-def _abs_max(values: np.ndarray) -> float:
-    """``np.abs(values).max()``: NaN if any value is NaN."""
-    largest = 0.0
-    for i in range(values.shape[0]):
-        a = abs(values[i])
-        if a != a:
-            return a
-        if a > largest:
-            largest = a
-    return largest

@@ -318,3 +318,17 @@ def implicit_torques(
         if has_contact:
             torque -= contact_damping @ (velocity - qd) + h * (contact_stiffness @ velocity)
     return torque
+
+
+@numba.njit(cache=True)
+def abs_max(values: np.ndarray) -> float:
+    """``np.abs(values).max()`` of a non-empty (n,) array, compiled: NaN if any value is NaN
+    (the largest joint speed or angle, read after every substep)."""
+    largest = 0.0
+    for i in range(values.shape[0]):
+        a = abs(values[i])
+        if a != a:
+            return a
+        if a > largest:
+            largest = a
+    return largest

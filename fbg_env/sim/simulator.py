@@ -17,7 +17,7 @@ from fbg_env.sim.mesh_contact import MeshContact
 from fbg_env.sim.physics_client import PhysicsClient
 from fbg_env.sim.readout_kernels import scope_readout
 from fbg_env.sim.scenes import ProbeScene, Scene
-from fbg_env.sim.scope import DYNAMICS, LOCK_STIFFNESS_FACTOR, ScopeChain
+from fbg_env.sim.scope import DYNAMICS, LOCK_STIFFNESS_FACTOR, ScopeChain, abs_max
 from fbg_env.sim.scope_config import ScopeConfig
 from fbg_env.sim.sdf_contact import SPECULATIVE_GAP_MM, SdfContact
 from fbg_env.sim.substep_kernel import substep_torques
@@ -455,7 +455,7 @@ class ScopeSimulator:
         # substep's decision, as a slipping friction drive would).
         self._resistance_n = contact.axial_resistance_n(self.scene.entry_rotation[:, 2])
         self.scene.before_substep(self.client, h, contact)
-        load = self._tip_load_torque(q) if self.tip_load_n.any() else None
+        load = self._tip_load_torque(q) if any(self.tip_load_n.tolist()) else None
         self.scope.apply_torques(q, qd, state.bend_rad, contact, load)
         self.end_substep(h)
 
@@ -468,7 +468,7 @@ class ScopeSimulator:
         if (
             not isinstance(model, SdfContact)
             or type(self.scene).before_substep is not Scene.before_substep
-            or self.tip_load_n.any()
+            or any(self.tip_load_n.tolist())
             or self.scope.timestep_s != h
         ):
             return None
@@ -572,12 +572,9 @@ class ScopeSimulator:
         self.time_s += h
         q, qd = self._state
         self._contact = None
-        self._max_joint_speed = float(np.abs(qd).max())
+        self._max_joint_speed = abs_max(qd)
         # NaN and inf fail these comparisons too (the max of an array with a NaN is NaN).
-        if not (
-            self._max_joint_speed < _FAULT_JOINT_SPEED
-            and float(np.abs(q).max()) < _FAULT_JOINT_ANGLE
-        ):
+        if not (self._max_joint_speed < _FAULT_JOINT_SPEED and abs_max(q) < _FAULT_JOINT_ANGLE):
             self.physics_fault = True
 
     @property
