@@ -4,8 +4,10 @@ Blocks of steps of PandaReach-v3 (random actions) and of FBGUreteroscope-v0 (per
 scripted force-aware controller, which presses on the walls, and uniform random actions) are
 alternated in one process, so both see the same machine load; the ratios are what to read. Only
 the envs' ``step`` calls are timed (not the agent choosing the action, nor resets).
-Inside our steps it also times the physics two ways and the estimator, and counts steps in
-contact and refined redos. ``step/physics`` is a whole env step over ``ScopeSimulator.step``
+Every block of our env runs twice: as it is (``steps/s`` and ``x Panda``) and with timers on
+the physics (two ways) and the estimator (the ratios below; the timers' own calls cost a few
+per cent, so those steps are not in the throughput). It also counts steps in contact and
+refined redos. ``step/physics`` is a whole env step over ``ScopeSimulator.step``
 (lenient: that includes the simulator's own Python glue). ``step/(pb+contact)`` is a whole env
 step over the time inside pybullet's functions (every call through the package's facade,
 :mod:`fbg_env.sim.physics_client`) plus the compiled contact and implicit-solve kernels the
@@ -61,6 +63,7 @@ class StrictPhysics:
 
     def __init__(self) -> None:
         self.seconds = 0.0
+        self._swaps: list[tuple[object, str, object, object]] = []
 
     def _timed(self, call):
         def timed(*args, **kwargs):
@@ -72,17 +75,24 @@ class StrictPhysics:
 
         return timed
 
-    def install(self) -> None:
-        """Route the facade's ``pb`` through timed wrappers and wrap the kernels' names."""
+    def prepare(self) -> None:
+        """Make the timed stand-ins: the facade's ``pb`` through timed wrappers, and the
+        kernels' names (switched on and off with :meth:`switch`)."""
         pybullet = physics_client.pb
         wrapped = types.SimpleNamespace()
         for name in dir(pybullet):
             value = getattr(pybullet, name)
             setattr(wrapped, name, self._timed(value) if callable(value) else value)
-        physics_client.pb = wrapped
+        self._swaps = [(physics_client, "pb", pybullet, wrapped)]
         for module, names in _KERNELS.items():
             for name in names:
-                setattr(module, name, self._timed(getattr(module, name)))
+                call = getattr(module, name)
+                self._swaps.append((module, name, call, self._timed(call)))
+
+    def switch(self, on: bool) -> None:
+        """Time the physics (``on``) or run it as it is."""
+        for owner, name, original, timed in self._swaps:
+            setattr(owner, name, timed if on else original)
 
 
 STRICT = StrictPhysics()
@@ -98,18 +108,33 @@ class Workload:
         )
         inner = self.env.unwrapped
         self.physics = Timed(inner.sim.step)
-        inner.sim.step = self.physics
+        self._swaps = [(inner.sim, "step", inner.sim.step, self.physics)]
         self.estimate = None
         if inner.estimator is not None:
             self.estimate = Timed(inner.estimator.estimate)
-            inner.estimator.estimate = self.estimate
+            estimate = inner.estimator.estimate
+            self._swaps.append((inner.estimator, "estimate", estimate, self.estimate))
         self.policy = policy
         self.rng = np.random.default_rng(seed)
         self.controller = ForceAwareController.for_env(self.env) if policy == "scripted" else None
         self.obs, _ = self.env.reset(seed=seed)
         self.tally = Tally()
+        self.timed = Tally()
 
-    def run(self, steps: int) -> None:
+    def run(self, steps: int, timed: bool = False) -> None:
+        """``steps`` env steps; ``timed``: with timers on the physics and the estimator (their
+        ratios, into ``self.timed``), else as it is (the throughput, into ``self.tally``)."""
+        for owner, name, original, wrapper in self._swaps:
+            setattr(owner, name, wrapper if timed else original)
+        STRICT.switch(timed)
+        try:
+            self._run(steps, self.timed if timed else self.tally)
+        finally:
+            STRICT.switch(False)
+            for owner, name, original, _ in self._swaps:
+                setattr(owner, name, original)
+
+    def _run(self, steps: int, tally: Tally) -> None:
         physics0 = self.physics.seconds
         strict0 = STRICT.seconds
         estimate0 = self.estimate.seconds if self.estimate else 0.0
@@ -120,19 +145,17 @@ class Workload:
                 action = self.rng.uniform(-1.0, 1.0, 3)
             start = time.perf_counter()  # the env's step only, not the agent's
             self.obs, _, terminated, truncated, info = self.env.step(action)
-            self.tally.seconds += time.perf_counter() - start
-            self.tally.in_contact += info["contact_force_n"] > 0.0
+            tally.seconds += time.perf_counter() - start
+            tally.in_contact += info["contact_force_n"] > 0.0
             if terminated or truncated:
                 self.obs, _ = self.env.reset()
                 if self.controller is not None:
                     self.controller.reset()
-        self.tally.steps += steps
-        self.tally.physics_s += self.physics.seconds - physics0
-        self.tally.extra["strict_s"] = self.tally.extra.get("strict_s", 0.0) + (
-            STRICT.seconds - strict0
-        )
+        tally.steps += steps
+        tally.physics_s += self.physics.seconds - physics0
+        tally.extra["strict_s"] = tally.extra.get("strict_s", 0.0) + (STRICT.seconds - strict0)
         if self.estimate:
-            self.tally.estimator_s += self.estimate.seconds - estimate0
+            tally.estimator_s += self.estimate.seconds - estimate0
 
 
 def main() -> None:
@@ -154,7 +177,7 @@ def main() -> None:
         panda = make_panda()
     except ImportError as error:
         parser.error(str(error))
-    STRICT.install()
+    STRICT.prepare()
     panda_rng = np.random.default_rng(0)
     panda_tally = Tally()
     workloads = {
@@ -165,12 +188,14 @@ def main() -> None:
     }
     for load in workloads.values():  # warm up (compiled kernels, caches)
         load.run(20)
-        load.tally = Tally()
+        load.run(5, timed=True)
+        load.tally, load.timed = Tally(), Tally()
     panda_block(panda, 20, panda_rng, Tally())
     for _ in range(args.blocks):
         panda_block(panda, args.steps, panda_rng, panda_tally)
         for load in workloads.values():
-            load.run(args.steps)
+            load.run(args.steps)  # the throughput
+            load.run(args.steps, timed=True)  # the same kind of steps with the timers on
     print(f"PandaReach-v3 (random actions): {panda_tally.per_second:.0f} steps/s")
     header = (
         f"{'dynamics':<10}{'estimator':<18}{'actions':<10}{'steps/s':>9}{'x Panda':>9}"
@@ -180,13 +205,13 @@ def main() -> None:
     )
     print(header)
     for (name, policy, dynamics), load in workloads.items():
-        t = load.tally
+        u, t = load.tally, load.timed
         refined = load.env.unwrapped.sim.refined_steps
-        total_steps = t.steps + 20
+        total_steps = u.steps + t.steps + 25
         print(
-            f"{dynamics:<10}{name:<18}{policy:<10}{t.per_second:>9.0f}"
-            f"{t.per_second / panda_tally.per_second:>8.2f}x"
-            f"{100 * t.in_contact / t.steps:>11.0f}%"
+            f"{dynamics:<10}{name:<18}{policy:<10}{u.per_second:>9.0f}"
+            f"{u.per_second / panda_tally.per_second:>8.2f}x"
+            f"{100 * (u.in_contact + t.in_contact) / (u.steps + t.steps):>11.0f}%"
             f"{t.seconds / t.physics_s:>13.2f}x"
             f"{t.seconds / t.extra['strict_s']:>18.2f}x"
             f"{100 * t.estimator_s / t.seconds:>12.1f}%"
