@@ -155,8 +155,9 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         #: holds at its index ({} where it holds none), and the ended episode's last info
         #: (``info["final_info"]``'s, SAME_STEP mode; None where none ended): the same values,
         #: for an adapter that wants per-env dicts (SB3, :mod:`agents.sb3.vector`).
-        self.sub_env_infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        self.final_sub_env_infos: list[dict[str, Any] | None] = [None] * self.num_envs
+        self.sub_env_infos: list[dict[str, Any]] = []
+        self.final_sub_env_infos: list[dict[str, Any] | None] = []
+        self._clear_sub_env_infos()
 
     # ------------------------------------------------------------------ vector API
     def reset(
@@ -174,8 +175,7 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         if mask is None:
             mask = np.ones(self.num_envs, dtype=np.bool_)
         infos: dict[str, Any] = {}
-        self.sub_env_infos = [{} for _ in range(self.num_envs)]
-        self.final_sub_env_infos = [None] * self.num_envs
+        self._clear_sub_env_infos()
         for i in np.flatnonzero(mask):
             self._observations[i], info = self._reset_one(int(i), seeds[i], options or None)
             infos = self._add_info(infos, info, int(i))
@@ -195,9 +195,7 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         truncated = np.zeros(self.num_envs, dtype=np.bool_)
         infos: dict[str, Any] = {}
         stepping = np.ones(self.num_envs, dtype=np.bool_)
-        # Per sub-env, its info dict as the vector info holds it, and its ended episode's.
-        self.sub_env_infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        self.final_sub_env_infos: list[dict[str, Any] | None] = [None] * self.num_envs
+        self._clear_sub_env_infos()
         if self.autoreset_mode is AutoresetMode.NEXT_STEP:
             stepping = ~self._autoreset
             for i in np.flatnonzero(self._autoreset):
@@ -263,6 +261,10 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
             setattr(self.envs[int(i)], name, value)
 
     # ------------------------------------------------------------------ internals
+    def _clear_sub_env_infos(self) -> None:
+        self.sub_env_infos = [{} for _ in range(self.num_envs)]
+        self.final_sub_env_infos = [None] * self.num_envs
+
     def _add_info(
         self, vector_infos: dict[str, Any], env_info: dict[str, Any], env_num: int
     ) -> dict[str, Any]:
@@ -295,7 +297,8 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         everyone = list(range(n))
         for key, values in per_key.items():
             rows = env_nums[key]
-            full = rows == everyone
+            # every sub-env in order (a step's): a slice, no index list to convert
+            index = slice(None) if rows == everyone else rows
             first = values[0]
             array = vector_infos.get(key)
             if key == "final_obs":
@@ -307,17 +310,6 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
                 array = self._add_infos(
                     vector_infos.get(key, {}), list(zip(rows, values, strict=True))
                 )
-            elif array is None and full and not isinstance(first, (str, list, tuple)):
-                # Every sub-env, a new key: the array in one go (the dtype as below).
-                kind = type(first)
-                if kind in (int, float, bool) or issubclass(kind, np.number):
-                    array = np.array(values, dtype=kind)
-                elif isinstance(first, np.ndarray):
-                    array = np.stack(values).astype(first.dtype, copy=False)
-                else:
-                    array = np.full(n, fill_value=None, dtype=object)
-                    for env_num, value in zip(rows, values, strict=True):
-                        array[env_num] = value
             else:
                 if array is None:
                     kind = type(first)
@@ -331,16 +323,13 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
                     for env_num, value in zip(rows, values, strict=True):
                         array[env_num] = value
                 elif isinstance(first, np.ndarray):
-                    array[rows] = np.stack(values)
+                    array[index] = np.stack(values)
                 else:
-                    array[rows] = values
+                    array[index] = values
             mask = vector_infos.get(f"_{key}")
-            if mask is None and full:
-                mask = np.ones(n, dtype=np.bool_)
-            else:
-                if mask is None:
-                    mask = np.zeros(n, dtype=np.bool_)
-                mask[rows] = True
+            if mask is None:
+                mask = np.zeros(n, dtype=np.bool_)
+            mask[index] = True
             vector_infos[key], vector_infos[f"_{key}"] = array, mask
         return vector_infos
 
