@@ -38,6 +38,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
@@ -51,6 +52,8 @@ from agents.ablation_report import (
 )
 from agents.pretrained import pretrained_policies, resolve_policy
 from agents.rollout import (
+    Episode,
+    Policy,
     base_env,
     deterministic,
     env_estimator_choices,
@@ -118,6 +121,13 @@ def episode_options(seed: int, env) -> dict[str, int]:
     return {"anatomy": anatomy, "target": int(targets[rng.integers(len(targets))])}
 
 
+def run_paired_episode(env: gym.Env, act: Policy | None, seed: int, **kwargs: Any) -> Episode:
+    """Episode ``seed`` on its paired anatomy and target (:func:`episode_options`), as the
+    ablation runs it (for scripts that replay the ablation's episodes):
+    :func:`agents.rollout.run_episode` with ``kwargs`` (``on_reset``, ``max_steps``, ...)."""
+    return run_rollout(env, act, seed=seed, options=episode_options(seed, env), **kwargs)
+
+
 def run_episode(cell: Cell) -> dict[str, Any]:
     """Run one cell's episode and return its per-episode record (JSON-serialisable)."""
     env = make_env(
@@ -133,7 +143,7 @@ def run_episode(cell: Cell) -> dict[str, Any]:
             act, on_reset = controller, controller.reset
         else:
             act, on_reset = deterministic(load_policy(cell.controller)), None
-        options = episode_options(cell.seed, env)
+        options = episode_options(cell.seed, env)  # recorded with the episode
         episode = run_rollout(
             env,
             act,

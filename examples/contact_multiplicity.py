@@ -16,8 +16,8 @@ import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
-from agents.ablation import episode_options
-from agents.rollout import base_env, make_env, run_episode
+from agents.ablation import run_paired_episode
+from agents.rollout import base_env, make_env
 from agents.scripted import ForceAwareController
 from fbg_env.utils.cli_args import positive_int
 
@@ -57,13 +57,7 @@ def main() -> None:
             env = ContactLog(make_env(estimator=args.estimator, anatomy_seed=anatomy))
             controller = ForceAwareController.for_env(env)
             for episode in range(args.episodes):
-                run_episode(
-                    env,
-                    controller,
-                    seed=episode,
-                    options=episode_options(episode, env),
-                    on_reset=controller.reset,
-                )
+                run_paired_episode(env, controller, episode, on_reset=controller.reset)
                 bar.update(1)
             steps += env.steps
             env.close()

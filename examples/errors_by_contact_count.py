@@ -32,8 +32,8 @@ import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
-from agents.ablation import episode_options
-from agents.rollout import base_env, env_estimator_choices, make_env, run_episode
+from agents.ablation import run_paired_episode
+from agents.rollout import base_env, env_estimator_choices, make_env
 from agents.scripted import ForceAwareController
 from estimators.data.container import DEFAULT_CONTACT_THRESHOLD_N
 from fbg_env.envs.ureteroscope_v0 import TARGET_GROUPS
@@ -99,14 +99,7 @@ def contact_steps(
     controller = ForceAwareController.for_env(env)
     try:
         for s in tqdm(range(seed, seed + episodes), disable=not progress, desc="episodes"):
-            run_episode(
-                env,
-                controller,
-                seed=s,
-                options=episode_options(s, env),
-                on_reset=controller.reset,
-                max_steps=max_steps,
-            )
+            run_paired_episode(env, controller, s, on_reset=controller.reset, max_steps=max_steps)
     finally:
         env.close()
     return {k: np.asarray(v, dtype=np.float64) for k, v in env.records.items()}
