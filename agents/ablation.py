@@ -55,10 +55,12 @@ from agents.rollout import (
     Episode,
     Policy,
     base_env,
+    check_policy_fits,
     deterministic,
     env_estimator_choices,
     load_policy,
     make_env,
+    policy_env_options,
 )
 from agents.rollout import run_episode as run_rollout
 from agents.scripted import ForceAwareController
@@ -130,19 +132,23 @@ def run_paired_episode(env: gym.Env, act: Policy | None, seed: int, **kwargs: An
 
 def run_episode(cell: Cell) -> dict[str, Any]:
     """Run one cell's episode and return its per-episode record (JSON-serialisable)."""
+    model = None if cell.controller == SCRIPTED else load_policy(cell.controller)
     env = make_env(
         estimator=cell.estimator,
         anatomy_seed=cell.anatomy_seed,
         num_anatomies=cell.num_anatomies,
         target_group=cell.target_group,
+        # a policy's own observation layout (e.g. a force profile), stored in its zip
+        **(policy_env_options(model) if model is not None else {}),
     )
     try:
         base = base_env(env)
-        if cell.controller == SCRIPTED:
+        if model is None:
             controller = ForceAwareController.for_env(env)
             act, on_reset = controller, controller.reset
         else:
-            act, on_reset = deterministic(load_policy(cell.controller)), None
+            check_policy_fits(model, env, cell.controller)
+            act, on_reset = deterministic(model), None
         options = episode_options(cell.seed, env)  # recorded with the episode
         episode = run_rollout(
             env,

@@ -69,6 +69,34 @@ def load_policy(path: str | os.PathLike[str]) -> Any:
 #: with it): ``{"mean": [...], "var": [...], "count": n, "epsilon": e, "clip_obs": c}``.
 OBS_NORMALIZATION_ATTR = "fbg_obs_normalization"
 
+#: The model attribute holding the env arguments that shape the observation a policy was
+#: trained on beyond its estimator (set by ``fbg train-agent``, saved inside the zip):
+#: ``{"force_profile_bins": P}``, or absent/empty for the default layout.
+ENV_OPTIONS_ATTR = "fbg_env_options"
+
+
+def policy_env_options(model: Any) -> dict[str, Any]:
+    """The observation arguments stored in ``model`` (:data:`ENV_OPTIONS_ATTR`; ``{}`` if
+    none), to build the env it was trained on: ``make_env(estimator=..., **options)``."""
+    options = getattr(model, ENV_OPTIONS_ATTR, None) or {}
+    if not isinstance(options, dict):
+        raise ValueError(f"{ENV_OPTIONS_ATTR} of a policy must be a dict, got {options!r}")
+    return dict(options)
+
+
+def check_policy_fits(model: Any, env: gym.Env, label: str = "policy") -> None:
+    """Raise ValueError unless ``model`` (an SB3 model) observes ``env``'s observation shape:
+    a policy evaluated under another estimator kind (``raw`` against an estimate) or another
+    layout (``force_profile_bins``) would otherwise fail deep inside torch."""
+    have = tuple(getattr(model, "observation_space", env.observation_space).shape)
+    want = tuple(env.observation_space.shape)
+    if have != want:
+        raise ValueError(
+            f"{label} observes shape {have}, the env gives {want}: evaluate it under the "
+            f"estimator kind and observation options it was trained with "
+            f"(stored options: {policy_env_options(model)})"
+        )
+
 
 def normalize_observation(model: Any, obs: np.ndarray) -> np.ndarray:
     """``obs`` as the policy saw it in training: SB3 ``VecNormalize``'s
@@ -212,14 +240,17 @@ def _track(base: FBGUreteroscopeEnv, episode: Episode) -> None:
 
 __all__ = [
     "ENV_ID",
+    "ENV_OPTIONS_ATTR",
     "OBS_NORMALIZATION_ATTR",
     "Episode",
     "Policy",
     "base_env",
+    "check_policy_fits",
     "deterministic",
     "env_estimator_choices",
     "load_policy",
     "make_env",
     "normalize_observation",
+    "policy_env_options",
     "run_episode",
 ]

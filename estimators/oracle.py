@@ -16,9 +16,25 @@ from fbg_env.sim.ground_truth import GroundTruth
 
 
 class OracleEstimator(Estimator):
-    """Reads the simulator's ground truth; the strains are only checked for shape."""
+    """Reads the simulator's ground truth; the strains are only checked for shape.
+
+    Args:
+        num_nodes: sensing nodes M.
+        all_contacts: the force distribution holds every contact (the sum of the paper's
+            Gaussians, one at each contact's arc with its force, N), not the dominant one's
+            alone. ``force_n`` and ``force_location_mm`` stay the dominant contact's either
+            way. This is ``"oracle_contacts"``: the upper bound of an observation that carries
+            the force profile of every contact (``force_profile_bins``), which no learned
+            estimator is trained to report.
+    """
 
     name = "oracle"
+
+    def __init__(self, num_nodes: int, all_contacts: bool = False) -> None:
+        super().__init__(num_nodes)
+        if not isinstance(all_contacts, bool):
+            raise TypeError(f"all_contacts must be a bool, got {type(all_contacts).__name__}")
+        self.all_contacts = all_contacts
 
     def estimate(
         self, strains_ue: np.ndarray, truth: Sequence[GroundTruth] | None = None
@@ -34,18 +50,31 @@ class OracleEstimator(Estimator):
         location = np.array(
             [t.dominant_contact.arc_mm if t.dominant_contact else 0.0 for t in truth]
         )
+        if self.all_contacts:
+            distribution = np.stack([_every_contact(t, arcs) for t in truth])
+        else:
+            distribution = gaussian_force_distribution(force, location, arcs)
         return Estimate(
             curvature_per_m=_stacked([t.curvature_per_m for t in truth]),
             bend_direction_rad=_stacked([t.bend_direction_rad for t in truth]),
             twist_rate_rad_per_m=_stacked([t.twist_rate_rad_per_m for t in truth]),
             node_positions_mm=_stacked([t.node_positions_base_mm for t in truth]),
             tip_mm=_stacked([t.tip_position_base_mm for t in truth]),
-            force_distribution_n=gaussian_force_distribution(force, location, arcs),
+            force_distribution_n=distribution,
             force_n=force,
             force_location_mm=location,
             contact=force > CONTACT_THRESHOLD_N,
             dead_gratings=dead,
         )
+
+
+def _every_contact(truth: GroundTruth, arcs: np.ndarray) -> np.ndarray:
+    """(M,) the paper's Gaussian force distribution of each contact in ``truth``, summed (N)."""
+    if not truth.contacts:
+        return np.zeros(arcs.shape[0])
+    force = np.array([c.force_n for c in truth.contacts])
+    location = np.array([c.arc_mm for c in truth.contacts])
+    return gaussian_force_distribution(force, location, arcs).sum(axis=0)
 
 
 def _stacked(arrays: list[np.ndarray]) -> np.ndarray:

@@ -61,6 +61,10 @@ def _oracle(num_nodes: int, **_: object) -> Estimator:
     return OracleEstimator(num_nodes)
 
 
+def _oracle_contacts(num_nodes: int, **_: object) -> Estimator:
+    return OracleEstimator(num_nodes, all_contacts=True)
+
+
 def _model(num_nodes: int, layout=None, calibration=None, **_: object) -> Estimator:
     layout = layout if layout is not None else FiberLayout(num_samples=num_nodes)
     if layout.num_samples != num_nodes:
@@ -108,6 +112,7 @@ def estimator_from_checkpoint(
 _FACTORIES: dict[str, Callable[..., Estimator]] = {"oracle": _oracle, "model": _model}
 for _kind in LEARNED_KINDS:
     _FACTORIES[_kind] = _learned(_kind)
+_FACTORIES["oracle_contacts"] = _oracle_contacts  # a control experiment's (CONTROL_EXPERIMENTS)
 
 
 def register_estimator(name: str, factory: Callable[..., Estimator]) -> None:
@@ -151,14 +156,21 @@ RECOMMENDED_ESTIMATOR = "conv1d_kidney"
 #: env episode draws a new device), so left out of :func:`default_estimators`.
 ONE_DEVICE = ("paper_fc", "paper_lstm", "paper_conv1d", "paper_conv1d_components")
 
+#: Estimators for control experiments only, left out of :func:`default_estimators`:
+#: ``oracle_contacts`` is the oracle with every contact in its force distribution (the same
+#: dominant contact, so the same observation as ``oracle`` unless the env's
+#: ``force_profile_bins`` shows the distribution).
+CONTROL_EXPERIMENTS = ("oracle_contacts",)
+
 
 def default_estimators() -> tuple[str, ...]:
     """The names sweeps run by default (``fbg ablate``, ``fbg evaluate-estimators``): every
-    available one but the one-device reference networks (:data:`ONE_DEVICE`)."""
+    available one but the one-device reference networks (:data:`ONE_DEVICE`) and the control
+    experiments' variants (:data:`CONTROL_EXPERIMENTS`)."""
     return tuple(
         name
         for name in available_estimators()
-        if name.removesuffix(KALMAN_SUFFIX) not in ONE_DEVICE
+        if name.removesuffix(KALMAN_SUFFIX) not in (*ONE_DEVICE, *CONTROL_EXPERIMENTS)
     )
 
 

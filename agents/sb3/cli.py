@@ -70,6 +70,7 @@ _OVERRIDES = {
     "max_episode_steps": "max_episode_steps",
     "force_penalty": "force_penalty_per_n",
     "dynamics": "dynamics",
+    "force_profile_bins": "force_profile_bins",
     "cost_penalty": "cost_penalty",
     "lagrangian": "lagrangian",
     "cost_limit": "cost_limit",
@@ -232,6 +233,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="who integrates the scope chain (default: the env's: compiled in the native "
         "vector env, pybullet in single envs)",
+    )
+    p.add_argument(
+        "--force-profile-bins",
+        type=non_negative_int,
+        default=None,
+        help="append a coarse force profile of this many arc bins to the observation (the "
+        "estimate's force distribution; default 0: the dominant contact only)",
     )
     p.add_argument(
         "--force-penalty",

@@ -86,6 +86,11 @@ class AgentTrainConfig:
         dynamics: who integrates the scope chain (the env's ``dynamics``: ``"pybullet"`` or
             ``"compiled"``; None: the env's default, compiled in the native vector env and
             pybullet in single envs).
+        force_profile_bins: the env's ``force_profile_bins``: P > 0 appends a coarse force
+            profile (P arc bins of the estimate's force distribution) to the observation; 0
+            (default): the dominant contact only. Stored in the saved model
+            (:data:`agents.rollout.ENV_OPTIONS_ATTR`), so an evaluation builds the same
+            observation.
         force_penalty_per_n: the env's reward penalty per N of force above the limit (None:
             the env's default, :class:`fbg_env.envs.task.TaskConfig`'s). Constrained training
             (``lagrangian``) sets it to 0, so the force limit enters only through the cost and
@@ -136,6 +141,7 @@ class AgentTrainConfig:
     num_anatomies: int = 1
     target_group: str = "any"
     tensorboard_dir: str | None = None
+    force_profile_bins: int = 0
     force_penalty_per_n: float | None = None
     dynamics: str | None = None
     cost_penalty: float | None = None
@@ -205,6 +211,11 @@ class AgentTrainConfig:
             raise ValueError(f"bc_log_std must be finite, got {self.bc_log_std}")
 
         check_target_group(self.target_group)
+        bins = self.force_profile_bins
+        if isinstance(bins, bool) or not isinstance(bins, int) or bins < 0:
+            raise ValueError(f"force_profile_bins must be an int >= 0, got {bins!r}")
+        if bins and self.estimator == "raw":
+            raise ValueError("force_profile_bins needs an estimator: 'raw' carries no force")
         if not self.net_arch or any(int(n) < 1 for n in self.net_arch):
             raise ValueError(f"net_arch must be non-empty positive sizes, got {self.net_arch}")
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
@@ -259,4 +270,11 @@ def env_kwargs(config: AgentTrainConfig) -> dict[str, Any]:
         kwargs["task_config"] = {"force_penalty_per_n": config.force_penalty_per_n}
     if config.dynamics is not None:
         kwargs["dynamics"] = config.dynamics
+    kwargs.update(observation_env_kwargs(config))
     return kwargs
+
+
+def observation_env_kwargs(config: AgentTrainConfig) -> dict[str, Any]:
+    """The env arguments that shape ``config``'s observation beyond its estimator (empty for
+    the default layout): what a policy trained under ``config`` needs to be evaluated."""
+    return {"force_profile_bins": config.force_profile_bins} if config.force_profile_bins else {}

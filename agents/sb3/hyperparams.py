@@ -64,6 +64,7 @@ _ENV_KWARGS = {
     "target_group": "target_group",
     "max_episode_steps": "max_episode_steps",
     "dynamics": "dynamics",
+    "force_profile_bins": "force_profile_bins",
 }
 
 

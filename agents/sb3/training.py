@@ -35,9 +35,14 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNorm
 
 from agents.constrained import LagrangianCostWrapper
 from agents.demonstrations import behaviour_clone
-from agents.rollout import ENV_ID
+from agents.rollout import ENV_ID, ENV_OPTIONS_ATTR
 from agents.sb3.callbacks import make_callbacks, restore_obs_statistics, store_obs_statistics
-from agents.sb3.config import CHECKPOINT_PREFIX, AgentTrainConfig, env_kwargs
+from agents.sb3.config import (
+    CHECKPOINT_PREFIX,
+    AgentTrainConfig,
+    env_kwargs,
+    observation_env_kwargs,
+)
 from agents.sb3.curve import LearningCurve, plot_learning_curve
 from agents.sb3.vector import make_native_vec_env
 from fbg_env.estimation.registry import RAW
@@ -243,6 +248,8 @@ def train_agent(
             reset = True
             if config.bc_episodes > 0:
                 _warm_start(model, config, out, progress)
+        # saved with the model and every checkpoint: evaluations rebuild this observation
+        setattr(model, ENV_OPTIONS_ATTR, observation_env_kwargs(config))
         remaining = config.total_timesteps - model.num_timesteps
         if remaining > 0:
             eval_env = make_eval_env(config) if config.eval_every > 0 else None
@@ -298,11 +305,11 @@ def _warm_start(model, config: AgentTrainConfig, out: Path, progress: bool) -> N
 
 
 def _check_same_run(config_path: Path, config: AgentTrainConfig) -> None:
-    """Refuse to resume a run made with another algorithm, estimator or network."""
+    """Refuse to resume a run made with another algorithm, estimator, observation or network."""
     if not config_path.exists():
         return
     previous = json.loads(config_path.read_text())
-    for key in ("algo", "estimator", "net_arch"):
+    for key in ("algo", "estimator", "force_profile_bins", "net_arch"):
         if key in previous and previous[key] != getattr(config, key):
             raise ValueError(
                 f"{config_path.parent} holds a run with {key}={previous[key]!r}, not "

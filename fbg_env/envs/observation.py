@@ -15,6 +15,9 @@ force_location        1      estimated contact location / tube length           
 contact               1      1 if a contact is estimated                            [0, 1]
 target_relative       3      target - estimated tip, base frame, / target_scale     [-1, 1]
 actuators             3      insertion (0..1 of range), roll / pi, bend / max       [-1, 1]
+force_profile         P      largest value of the estimated force distribution in   [0, 1]
+                             each of P arc bins, / force_scale (only when
+                             ``force_profile_bins`` P > 0; default 0: no block)
 ====================  =====  =====================================================  ==========
 
 The ``"raw"`` observation replaces the first six blocks with the M strains / strain_scale
@@ -54,6 +57,8 @@ class ObservationScales:
         target_scale_mm: distance mapped to 1, mm.
         strain_scale_ue: strain mapped to 1, microstrain (max bend gives ~4500).
         curvature_bins: K, the number of arc bins of the compact curvature profile.
+        force_profile_bins: P, the number of arc bins of the coarse force profile (0: the
+            observation carries the dominant contact only, no profile block).
     """
 
     curvature_scale_per_m: float = 150.0
@@ -61,12 +66,18 @@ class ObservationScales:
     target_scale_mm: float = 150.0
     strain_scale_ue: float = 6000.0
     curvature_bins: int = 8
+    force_profile_bins: int = 0
 
     def __post_init__(self) -> None:
         bins = self.curvature_bins
         if isinstance(bins, bool) or not isinstance(bins, Integral) or bins < 1:
             raise ValueError(f"ObservationScales.curvature_bins must be an int >= 1, got {bins!r}")
-        scales = [f.name for f in fields(self) if f.name != "curvature_bins"]
+        profile = self.force_profile_bins
+        if isinstance(profile, bool) or not isinstance(profile, Integral) or profile < 0:
+            raise ValueError(
+                f"ObservationScales.force_profile_bins must be an int >= 0, got {profile!r}"
+            )
+        scales = [f.name for f in fields(self) if not f.name.endswith("_bins")]
         bad = [n for n in scales if not _positive_number(getattr(self, n))]
         if bad:
             raise ValueError(
@@ -96,6 +107,8 @@ class DecodedObservation:
             (``"estimate"`` only).
         contact: whether a contact is estimated (``"estimate"`` only).
         strains_ue: (M,) strains, microstrain (``"raw"`` only; dead gratings read 0).
+        force_profile_n: (P,) largest estimated force distribution value per arc bin, N
+            (``"estimate"`` with ``force_profile_bins`` P > 0 only).
     """
 
     target_base_mm: np.ndarray
@@ -109,6 +122,7 @@ class DecodedObservation:
     force_location_mm: float | None = None
     contact: bool | None = None
     strains_ue: np.ndarray | None = None
+    force_profile_n: np.ndarray | None = None
 
 
 class ObservationType(ABC):
@@ -139,7 +153,8 @@ class ObservationType(ABC):
         self.size = sum(self.blocks.values())
         low = np.full(self.size, -1.0, dtype=np.float32)
         for name in self._non_negative:
-            low[self.slices()[name]] = 0.0
+            if name in self.blocks:
+                low[self.slices()[name]] = 0.0
         #: The observation space (a ``gymnasium.spaces.Box``; every bound is a true bound).
         self.space = spaces.Box(
             low=low, high=np.ones(self.size, dtype=np.float32), dtype=np.float32
@@ -254,7 +269,7 @@ class EstimatedObservation(ObservationType):
     """The ``"estimate"`` layout: what an estimator makes of the strains (see the module table)."""
 
     kind = "estimate"
-    _non_negative = ("force", "force_location", "contact")
+    _non_negative = ("force", "force_location", "contact", "force_profile")
 
     def __init__(
         self, num_nodes: int, scope: ScopeConfig, scales: ObservationScales | None = None
@@ -273,6 +288,19 @@ class EstimatedObservation(ObservationType):
         self._divisors = np.array(
             [scope.tube_length_mm, s.curvature_scale_per_m, s.force_scale_n, s.target_scale_mm]
         )
+        profile = s.force_profile_bins
+        if profile > self.num_nodes:
+            raise ValueError(
+                f"ObservationScales.force_profile_bins must be at most num_nodes="
+                f"{self.num_nodes} (each bin holds a node), got {profile}"
+            )
+        # The compiled kernel writes the blocks before the force profile; the profile block
+        # (the last, when there is one) is the maximum over each bin's nodes.
+        fixed = self.size - profile
+        self._kernel_low, self._kernel_high = self._low64[:fixed], self._high64[:fixed]
+        self._profile_starts = np.array(
+            [nodes[0] for nodes in np.array_split(np.arange(self.num_nodes), max(profile, 1))]
+        )
 
     def _blocks(self) -> dict[str, int]:
         return {
@@ -284,7 +312,18 @@ class EstimatedObservation(ObservationType):
             "contact": 1,
             "target_relative": 3,
             "actuators": 3,
+            **({"force_profile": p} if (p := self.scales.force_profile_bins) else {}),
         }
+
+    def _force_profile(self, distribution_n: np.ndarray) -> np.ndarray:
+        """The (..., P) float32 force-profile block of (..., M) force distributions (N): the
+        largest value over each bin's nodes / force scale, clipped into [0, 1], NaN as 0 (an
+        estimator without force)."""
+        peaks = np.maximum.reduceat(distribution_n, self._profile_starts, axis=-1)
+        peaks = peaks / self.scales.force_scale_n
+        peaks.clip(0.0, 1.0, out=peaks)
+        peaks[np.isnan(peaks)] = 0.0
+        return peaks.astype(np.float32)
 
     def _encode(self, strains_ue, estimate, target_base_mm, actuators, index) -> np.ndarray:
         if estimate is None:
@@ -309,13 +348,17 @@ class EstimatedObservation(ObservationType):
         phi = estimate.bend_direction_rad[index]
         # The products stay numpy's (its BLAS sums in its own order, its sin/cos are its own);
         # the compiled kernel only divides, places and clips.
-        return _estimate_vector(
+        vector = _estimate_vector(
             tip, offset, math.sqrt(float(offset @ offset)),
             self._bin_mean @ (kappa * np.cos(phi)), self._bin_mean @ (kappa * np.sin(phi)),
             float(estimate.force_n[index]), float(estimate.force_location_mm[index]),
             float(estimate.contact[index]), np.asarray(target_base_mm, dtype=np.float64),
-            actuators, self._divisors, self._low64, self._high64,
+            actuators, self._divisors, self._kernel_low, self._kernel_high,
         )  # fmt: skip
+        if not self.scales.force_profile_bins:
+            return vector
+        profile = self._force_profile(estimate.force_distribution_n[index].astype(np.float64))
+        return np.concatenate([vector, profile])
 
     def from_estimate_rows(
         self,
@@ -337,13 +380,17 @@ class EstimatedObservation(ObservationType):
         components = np.stack([kappa * np.cos(phi), kappa * np.sin(phi)], axis=1)  # (B, 2, M)
         means = np.matmul(self._bin_mean, components[..., None])[..., 0]  # (B, 2, K)
         norms = np.sqrt(np.matmul(offsets[:, None, :], offsets[:, :, None])[:, 0, 0])
-        return _estimate_vectors(
+        vectors = _estimate_vectors(
             tips, offsets, norms, means, estimate.force_n[rows].astype(np.float64),
             estimate.force_location_mm[rows].astype(np.float64),
             estimate.contact[rows].astype(np.float64),
             np.asarray(target_base_mm, dtype=np.float64), np.asarray(actuators, np.float64),
-            self._divisors, self._low64, self._high64,
+            self._divisors, self._kernel_low, self._kernel_high,
         )  # fmt: skip
+        if not self.scales.force_profile_bins:
+            return vectors
+        profile = self._force_profile(estimate.force_distribution_n[rows].astype(np.float64))
+        return np.concatenate([vectors, profile], axis=1)
 
     def _encode_rows(self, strains_ue, estimate, target_base_mm, actuators, rows) -> np.ndarray:
         if estimate is None:
@@ -365,6 +412,9 @@ class EstimatedObservation(ObservationType):
             force_n=float(o[sl["force"]][0]) * s.force_scale_n,
             force_location_mm=float(o[sl["force_location"]][0]) * length,
             contact=float(o[sl["contact"]][0]) > 0.5,
+            force_profile_n=(
+                o[sl["force_profile"]] * s.force_scale_n if "force_profile" in sl else None
+            ),
         )
 
 
@@ -372,6 +422,16 @@ class RawStrainObservation(ObservationType):
     """The ``"raw"`` layout: the M strains, the target from the tube base and the actuators."""
 
     kind = "raw"
+
+    def __init__(
+        self, num_nodes: int, scope: ScopeConfig, scales: ObservationScales | None = None
+    ) -> None:
+        if scales is not None and getattr(scales, "force_profile_bins", 0):
+            raise ValueError(
+                "the 'raw' observation has no force profile (it carries no estimate): "
+                f"force_profile_bins must be 0, got {scales.force_profile_bins}"
+            )
+        super().__init__(num_nodes, scope, scales)
 
     def _blocks(self) -> dict[str, int]:
         return {"strains": self.num_nodes, "target_relative": 3, "actuators": 3}

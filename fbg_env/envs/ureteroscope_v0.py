@@ -123,6 +123,7 @@ class FBGUreteroscopeEnv(gym.Env):
         voxel_mm: float = 0.75,
         reachable_tolerance_mm: float = DEFAULT_TOLERANCE_MM,
         dynamics: str = "pybullet",
+        force_profile_bins: int = 0,
     ) -> None:
         """Create the environment.
 
@@ -157,6 +158,10 @@ class FBGUreteroscopeEnv(gym.Env):
             dynamics: who integrates the chain, ``"pybullet"`` (the default, the reference)
                 or ``"compiled"`` (pybullet's step reproduced in compiled code, equal to it to
                 rounding: :mod:`fbg_env.sim.chain_dynamics`; the faster choice in the vector env).
+            force_profile_bins: P > 0 appends a coarse force profile to the ``"estimate"``
+                observation: the largest value of the estimate's force distribution in each of
+                P arc bins (:mod:`fbg_env.envs.observation`). 0 (default): the observation
+                carries the dominant contact only. Not with ``estimator="raw"``.
         """
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
@@ -183,6 +188,12 @@ class FBGUreteroscopeEnv(gym.Env):
             raise ValueError(f"num_anatomies must be >= 1, got {num_anatomies}")
         if not control_period_s > 0:
             raise ValueError(f"control_period_s must be > 0, got {control_period_s}")
+        scales = ObservationScales(force_profile_bins=force_profile_bins)  # checks P
+        if force_profile_bins and estimator == estimator_registry.RAW:
+            raise ValueError(
+                f"force_profile_bins={force_profile_bins} needs an estimator: the 'raw' "
+                "observation carries no force estimate"
+            )
         self.render_mode = render_mode
         self.control_period_s = float(control_period_s)
         self.target_group = target_group
@@ -225,7 +236,10 @@ class FBGUreteroscopeEnv(gym.Env):
         kind = "raw" if self.estimator is None else "estimate"
         #: The observation type (its ``space``, ``encode`` and ``decode``).
         self.observer: ObservationType = make_observation(
-            kind, self.sensor.num_samples, self.scope_config, ObservationScales()
+            kind,
+            self.sensor.num_samples,
+            self.scope_config,
+            scales,
         )
         self.observation_space = self.observer.space
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)

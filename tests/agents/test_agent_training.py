@@ -199,3 +199,35 @@ def test_saved_model_runs_in_the_ablation(tiny_run: Path, tmp_path: Path) -> Non
 def test_resuming_with_another_estimator_fails_clearly(tiny_run: Path) -> None:
     with pytest.raises(ValueError, match="estimator='oracle'"):
         train_agent(_tiny(512, estimator="model"), tiny_run, progress=False)
+
+
+def test_a_force_profile_policy_carries_its_layout_to_the_ablation(tmp_path: Path) -> None:
+    """The observation options travel inside the zip (and its checkpoints): the ablation builds
+    the env the policy was trained on, and a layout mismatch is a clear error."""
+    from agents.ablation import run_ablation
+    from agents.rollout import check_policy_fits, load_policy, make_env, policy_env_options
+
+    config = _tiny(64, estimator="oracle_contacts", force_profile_bins=4)
+    path = train_agent(config, tmp_path / "run", progress=False)
+    model = load_policy(path)
+    assert policy_env_options(model) == {"force_profile_bins": 4}
+    assert model.observation_space.shape == (35,)
+    checkpoint = load_policy(latest_checkpoint(tmp_path / "run"))
+    assert policy_env_options(checkpoint) == {"force_profile_bins": 4}
+    result = run_ablation(
+        ["oracle_contacts"], controllers=[str(path)], episodes=1, out_dir=tmp_path / "abl",
+        max_steps=3,
+    )  # fmt: skip
+    assert result["records"][0]["steps"] == 3
+    env = make_env(estimator="oracle")
+    try:
+        with pytest.raises(ValueError, match=r"observes shape \(35,\), the env gives \(31,\)"):
+            check_policy_fits(model, env)
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="force_profile_bins"):  # resume with another layout
+        train_agent(
+            _tiny(128, estimator="oracle_contacts", force_profile_bins=2),
+            tmp_path / "run",
+            progress=False,
+        )

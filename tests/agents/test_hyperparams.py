@@ -146,3 +146,23 @@ def test_normalised_observations_travel_inside_the_model(tmp_path: Path) -> None
     np.testing.assert_allclose(deterministic(model)(obs), expected, rtol=0, atol=1e-6)
     raw = model.predict(obs, deterministic=True)[0]
     assert not np.allclose(raw, expected)  # the normalisation is really applied
+
+
+def test_force_profile_bins_reach_the_envs_from_the_cli_and_the_recipe() -> None:
+    parser = build_parser()
+    config = config_from_arguments(
+        parser.parse_args(["--estimator", "oracle_contacts", "--force-profile-bins", "8"])
+    )
+    assert config.force_profile_bins == 8
+    assert env_kwargs(config)["force_profile_bins"] == 8
+    assert "force_profile_bins" not in env_kwargs(AgentTrainConfig())  # the default layout
+    recipe = config_from_hyperparams({"env_kwargs": {"force_profile_bins": 4}})
+    assert recipe.force_profile_bins == 4
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--force-profile-bins", "-1"])
+    for bad, message in (
+        ({"force_profile_bins": -1}, "force_profile_bins must be an int >= 0"),
+        ({"force_profile_bins": 2, "estimator": "raw"}, "'raw' carries no force"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            AgentTrainConfig(**bad).validate()

@@ -125,11 +125,11 @@ def test_register_estimator_adds_a_name(monkeypatch) -> None:
 
 
 def test_sweeps_leave_out_the_one_device_reference_networks() -> None:
-    from estimators.registry import ONE_DEVICE, default_estimators
+    from estimators.registry import CONTROL_EXPERIMENTS, ONE_DEVICE, default_estimators
 
     defaults = default_estimators()
     assert set(defaults) <= set(available_estimators())
     for name in available_estimators():
         base = name.removesuffix("+kalman")
-        assert (name in defaults) == (base not in ONE_DEVICE), name
+        assert (name in defaults) == (base not in (*ONE_DEVICE, *CONTROL_EXPERIMENTS)), name
     assert "oracle" in defaults and "model" in defaults

@@ -268,3 +268,37 @@ def test_defaults_come_from_their_owners_and_arguments_are_type_checked() -> Non
         FBGUreteroscopeEnv(scope_config={"tube_length_mm": 100.0})
     with pytest.raises(TypeError, match="estimator must be a registry name or an Estimator"):
         FBGUreteroscopeEnv(estimator=3)
+
+
+def test_a_force_profile_appends_its_block_and_changes_nothing_before_it() -> None:
+    """``force_profile_bins``: the same episode gives the plain observation's bits followed by
+    the profile of the estimate's force distribution (``oracle_contacts``: every contact)."""
+    kwargs = {"estimator": "oracle_contacts", "max_episode_steps": 40}
+    plain = gym.make("FBGUreteroscope-v0", **kwargs)
+    profiled = gym.make("FBGUreteroscope-v0", force_profile_bins=5, **kwargs)
+    assert profiled.observation_space.shape == (plain.observation_space.shape[0] + 5,)
+    first, _ = plain.reset(seed=4)
+    second, _ = profiled.reset(seed=4)
+    assert second[:-5].tobytes() == first.tobytes()
+    observer = profiled.unwrapped.observer
+    loaded = 0
+    for _ in range(30):
+        first, *_ = plain.step(np.array([1.0, 0.0, 0.8]))
+        second, _, _, _, info = profiled.step(np.array([1.0, 0.0, 0.8]))
+        assert second[:-5].tobytes() == first.tobytes()
+        distribution = profiled.unwrapped.last_estimate.force_distribution_n[0]
+        peaks = [distribution[nodes].max() / 2.0 for nodes in np.array_split(np.arange(40), 5)]
+        np.testing.assert_allclose(second[-5:], np.clip(peaks, 0.0, 1.0), atol=1e-7)
+        decoded = observer.decode(second).force_profile_n
+        loaded += info["contact_force_n"] > 0.05
+        assert decoded.shape == (5,) and np.all(decoded >= 0.0)
+    assert loaded > 0
+    plain.close()
+    profiled.close()
+
+
+def test_force_profile_bins_are_checked_by_the_env() -> None:
+    with pytest.raises(ValueError, match="needs an estimator"):
+        gym.make("FBGUreteroscope-v0", estimator="raw", force_profile_bins=4)
+    with pytest.raises(ValueError, match="force_profile_bins must be an int >= 0"):
+        gym.make("FBGUreteroscope-v0", force_profile_bins=-2)

@@ -315,3 +315,70 @@ def test_sizes_and_bins_at_their_limits() -> None:
     assert make_observation("raw", 1, SCOPE).size == 1 + 3 + 3
     one = make_observation("estimate", M, SCOPE, ObservationScales(curvature_bins=1))
     assert one.blocks["curvature_profile"] == 2
+
+
+# ---------------------------------------------------------------------------- force profile
+def _with_distribution(distribution: np.ndarray) -> SimpleNamespace:
+    """:func:`estimate` whose row 1 has ``distribution`` (M,) N, row 0 a decoy of 5 N."""
+    return estimate(force_distribution_n=np.stack([np.full(M, 5.0), distribution]))
+
+
+def test_force_profile_is_the_largest_value_per_bin_appended_after_the_actuators() -> None:
+    plain = make_observation("estimate", M, SCOPE)
+    profiled = make_observation("estimate", M, SCOPE, ObservationScales(force_profile_bins=4))
+    distribution = np.zeros(M)  # 4 bins of 4 nodes: 0-3, 4-7, 8-11, 12-15
+    distribution[[1, 2]] = [0.1, 0.3]  # bin 0: its largest, 0.3 N
+    distribution[9] = 0.5  # bin 2
+    distribution[12:] = [0.2, 0.4, 0.6, 0.8]  # bin 3: the last node, 0.8 N
+    est = _with_distribution(distribution)
+    obs = profiled.from_estimate(est, 1, TARGET_BASE, ACTUATORS)
+    assert list(profiled.blocks)[-1] == "force_profile" and profiled.size == plain.size + 4
+    assert profiled.slices()["force_profile"] == slice(31, 35)
+    # the blocks before the profile are the plain layout's bits
+    assert obs[:31].tobytes() == plain.from_estimate(est, 1, TARGET_BASE, ACTUATORS).tobytes()
+    np.testing.assert_allclose(obs[31:], [0.15, 0.0, 0.25, 0.4], atol=1e-7)  # / 2 N
+    np.testing.assert_allclose(profiled.decode(obs).force_profile_n, [0.3, 0.0, 0.5, 0.8])
+    assert plain.decode(obs[:31]).force_profile_n is None
+    assert profiled.space.contains(obs)
+    np.testing.assert_array_equal(profiled.space.low[31:], 0.0)
+
+
+def test_force_profile_is_clipped_and_reads_nan_as_zero() -> None:
+    profiled = make_observation("estimate", M, SCOPE, ObservationScales(force_profile_bins=2))
+    distribution = np.zeros(M)
+    distribution[0] = 3.0  # 1.5x the 2 N scale
+    distribution[8:] = np.nan  # an estimator without force
+    obs = profiled.from_estimate(_with_distribution(distribution), 1, TARGET_BASE, ACTUATORS)
+    np.testing.assert_array_equal(obs[-2:], [1.0, 0.0])
+    negative = profiled.from_estimate(_with_distribution(-np.ones(M)), 1, TARGET_BASE, ACTUATORS)
+    np.testing.assert_array_equal(negative[-2:], [0.0, 0.0])
+
+
+def test_force_profile_rows_are_the_single_encodings_bit_for_bit() -> None:
+    rng = np.random.default_rng(3)
+    profiled = make_observation("estimate", M, SCOPE, ObservationScales(force_profile_bins=5))
+    est = estimate(
+        force_distribution_n=rng.uniform(0.0, 2.5, (2, M)),
+        force_n=np.array([0.3, 0.5]),
+    )
+    rows = np.array([1, 0, 1])
+    targets = rng.normal(0.0, 40.0, (3, 3))
+    actuators = rng.uniform(-1.0, 1.0, (3, 3))
+    batch = profiled.encode_rows(None, est, targets, actuators, rows)
+    for i, row in enumerate(rows):
+        one = profiled.encode(None, est, targets[i], actuators[i], int(row))
+        assert batch[i].tobytes() == one.tobytes()
+
+
+def test_force_profile_bins_are_checked() -> None:
+    for bad in (-1, 1.5, True, "4"):
+        with pytest.raises(ValueError, match="force_profile_bins must be an int >= 0"):
+            ObservationScales(force_profile_bins=bad)
+    with pytest.raises(ValueError, match="at most num_nodes=16"):
+        make_observation("estimate", M, SCOPE, ObservationScales(force_profile_bins=M + 1))
+    assert (
+        make_observation("estimate", M, SCOPE, ObservationScales(force_profile_bins=M)).size
+        == 31 + M
+    )
+    with pytest.raises(ValueError, match="'raw' observation has no force profile"):
+        make_observation("raw", M, SCOPE, ObservationScales(force_profile_bins=2))

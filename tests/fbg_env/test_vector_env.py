@@ -114,18 +114,20 @@ def _info_equal(vector_info: dict, i: int, single_info: dict) -> None:
             assert got[i] == value, key
 
 
-@pytest.mark.parametrize("estimator", ["conv1d", "raw"])
-def test_sub_env_i_is_the_single_env_bit_for_bit_with_the_same_dynamics(estimator: str) -> None:
+@pytest.mark.parametrize(("estimator", "bins"), [("conv1d", 0), ("raw", 0), ("oracle_contacts", 6)])
+def test_sub_env_i_is_the_single_env_bit_for_bit_with_the_same_dynamics(
+    estimator: str, bins: int
+) -> None:
     """With compiled dynamics on both sides, every observation bit, reward and info value of
     sub-env i is the single env's: the batched actuator targets (actions past [-1, 1]
-    included, and counted), physics, base poses, estimate and observation encoding change no
-    bit of what each sub-env would compute alone."""
+    included, and counted), physics, base poses, estimate and observation encoding (with a
+    force profile too) change no bit of what each sub-env would compute alone."""
     n, seed, steps = 3, 21, 12
-    venv = _make_vec(n, estimator=estimator, max_episode_steps=steps + 1)
-    singles = [
-        gym.make(ID, estimator=estimator, dynamics="compiled", max_episode_steps=steps + 1)
-        for _ in range(n)
-    ]
+    kwargs = {"estimator": estimator, "max_episode_steps": steps + 1, "force_profile_bins": bins}
+    venv = _make_vec(n, **kwargs)
+    singles = [gym.make(ID, dynamics="compiled", **kwargs) for _ in range(n)]
+    assert venv.single_observation_space == singles[0].observation_space
+    assert not bins or singles[0].observation_space.shape == (31 + bins,)
     obs, _ = venv.reset(seed=seed)
     np.testing.assert_array_equal(obs, [s.reset(seed=seed + i)[0] for i, s in enumerate(singles)])
     actions = 1.3 * _actions(np.random.default_rng(7), steps, n)  # some clip
