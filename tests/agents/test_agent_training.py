@@ -219,6 +219,10 @@ def test_a_force_profile_policy_carries_its_layout_to_the_ablation(tmp_path: Pat
         max_steps=3,
     )  # fmt: skip
     assert result["records"][0]["steps"] == 3
+    stats = evaluate_policy_stats(path, "oracle_contacts", episodes=1, max_episode_steps=3)
+    assert stats["mean_episode_steps"] == 3
+    with pytest.raises(ValueError, match="needs an estimator"):  # the stored layout, under raw
+        evaluate_policy_stats(path, "raw", episodes=1, max_episode_steps=3)
     env = make_env(estimator="oracle")
     try:
         with pytest.raises(ValueError, match=r"observes shape \(35,\), the env gives \(31,\)"):
@@ -231,3 +235,8 @@ def test_a_force_profile_policy_carries_its_layout_to_the_ablation(tmp_path: Pat
             tmp_path / "run",
             progress=False,
         )
+
+
+def test_evaluating_a_policy_on_another_observation_kind_is_a_clear_error(tiny_run: Path) -> None:
+    with pytest.raises(ValueError, match=r"observes shape \(31,\), the env gives \(46,\)"):
+        evaluate_policy_stats(tiny_run / "model.zip", "raw", episodes=1, max_episode_steps=3)
