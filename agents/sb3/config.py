@@ -13,6 +13,7 @@ from typing import Any
 from agents.rollout import env_estimator_choices
 from estimators.registry import RECOMMENDED_ESTIMATOR
 from fbg_env.envs.ureteroscope_v0 import check_target_group
+from fbg_env.estimation.registry import RAW
 from fbg_env.sim.scope import DYNAMICS
 
 ALGOS: tuple[str, ...] = ("ppo", "sac")
@@ -214,8 +215,8 @@ class AgentTrainConfig:
         bins = self.force_profile_bins
         if isinstance(bins, bool) or not isinstance(bins, int) or bins < 0:
             raise ValueError(f"force_profile_bins must be an int >= 0, got {bins!r}")
-        if bins and self.estimator == "raw":
-            raise ValueError("force_profile_bins needs an estimator: 'raw' carries no force")
+        if bins and self.estimator == RAW:
+            raise ValueError(f"force_profile_bins needs an estimator: {RAW!r} carries no force")
         if not self.net_arch or any(int(n) < 1 for n in self.net_arch):
             raise ValueError(f"net_arch must be non-empty positive sizes, got {self.net_arch}")
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):

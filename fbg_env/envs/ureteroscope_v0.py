@@ -68,7 +68,9 @@ class FBGUreteroscopeEnv(gym.Env):
     :func:`~fbg_env.envs.observation.make_observation` picks (see its module table): estimated
     tip position and direction, an 8-bin curvature profile, estimated contact force, location and
     flag, the target relative to the estimated tip and the actuator state
-    (31 values). ``estimator="raw"`` puts the 40 strains in place of the estimate (46 values).
+    (31 values). ``force_profile_bins=P`` appends a coarse force profile (the largest value of
+    the estimate's force distribution in each of P arc bins: 31 + P values).
+    ``estimator="raw"`` puts the 40 strains in place of the estimate (46 values).
 
     ## Rewards
     ``progress`` (0.1 per mm closer), ``force_penalty`` (-2 per N of the largest contact force
