@@ -426,7 +426,7 @@ class RawStrainObservation(ObservationType):
     def __init__(
         self, num_nodes: int, scope: ScopeConfig, scales: ObservationScales | None = None
     ) -> None:
-        if scales is not None and getattr(scales, "force_profile_bins", 0):
+        if isinstance(scales, ObservationScales) and scales.force_profile_bins:
             raise ValueError(
                 "the 'raw' observation has no force profile (it carries no estimate): "
                 f"force_profile_bins must be 0, got {scales.force_profile_bins}"
