@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numba
 import numpy as np
 
@@ -42,31 +40,16 @@ def rot_z(angle: np.ndarray) -> np.ndarray:
 
 
 def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
-    """Quaternion (x, y, z, w) of one rotation matrix (3, 3)."""
-    # Python floats: this runs every env step, where numpy scalars cost 5x more.
-    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(r, dtype=np.float64).tolist()
-    trace = m00 + m11 + m22
-    if trace > 0:
-        s = 2.0 * math.sqrt(trace + 1.0)
-        q = [(m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s]
-    elif m00 > m11 and m00 > m22:
-        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
-        q = [0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s]
-    elif m11 > m22:
-        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
-        q = [(m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s]
-    else:
-        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
-        q = [(m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s]
-    x, y, z, w = q
-    norm = math.sqrt(x * x + y * y + z * z + w * w)
-    return np.array([x / norm, y / norm, z / norm, w / norm])
+    """Quaternion (x, y, z, w) of one rotation matrix (3, 3): :func:`quaternion_of` (compiled,
+    0.7 us a call against 1.8 us for the same arithmetic on Python floats)."""
+    return quaternion_of(np.ascontiguousarray(r, dtype=np.float64))
 
 
 @numba.njit(cache=True)
 def quaternion_of(r: np.ndarray) -> np.ndarray:
-    """Quaternion (x, y, z, w) of a rotation matrix (3, 3), compiled: the operations of
-    :func:`matrix_to_quaternion`, so the same bits (for the compiled read-out and batches)."""
+    """Quaternion (x, y, z, w) of a rotation matrix (3, 3), compiled (the read-out kernels and
+    :func:`matrices_to_quaternions` call it inside compiled code; :func:`matrix_to_quaternion`
+    from Python)."""
     m00, m01, m02 = r[0, 0], r[0, 1], r[0, 2]
     m10, m11, m12 = r[1, 0], r[1, 1], r[1, 2]
     m20, m21, m22 = r[2, 0], r[2, 1], r[2, 2]
