@@ -50,6 +50,17 @@ def _check_rng(rng: object, where: str) -> np.random.Generator:
     return rng
 
 
+def _checked_dt(dt_s: object, where: str) -> float:
+    """``dt_s`` (the time since the previous measurement, s) as a float, else a ValueError
+    naming ``where``: a number, finite and >= 0."""
+    if isinstance(dt_s, bool) or not isinstance(dt_s, (int, float, np.number)):
+        raise ValueError(f"{where}: dt_s must be a number of seconds, got {dt_s!r}")
+    dt = float(dt_s)
+    if not (math.isfinite(dt) and dt >= 0.0):
+        raise ValueError(f"{where}: dt_s must be finite and >= 0, got {dt}")
+    return dt
+
+
 class FBGSensor:
     """M strains (µε) of the helical FBG fiber, with noise, temperature and device errors.
 
@@ -215,11 +226,7 @@ class FBGSensor:
         if not self._was_reset:
             raise RuntimeError("FBGSensor.measure: call reset(rng) first")
         _check_rng(rng, "FBGSensor.measure")
-        if isinstance(dt_s, bool) or not isinstance(dt_s, (int, float, np.number)):
-            raise ValueError(f"FBGSensor.measure: dt_s must be a number of seconds, got {dt_s!r}")
-        dt_s = float(dt_s)
-        if not (math.isfinite(dt_s) and dt_s >= 0.0):
-            raise ValueError(f"FBGSensor.measure: dt_s must be finite and >= 0, got {dt_s}")
+        dt_s = _checked_dt(dt_s, "FBGSensor.measure")
         strains, kappa = self._model.evaluate(profile, self._calibration)
         noise = self._noise
         if not noise.enabled:

@@ -18,12 +18,11 @@ only when its calibration changes (a new device at reset).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
 
-from fbg_env.sensing.sensor import FBGSensor, _check_rng
+from fbg_env.sensing.sensor import FBGSensor, _check_rng, _checked_dt
 from fbg_env.sim.ground_truth import CurvatureProfile
 
 
@@ -71,11 +70,7 @@ class SensorBatch:
             raise ValueError(
                 f"{len(rows)} rows, {len(profiles)} profiles and {len(rngs)} generators"
             )
-        if isinstance(dt_s, bool) or not isinstance(dt_s, (int, float, np.number)):
-            raise ValueError(f"SensorBatch.measure: dt_s must be a number of seconds, got {dt_s!r}")
-        dt_s = float(dt_s)
-        if not (math.isfinite(dt_s) and dt_s >= 0.0):
-            raise ValueError(f"SensorBatch.measure: dt_s must be finite and >= 0, got {dt_s}")
+        dt_s = _checked_dt(dt_s, "SensorBatch.measure")
         sensors = [self.sensors[i] for i in rows]
         for sensor, rng in zip(sensors, rngs, strict=True):
             if not sensor._was_reset:

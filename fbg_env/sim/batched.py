@@ -62,8 +62,7 @@ def batchable(sim: ScopeSimulator) -> bool:
     actuated bodies."""
     if not isinstance(sim.contact_model, SdfContact) or not sim._engine_pose_lazy:
         return False
-    # any() of the load's Python floats: NaN counts as a load, -0.0 does not, as in numpy's.
-    if type(sim.scene).before_substep is not Scene.before_substep or any(sim.tip_load_n.tolist()):
+    if type(sim.scene).before_substep is not Scene.before_substep or sim.has_tip_load:
         return False
     plan = sim.contact_model._plan(sim.scene.contact_fields())
     return plan.compiled and not plan.points

@@ -455,7 +455,7 @@ class ScopeSimulator:
         # substep's decision, as a slipping friction drive would).
         self._resistance_n = contact.axial_resistance_n(self.scene.entry_rotation[:, 2])
         self.scene.before_substep(self.client, h, contact)
-        load = self._tip_load_torque(q) if any(self.tip_load_n.tolist()) else None
+        load = self._tip_load_torque(q) if self.has_tip_load else None
         self.scope.apply_torques(q, qd, state.bend_rad, contact, load)
         self.end_substep(h)
 
@@ -468,7 +468,7 @@ class ScopeSimulator:
         if (
             not isinstance(model, SdfContact)
             or type(self.scene).before_substep is not Scene.before_substep
-            or any(self.tip_load_n.tolist())
+            or self.has_tip_load
             or self.scope.timestep_s != h
         ):
             return None
@@ -601,6 +601,12 @@ class ScopeSimulator:
         radial = base_rotation @ frame[0] @ np.array([np.cos(azimuth_rad), np.sin(azimuth_rad), 0])
         surface = base_rotation @ centre[0] + base_position + radial * self.config.tube_radius_mm
         self.scene.engage(self.client, surface, -radial, force_n)
+
+    @property
+    def has_tip_load(self) -> bool:
+        """Whether :attr:`tip_load_n` holds a load: ``tip_load_n.any()`` read on its Python
+        floats (NaN counts as a load, -0.0 does not, as in numpy's), at a sixth of its time."""
+        return any(self.tip_load_n.tolist())
 
     def _tip_load_torque(self, q: np.ndarray) -> np.ndarray:
         """Generalised force (2N,) mN*mm of :attr:`tip_load_n` (world, N) at the tube tip."""
