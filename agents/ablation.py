@@ -55,12 +55,11 @@ from agents.rollout import (
     Episode,
     Policy,
     base_env,
-    check_policy_fits,
     deterministic,
     env_estimator_choices,
     load_policy,
     make_env,
-    policy_env_options,
+    make_policy_env,
 )
 from agents.rollout import run_episode as run_rollout
 from agents.scripted import ForceAwareController
@@ -132,14 +131,18 @@ def run_paired_episode(env: gym.Env, act: Policy | None, seed: int, **kwargs: An
 
 def run_episode(cell: Cell) -> dict[str, Any]:
     """Run one cell's episode and return its per-episode record (JSON-serialisable)."""
+    env_kwargs = {
+        "estimator": cell.estimator,
+        "anatomy_seed": cell.anatomy_seed,
+        "num_anatomies": cell.num_anatomies,
+        "target_group": cell.target_group,
+    }
     model = None if cell.controller == SCRIPTED else load_policy(cell.controller)
-    env = make_env(
-        estimator=cell.estimator,
-        anatomy_seed=cell.anatomy_seed,
-        num_anatomies=cell.num_anatomies,
-        target_group=cell.target_group,
-        # a policy's own observation layout (e.g. a force profile), stored in its zip
-        **(policy_env_options(model) if model is not None else {}),
+    # a policy's env has its own observation layout (e.g. a force profile), stored in its zip
+    env = (
+        make_env(**env_kwargs)
+        if model is None
+        else make_policy_env(model, cell.controller, **env_kwargs)
     )
     try:
         base = base_env(env)
@@ -147,7 +150,6 @@ def run_episode(cell: Cell) -> dict[str, Any]:
             controller = ForceAwareController.for_env(env)
             act, on_reset = controller, controller.reset
         else:
-            check_policy_fits(model, env, cell.controller)
             act, on_reset = deterministic(model), None
         options = episode_options(cell.seed, env)  # recorded with the episode
         episode = run_rollout(

@@ -98,6 +98,19 @@ def check_policy_fits(model: Any, env: gym.Env, label: str = "policy") -> None:
         )
 
 
+def make_policy_env(model: Any, label: str = "policy", **env_kwargs: Any) -> gym.Env:
+    """:func:`make_env` with ``env_kwargs`` on the observation layout stored in ``model``
+    (:func:`policy_env_options`), checked to fit it (:func:`check_policy_fits`: ValueError,
+    the env closed, otherwise)."""
+    env = make_env(**env_kwargs, **policy_env_options(model))
+    try:
+        check_policy_fits(model, env, label)
+    except ValueError:
+        env.close()
+        raise
+    return env
+
+
 def normalize_observation(model: Any, obs: np.ndarray) -> np.ndarray:
     """``obs`` as the policy saw it in training: SB3 ``VecNormalize``'s
     ``clip((obs - mean) / sqrt(var + epsilon), -clip_obs, clip_obs)`` with the statistics stored
@@ -250,6 +263,7 @@ __all__ = [
     "env_estimator_choices",
     "load_policy",
     "make_env",
+    "make_policy_env",
     "normalize_observation",
     "policy_env_options",
     "run_episode",

@@ -7,14 +7,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from agents.rollout import (
-    check_policy_fits,
-    deterministic,
-    load_policy,
-    make_env,
-    policy_env_options,
-    run_episode,
-)
+from agents.rollout import deterministic, load_policy, make_policy_env, run_episode
 from estimators.registry import RECOMMENDED_ESTIMATOR
 from fbg_env.utils.paths import PathArg
 
@@ -29,7 +22,7 @@ def evaluate_policy_stats(
     target_group: str = "any",
 ) -> dict[str, float]:
     """Run a saved policy deterministically for ``episodes`` (seeds ``seed + i``), on the
-    observation layout stored in it (:func:`agents.rollout.policy_env_options`).
+    observation layout stored in it (:func:`agents.rollout.make_policy_env`).
 
     Returns ``episodes``, ``success_rate``, ``cost_rate`` (fraction of all steps over the force
     limit), ``mean_return``, ``mean_episode_steps``, ``mean_contact_force_n`` (over all steps) and
@@ -43,16 +36,10 @@ def evaluate_policy_stats(
         "estimator": estimator,
         "num_anatomies": num_anatomies,
         "target_group": target_group,
-        **policy_env_options(model),
     }
     if max_episode_steps is not None:
         kwargs["max_episode_steps"] = max_episode_steps
-    env = make_env(**kwargs)
-    try:
-        check_policy_fits(model, env, str(model_path))
-    except ValueError:
-        env.close()
-        raise
+    env = make_policy_env(model, str(model_path), **kwargs)
     act = deterministic(model)
     successes, returns, lengths, forces, costs = [], [], [], [], []
     try:
