@@ -49,6 +49,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="weight of the shape loss against the two force losses (default 1: the paper's)",
     )
     parser.add_argument(
+        "--location-weight",
+        type=float,
+        default=defaults.location_weight,
+        help="weight of the scale-free force-location loss (TrainConfig.location_weight; "
+        "default 0: the paper's recipe)",
+    )
+    parser.add_argument(
         "--threads", type=positive_int, default=defaults.num_threads, help="torch CPU threads"
     )
     parser.add_argument("--no-resume", action="store_true", help="ignore a <out>.latest.pt")
@@ -77,6 +84,7 @@ def main_train(argv: Sequence[str] | None = None) -> int:
             batch_size=args.batch_size,
             lr=args.lr,
             shape_weight=args.shape_weight,
+            location_weight=args.location_weight,
             num_threads=args.threads,
         )
         dataset = load_datasets(args.data)

@@ -33,6 +33,11 @@ class TrainConfig:
         shape_weight: weight of L_shape.
         force_distribution_weight: weight of the force-distribution MSE.
         force_magnitude_weight: weight of the force-magnitude MSE.
+        location_weight: weight of the force-location loss (0 = off, the paper's recipe): over
+            the rows with contact, the KL divergence from the target distribution normalised to
+            unit sum to the predicted one normalised the same way. It does not scale with the
+            force, so a 30 mN contact teaches where it is as much as a 0.4 N one (the MSE of the
+            distribution in N / F_max gives it a hundredth of the gradient).
         sigma_nodes: sigma_f of the force distribution in node spacings (paper: 3).
         dead_grating_probability: training augmentation, probability that an input grating is
             replaced by its imputed value 0 (0 = off, the paper's recipe).
@@ -52,6 +57,7 @@ class TrainConfig:
     shape_weight: float = 1.0
     force_distribution_weight: float = 1.0
     force_magnitude_weight: float = 1.0
+    location_weight: float = 0.0
     sigma_nodes: float = 3.0
     dead_grating_probability: float = 0.0
     hyperparameters: dict[str, Any] = field(default_factory=dict)
@@ -79,6 +85,7 @@ class TrainConfig:
             "shape_weight",
             "force_distribution_weight",
             "force_magnitude_weight",
+            "location_weight",
         ):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"TrainConfig.{name} must be >= 0, got {getattr(self, name)}")

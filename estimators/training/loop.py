@@ -9,9 +9,14 @@ Recipe (paper): Adam, lr 2e-3, weight decay 1e-5, batch 256, 80/20 split (here b
 * ``L_force = MSE(force distribution / F_max) + MSE(min-max-scaled force magnitude)``, the
   distribution being the paper's Gaussian with sigma_f = 3 node spacings;
 
-summed with :class:`TrainConfig` weights. The paper gives no epoch count; here training runs at most
-``max_epochs`` and stops early when the validation loss has not improved for ``patience`` epochs;
-the best-validation weights are kept.
+summed with :class:`TrainConfig` weights, and optionally (``location_weight`` > 0, not the
+paper's) the force-location loss: the KL divergence between the target and predicted
+distributions, each normalised to unit sum, over the rows with contact
+(:func:`~estimators.training.targets.location_divergence`).
+
+The paper gives no epoch count; here training runs at most ``max_epochs`` and stops early when
+the validation loss has not improved for ``patience`` epochs; the best-validation weights are
+kept.
 
 Reproducibility: ``torch.manual_seed(seed)`` before the network is built (initial weights) and a
 separate seeded ``torch.Generator`` for the shuffling (one ``randperm`` per epoch over in-memory

@@ -79,7 +79,7 @@ def loss_terms(
     outputs: dict[str, torch.Tensor], targets: dict[str, torch.Tensor], config: TrainConfig
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Weighted total loss and its unweighted terms ("shape", "force_distribution",
-    "force_magnitude")."""
+    "force_magnitude", and "force_location" when ``config.location_weight`` > 0)."""
     mse = nn.functional.mse_loss
     if config.head == "paper":
         shape = mse(outputs["curvature"], targets["curvature"]) + mse(
@@ -97,7 +97,28 @@ def loss_terms(
         + config.force_distribution_weight * terms["force_distribution"]
         + config.force_magnitude_weight * terms["force_magnitude"]
     )
+    if config.location_weight > 0:
+        terms["force_location"] = location_divergence(
+            outputs["force_distribution"], targets["force_distribution"]
+        )
+        total = total + config.location_weight * terms["force_location"]
     return total, terms
+
+
+def location_divergence(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Mean KL divergence (nats) of the (B, M) predicted force distribution from the target,
+    each normalised to unit sum, over the rows whose target has contact (0 if none has).
+
+    Scale-free: it scores where the force is, not how large it is (``TrainConfig.location_weight``).
+    """
+    mass = target.sum(dim=1)
+    rows = mass > 0
+    if not bool(rows.any()):
+        return predicted.sum() * 0.0
+    q = target[rows] / mass[rows, None]
+    p = predicted[rows] / predicted[rows].sum(dim=1, keepdim=True).clamp_min(1e-12)
+    log_ratio = torch.log(q.clamp_min(1e-12)) - torch.log(p.clamp_min(1e-12))
+    return (q * log_ratio).sum(dim=1).mean()
 
 
 def batches(tensors: dict[str, torch.Tensor], index: torch.Tensor, size: int):

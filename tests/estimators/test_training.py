@@ -20,6 +20,7 @@ from estimators.training import (
     make_targets,
     train_estimator,
 )
+from estimators.training.targets import location_divergence, loss_terms
 
 # One thread: on a loaded machine two spinning OpenMP threads make tiny steps ~5x slower.
 TINY = TrainConfig(
@@ -112,6 +113,52 @@ def test_targets_follow_the_paper(data) -> None:
     assert components.shape == (len(data), data.num_nodes, 2) and components.abs().max() <= 1
 
 
+def _gaussians(peaks: list[int], scales: list[float], nodes: int = 40) -> torch.Tensor:
+    arcs = torch.arange(nodes, dtype=torch.float32)
+    return torch.stack(
+        [s * torch.exp(-((arcs - p) ** 2) / 18.0) for p, s in zip(peaks, scales, strict=True)]
+    )
+
+
+def test_location_divergence_scores_where_not_how_much() -> None:
+    target = _gaussians([10, 25, 5], [0.02, 0.4, 0.0])  # the last row has no contact
+    # The right places at other magnitudes: zero, however small the target force.
+    same_places = _gaussians([10, 25, 5], [0.5, 0.01, 0.3])
+    assert float(location_divergence(same_places, target)) == pytest.approx(0.0, abs=1e-6)
+    # A 30 mN contact put 6 nodes off costs as much as a 0.4 N one put 6 nodes off.
+    small_off = location_divergence(_gaussians([16], [0.02]), target[:1])
+    large_off = location_divergence(_gaussians([31], [0.4]), target[1:2])
+    assert float(small_off) == pytest.approx(float(large_off), rel=1e-2)  # edges differ a little
+    assert float(small_off) > 0.5
+    # Farther off costs more; the row without contact is ignored.
+    farther = location_divergence(_gaussians([22, 25, 30], [0.02, 0.4, 0.9]), target)
+    nearer = location_divergence(_gaussians([13, 25, 30], [0.02, 0.4, 0.9]), target)
+    assert float(farther) > float(nearer) > 0.0
+    # No row with contact: zero, and still part of the graph.
+    predicted = _gaussians([3], [0.2]).requires_grad_()
+    empty = location_divergence(predicted, torch.zeros(1, 40))
+    empty.backward()
+    assert float(empty) == 0.0 and predicted.grad is not None
+
+
+def test_location_weight_adds_its_term_only_when_set(data) -> None:
+    norm = Normalization.fit(data)
+    targets = make_targets(data, norm, "paper")
+    torch.manual_seed(0)
+    outputs = {
+        key: torch.rand_like(targets[key])
+        for key in ("curvature", "direction", "force_distribution", "force_magnitude")
+    }
+    base, terms = loss_terms(outputs, targets, TINY)
+    assert "force_location" not in terms
+    weighted, weighted_terms = loss_terms(
+        outputs, targets, dataclasses.replace(TINY, location_weight=0.25)
+    )
+    expected = location_divergence(outputs["force_distribution"], targets["force_distribution"])
+    assert float(weighted_terms["force_location"]) == pytest.approx(float(expected))
+    assert float(weighted - base) == pytest.approx(0.25 * float(expected), rel=1e-5)
+
+
 def test_config_validation() -> None:
     with pytest.raises(ValueError, match="kind"):
         TrainConfig(kind="transformer")
@@ -119,6 +166,11 @@ def test_config_validation() -> None:
         TrainConfig(kind="fc", hyperparameters={"hidden": [3]})
     with pytest.raises(ValueError, match="val_fraction"):
         TrainConfig(val_fraction=1.0)
+    with pytest.raises(ValueError, match="location_weight must be >= 0"):
+        TrainConfig(location_weight=-0.1)
+    # Checkpoints saved before the field existed load with its default (off).
+    old = {k: v for k, v in TINY.to_dict().items() if k != "location_weight"}
+    assert TrainConfig.from_dict(old).location_weight == 0.0
     with pytest.raises(ValueError, match="unknown keys"):
         TrainConfig.from_dict({"kind": "fc", "epochs": 3})
     assert TrainConfig.from_dict(TINY.to_dict()) == TINY
@@ -145,12 +197,15 @@ def test_cli_trains_and_reports_clear_errors(data, tmp_path: Path, capsys) -> No
                 "1",
                 "--shape-weight",
                 "4",
+                "--location-weight",
+                "0.5",
             ]
         )
         == 0
     )
     assert '"epochs_run": 1' in capsys.readouterr().out and out.is_file()
-    assert load_checkpoint(out)["config"]["shape_weight"] == 4.0  # the flag reaches the recipe
+    config = load_checkpoint(out)["config"]
+    assert config["shape_weight"] == 4.0 and config["location_weight"] == 0.5  # flags reach it
     with pytest.raises(SystemExit):
         main_train(["--kind", "fc", "--data", str(path), "--out", str(out), "--shape-weight", "-1"])
     assert "shape_weight must be >= 0" in capsys.readouterr().err
