@@ -13,8 +13,8 @@ sets' contact threshold), with for each group:
 * the estimator's force magnitude error (mN, against the dominant force);
 * its force location error (mm) against the dominant contact, and against the nearest true
   contact (the estimate may have found another one), on the steps whose dominant contact is one
-  the estimate should report (above the 20 mN contact threshold; an estimate of no contact has
-  location 0, as in the accuracy tables);
+  the estimate should report (above the 20 mN contact threshold; where the estimate reports no
+  contact, the peak of its force distribution, the paper's argmax, as in the accuracy tables);
 * the steps over the force limit.
 
 (``examples/contact_multiplicity.py`` measures the true contacts alone: how often a second one
@@ -36,6 +36,7 @@ from agents.ablation import run_paired_episode
 from agents.rollout import base_env, env_estimator_choices, make_env
 from agents.scripted import ForceAwareController
 from estimators.data.container import DEFAULT_CONTACT_THRESHOLD_N
+from estimators.evaluation.metrics import located_mm
 from fbg_env.envs.ureteroscope_v0 import TARGET_GROUPS
 from fbg_env.estimation.interface import CONTACT_THRESHOLD_N
 
@@ -67,7 +68,7 @@ class ContactErrorLog(gym.Wrapper):
         dominant = int(np.argmax(forces)) if len(forces) else -1
         largest = float(forces[dominant]) if len(forces) else 0.0
         estimated = float(estimate.force_n[0]) if estimate.has_force else np.nan
-        reported = float(estimate.force_location_mm[0]) if estimate.contact[0] else 0.0
+        reported = float(located_mm(estimate, base.sensor.layout.axial_positions_mm)[0])
         located = largest > CONTACT_THRESHOLD_N  # a contact the estimate should report
         for name, value in (
             ("count", len(forces)),

@@ -1,15 +1,17 @@
 """Where do a learned estimator's force errors come from? Its mean force magnitude error (mN)
 and force location error (mm), binned by the true contact force. The location error is given
-with the estimator's contact threshold (the metric of the accuracy tables: an estimate that
-reports no contact has location 0) and with the paper's rule applied always (the argmax of the
-force distribution, whatever the force).
+as the estimate reports it (location 0 where it reports no contact, at or below the 20 mN
+contact threshold) and by the paper's rule (the argmax of the force distribution, whatever the
+force), which the accuracy tables score (:func:`estimators.evaluation.metrics.located_mm`).
 
 Run: ``python examples/errors_by_force.py --data data/static_paper.npz
 --estimator paper_conv1d_components`` (or ``--checkpoint FILE.pt`` for a network trained with
 ``fbg train-estimator --out``; ``--all-rows`` scores every row; by default a static set is
 scored on the 20 % the shipped networks never trained on, as ``fbg evaluate-estimators``
 does).
-Prints a table: per force bin (rows without contact first), the rows in it and their errors,
+Prints a table: per force bin (rows without contact first), the rows in it, the share of them
+the estimate reports a contact for (on the rows without contact: its false contacts), and their
+errors,
 then every row and the rows within the probe bench's 0.5 N training range.
 """
 
@@ -36,13 +38,15 @@ TRAINING_RANGE_N = 0.5
 def sample_errors(
     estimator: LearnedEstimator, dataset: StrainDataset, batch_size: int = 4096
 ) -> dict[str, np.ndarray]:
-    """Per row of ``dataset``: the true force (N) and contact flag, the force magnitude error
-    (mN), and the location error (mm, NaN without a true contact) as reported (location 0 below
-    the contact threshold) and with the distribution's argmax always."""
-    force, reported, argmax = [], [], []
+    """Per row of ``dataset``: the true force (N) and contact flag, whether the estimate reports a
+    contact, the force magnitude error (mN), and the location error (mm, NaN without a true
+    contact) as reported (location 0 below the contact threshold) and with the distribution's
+    argmax always."""
+    force, reported, argmax, flagged = [], [], [], []
     for start in range(0, len(dataset), batch_size):
         p = estimator.predict(dataset.strains_ue[start : start + batch_size])
         force.append(p["force_n"])
+        flagged.append(np.asarray(p["contact"], dtype=bool))
         reported.append(p["force_location_mm"])
         argmax.append(estimator.node_arc_mm[np.argmax(p["force_distribution_n"], axis=1)])
     contact = np.asarray(dataset.contact, dtype=bool)
@@ -50,6 +54,7 @@ def sample_errors(
     return {
         "true_force_n": np.asarray(dataset.force_n, dtype=np.float64),
         "contact": contact,
+        "reported_contact": np.concatenate(flagged),
         "force_error_mn": 1000.0 * np.abs(np.concatenate(force) - dataset.force_n),
         "location_error_mm": np.abs(np.concatenate(reported) - true),
         "argmax_location_error_mm": np.abs(np.concatenate(argmax) - true),
@@ -61,8 +66,9 @@ def _row(label: str, errors: dict[str, np.ndarray], rows: np.ndarray) -> str:
     loc = errors["location_error_mm"][located].mean() if located.any() else np.nan
     arg = errors["argmax_location_error_mm"][located].mean() if located.any() else np.nan
     force = errors["force_error_mn"][rows].mean()
+    flagged = 100.0 * errors["reported_contact"][rows].mean()
     loc_text, arg_text = ("-", "-") if np.isnan(loc) else (f"{loc:.2f}", f"{arg:.2f}")
-    return f"{label:<18}{rows.sum():>7}{force:>12.1f}{loc_text:>15}{arg_text:>13}"
+    return f"{label:<18}{rows.sum():>7}{flagged:>10.1f}{force:>12.1f}{loc_text:>15}{arg_text:>13}"
 
 
 def main() -> None:
@@ -96,7 +102,7 @@ def main() -> None:
     force, contact = errors["true_force_n"], errors["contact"]
     print(f"{args.estimator} on {args.data} ({len(dataset)} rows, {contact.sum()} in contact)")
     print(
-        f"{'true force (N)':<18}{'rows':>7}{'force (mN)':>12}{'location (mm)':>15}"
+        f"{'true force (N)':<18}{'rows':>7}{'contact %':>10}{'force (mN)':>12}{'location (mm)':>15}"
         f"{'argmax (mm)':>13}"
     )
     if (~contact).any():

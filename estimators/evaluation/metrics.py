@@ -7,8 +7,12 @@ Per sample:
 * force magnitude error (mN): |estimated - true| contact force, over all samples (no contact is a
   true force of 0);
 * force location error (mm): |estimated - true| contact location, over the samples with a true
-  contact only; an estimate that reports no contact there has location 0 (the data sets'
-  convention), so a missed contact costs its whole arc position.
+  contact only. The estimated location is the one the estimate reports where it reports a
+  contact, and the arc of its force distribution's peak where it reports none: the paper's
+  ``x_c = argmax_i F_i``, which has no threshold. (The learned estimators report location 0 at
+  or below the 20 mN contact threshold, the data sets' convention for no contact; scoring that
+  0 would cost a 15 mN contact the network placed right its whole arc position.
+  ``examples/errors_by_force.py`` prints both.)
 
 Each is reported as mean and std (population std, ``ddof=0``) over the samples. Estimators without
 force (the model-based one) get NaN force metrics, shown as "NA" by :func:`format_table`.
@@ -45,6 +49,20 @@ def _summary(values: np.ndarray) -> dict[str, float]:
     return {"mean": float(values.mean()), "std": float(values.std()), "count": int(values.size)}
 
 
+def located_mm(estimate: Estimate, node_arc_mm: np.ndarray) -> np.ndarray:
+    """The (B,) contact location (mm) the metrics score: ``estimate.force_location_mm`` where it
+    reports a contact, else the arc of the node where its force distribution peaks (the paper's
+    argmax); NaN stays NaN where the distribution is not finite (estimators without force)."""
+    distribution = np.asarray(estimate.force_distribution_n, dtype=np.float64)
+    arcs = np.asarray(node_arc_mm, dtype=np.float64)
+    finite = np.all(np.isfinite(distribution), axis=1)
+    peak = np.where(
+        finite, arcs[np.argmax(np.where(finite[:, None], distribution, 0.0), axis=1)], np.nan
+    )
+    reported = np.asarray(estimate.force_location_mm, dtype=np.float64)
+    return np.where(np.asarray(estimate.contact, dtype=bool) | ~finite, reported, peak)
+
+
 def sample_errors(
     estimate: Estimate, truth: Any, rows: np.ndarray | slice
 ) -> dict[str, np.ndarray]:
@@ -57,9 +75,8 @@ def sample_errors(
     shape = np.linalg.norm(estimate.node_positions_mm - truth.node_positions_mm[rows], axis=-1)
     force = 1000.0 * np.abs(estimate.force_n - truth.force_n[rows])
     contact = np.asarray(truth.contact[rows], dtype=bool)
-    location = np.where(
-        contact, np.abs(estimate.force_location_mm - truth.force_location_mm[rows]), np.nan
-    )
+    located = located_mm(estimate, truth.node_arc_mm)
+    location = np.where(contact, np.abs(located - truth.force_location_mm[rows]), np.nan)
     return {
         "tip_position_error_mm": tip,
         "shape_error_mm": shape.mean(axis=-1),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 
 import numpy as np
@@ -87,6 +88,40 @@ def test_known_offsets_are_reported_exactly(data) -> None:
     np.testing.assert_allclose(metrics["force_location_error_mm"]["mean"], 2.5)
     for key in ("tip_position_error_mm", "shape_error_mm", "force_location_error_mm"):
         assert metrics[key]["std"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_reported_miss_is_scored_at_its_distribution_peak(data) -> None:
+    """Where the estimate reports no contact, the paper's argmax of its force distribution is
+    its location (not the 0 it reports); where it reports one, the location it reports."""
+    from estimators.evaluation.metrics import located_mm, sample_errors
+
+    rows = np.flatnonzero(data.contact)[:6]
+    estimate = LookupEstimator(data, location_offset=4.0).estimate(data.strains_ue[rows])
+    arcs = np.asarray(data.node_arc_mm)
+    peaks = np.array([3, 10, 17, 25, 31, 38])
+    distribution = np.zeros((6, data.num_nodes))
+    distribution[np.arange(6), peaks] = 0.01
+    missed = np.array([True, False, True, False, True, False])
+    estimate = dataclasses.replace(
+        estimate,
+        force_distribution_n=distribution,
+        contact=~missed,
+        force_location_mm=np.where(missed, 0.0, estimate.force_location_mm),
+    )
+    located = located_mm(estimate, arcs)
+    np.testing.assert_array_equal(located[missed], arcs[peaks[missed]])
+    np.testing.assert_array_equal(located[~missed], data.force_location_mm[rows[~missed]] + 4.0)
+    errors = sample_errors(estimate, data, rows)["force_location_error_mm"]
+    np.testing.assert_allclose(
+        errors, np.abs(located - data.force_location_mm[rows]), rtol=0, atol=1e-12
+    )
+    # Without a force estimate (NaN distribution) the location stays NaN.
+    no_force = dataclasses.replace(
+        estimate,
+        force_distribution_n=np.full_like(distribution, np.nan),
+        force_location_mm=np.full(6, np.nan),
+    )
+    assert np.isnan(located_mm(no_force, arcs)).all()
 
 
 def test_temporal_mode_resets_per_sequence(data) -> None:
@@ -198,8 +233,8 @@ def test_location_error_over_strong_contacts_leaves_out_the_light_ones(data) -> 
 
 def test_errors_by_force_example_scores_misses_as_the_tables_do(tmp_path) -> None:
     """``examples/errors_by_force.py``: a contact the network reports is scored at its reported
-    location both ways; one it misses costs its whole arc position as reported (the accuracy
-    tables' rule) and only the argmax's error the other way; rows without contact have no
+    location both ways; one it misses costs its whole arc position as reported and only the
+    argmax's error by the paper's rule (the accuracy tables'); rows without contact have no
     location error; the force error is in mN. The script rejects a missing data file with exit
     status 2."""
     import importlib.util
@@ -233,12 +268,14 @@ def test_errors_by_force_example_scores_misses_as_the_tables_do(tmp_path) -> Non
                 "force_distribution_n": distribution,
                 "force_location_mm": location,
                 "force_n": self.force,
+                "contact": self.contact,
             }
 
     scripted = Scripted()
     errors = example.sample_errors(scripted, data, batch_size=1000)
     contact = np.asarray(data.contact, dtype=bool)
     np.testing.assert_array_equal(errors["contact"], contact)
+    np.testing.assert_array_equal(errors["reported_contact"], scripted.contact)
     np.testing.assert_allclose(
         errors["force_error_mn"], 1000 * np.abs(scripted.force - data.force_n)
     )
