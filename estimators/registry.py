@@ -37,6 +37,9 @@ _TRAIN_FLAGS = {
     "conv1d": "--kind conv1d",
     "conv1d_components": "--kind conv1d --head components",
     "conv1d_kidney": "--kind conv1d --head components --data data/kidney_train_mixed.npz",
+    "conv1d_kidney_location": (
+        "--kind conv1d --head components --location-weight 0.01 --data data/kidney_train_mixed.npz"
+    ),
     "conv1d_augmented": (
         "--kind conv1d --head components --shape-weight 30 --data data/static_wide.npz"
     ),
@@ -46,14 +49,20 @@ _TRAIN_FLAGS = {
     "paper_conv1d_components": (
         "--kind conv1d --head components --shape-weight 30 --data data/static_paper.npz"
     ),
+    "paper_conv1d_components_location": (
+        "--kind conv1d --head components --shape-weight 30 --location-weight 0.01 "
+        "--data data/static_paper.npz"
+    ),
 }
 
 #: Learned estimators (each usable when ``estimators/pretrained/<name>.pt`` ships): the paper's
 #: networks trained on the multi-device static set, the ``paper_*`` ones trained on one device
 #: (the paper's protocol, for Tables I and II: the paper's three networks and recipe, and beside
 #: them ``paper_conv1d_components``, the curvature-vector head with the shape loss weighted 30x),
-#: ``conv1d_kidney``, trained on kidney data, and ``conv1d_augmented``, that recipe on probe-bench
-#: data measured by devices of 2.5x the calibration spread and 5x the temperature offset.
+#: ``conv1d_kidney``, trained on kidney data, ``conv1d_kidney_location``, the same with the
+#: scale-free force-location loss (``TrainConfig.location_weight``), and ``conv1d_augmented``,
+#: the ``paper_conv1d_components`` recipe on probe-bench data measured by devices of 2.5x the
+#: calibration spread and 5x the temperature offset.
 LEARNED_KINDS = tuple(_TRAIN_FLAGS)
 
 
@@ -144,17 +153,25 @@ def available_estimators() -> tuple[str, ...]:
     return tuple(bases + smoothed)
 
 
-#: The estimator to control with (``fbg train-agent``'s default): Conv1D with the curvature-vector
-#: head trained on kidney trajectories. In unseen kidneys it has the smallest tip error of every
-#: estimator (below ``model``'s) and force errors within 30 mN, and under it the scripted
-#: controller reaches as many targets as under any other real estimator with the fewest steps
-#: over the force limit (README, "Which estimator to use"). The env's own default stays
-#: ``"oracle"``: the upper bound, needing no network.
-RECOMMENDED_ESTIMATOR = "conv1d_kidney"
+#: The estimator to control with (``fbg train-agent``'s default and its recipes'): Conv1D with the
+#: curvature-vector head trained on kidney trajectories with the scale-free location loss. In
+#: unseen kidneys it places contacts twice as well as ``conv1d_kidney`` (6.3 against 11.8 mm)
+#: at about its tip error (1.15 mm, a third of ``model``'s) and force error (29 mN), and
+#: PPO-Lagrangian learns the task from scratch on it on every seed tried (six of six at 90-100 %
+#: success, against two of six at 100 % on ``conv1d_kidney``; README, "Which estimator to
+#: use"). The scripted controller, which reads the force only, does better on ``conv1d_kidney``.
+#: The env's own default stays ``"oracle"``: the upper bound, needing no network.
+RECOMMENDED_ESTIMATOR = "conv1d_kidney_location"
 
 #: Networks of the paper's one-device protocol: reference rows for Tables I and II only (each
 #: env episode draws a new device), so left out of :func:`default_estimators`.
-ONE_DEVICE = ("paper_fc", "paper_lstm", "paper_conv1d", "paper_conv1d_components")
+ONE_DEVICE = (
+    "paper_fc",
+    "paper_lstm",
+    "paper_conv1d",
+    "paper_conv1d_components",
+    "paper_conv1d_components_location",
+)
 
 #: Estimators for control experiments only, left out of :func:`default_estimators`:
 #: ``oracle_contacts`` is the oracle with every contact in its force distribution (the same

@@ -39,7 +39,9 @@ FBGUreteroscope-v0:
         lambda_init: 0.1
         lambda_lr: 0.05
   env_kwargs:
-    estimator: conv1d_kidney
+    # the recommended estimator (estimators.registry.RECOMMENDED_ESTIMATOR): with it six PPO
+    # seeds of six reach 90-100 %, with conv1d_kidney two of six (README)
+    estimator: conv1d_kidney_location
     num_anatomies: 3
     task_config:
       force_penalty_per_n: 0.0

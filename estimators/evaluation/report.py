@@ -38,16 +38,20 @@ _DISPLAY = {
     "conv1d": "Conv1D",
     "conv1d_components": "Conv1D (kappa cos/sin head)",
     "conv1d_kidney": "Conv1D kidney (components head, kidney data)",
+    "conv1d_kidney_location": "Conv1D kidney, location loss (components head, kidney data)",
     "conv1d_augmented": "Conv1D augmented (components head, shape loss x30, 2.5x device spread)",
     "paper_fc": "FC (one device)",
     "paper_lstm": "LSTM (one device)",
     "paper_conv1d": "Conv1D (one device)",
     "paper_conv1d_components": "Conv1D (one device, kappa cos/sin head, shape loss x30)",
+    "paper_conv1d_components_location": (
+        "Conv1D (one device, kappa cos/sin head, shape loss x30, location loss)"
+    ),
     "oracle": "Oracle",
 }
 _PAPER_PREFIX = "paper_"
 #: Variants compared with the paper's row of the architecture they vary.
-_PAPER_ARCHITECTURE = {"conv1d_components": "conv1d"}
+_PAPER_ARCHITECTURE = {"conv1d_components": "conv1d", "conv1d_components_location": "conv1d"}
 
 
 def display_name(name: str) -> str:
@@ -59,8 +63,8 @@ def display_name(name: str) -> str:
 def paper_row(name: str) -> str:
     """The paper's table row an estimator is compared with ("" if none): ``model``, the paper's
     three networks (``fc``/``paper_fc``, ... with or without ``+kalman``), and the Conv1D with
-    the curvature-vector head (``conv1d_components``, ``paper_conv1d_components``) beside the
-    paper's Conv1D, the architecture it varies."""
+    the curvature-vector head (``conv1d_components``, ``paper_conv1d_components`` and its
+    location-loss variant) beside the paper's Conv1D, the architecture they vary."""
     base = name.removesuffix(KALMAN_SUFFIX).removeprefix(_PAPER_PREFIX)
     base = _PAPER_ARCHITECTURE.get(base, base)
     return _DISPLAY[base] if base in ("model", "fc", "lstm", "conv1d") else ""

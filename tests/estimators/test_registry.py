@@ -133,3 +133,23 @@ def test_sweeps_leave_out_the_one_device_reference_networks() -> None:
         base = name.removesuffix("+kalman")
         assert (name in defaults) == (base not in (*ONE_DEVICE, *CONTROL_EXPERIMENTS)), name
     assert "oracle" in defaults and "model" in defaults
+
+
+def test_each_shipped_checkpoint_was_trained_with_its_registered_flags() -> None:
+    """The registry's ``fbg train-estimator`` flags of every shipped network name the recipe its
+    checkpoint records (encoder, head, loss weights), so the hint and the README's command make
+    that network and not another."""
+    from estimators.checkpoints import load_checkpoint
+    from estimators.training.cli import build_parser
+
+    shipped = [kind for kind in registry.LEARNED_KINDS if registry.checkpoint_path(kind).exists()]
+    assert "conv1d_kidney_location" in shipped
+    for kind in shipped:
+        flags = registry._TRAIN_FLAGS[kind].split()
+        if "--data" not in flags:
+            flags += ["--data", "data/static.npz"]
+        args = build_parser().parse_args([*flags, "--out", "x.pt"])
+        config = load_checkpoint(registry.checkpoint_path(kind))["config"]
+        assert (config["kind"], config["head"]) == (args.kind, args.head), kind
+        assert config["shape_weight"] == args.shape_weight, kind
+        assert config.get("location_weight", 0.0) == args.location_weight, kind
