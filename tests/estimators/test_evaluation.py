@@ -122,6 +122,11 @@ def test_a_reported_miss_is_scored_at_its_distribution_peak(data) -> None:
         force_location_mm=np.full(6, np.nan),
     )
     assert np.isnan(located_mm(no_force, arcs)).all()
+    # Without a distribution but with a location, the reported location is scored.
+    no_distribution = dataclasses.replace(
+        no_force, force_location_mm=np.full(6, 12.0), contact=np.zeros(6, dtype=bool)
+    )
+    np.testing.assert_array_equal(located_mm(no_distribution, arcs), 12.0)
 
 
 def test_temporal_mode_resets_per_sequence(data) -> None:
