@@ -166,3 +166,17 @@ def test_force_profile_bins_reach_the_envs_from_the_cli_and_the_recipe() -> None
     ):
         with pytest.raises(ValueError, match=message):
             AgentTrainConfig(**bad).validate()
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_each_recipe_trains_on_the_recommended_estimator(algo: str) -> None:
+    """The recipes and ``fbg train-agent``'s default name the same estimator, with and without
+    ``--tuned``; a flag given wins."""
+    from estimators.registry import RECOMMENDED_ESTIMATOR
+
+    parser = build_parser()
+    for argv in (["--algo", algo, "--tuned"], ["--algo", algo]):
+        config = config_from_arguments(parser.parse_args([*argv, "--out", "x"]))
+        assert config.estimator == RECOMMENDED_ESTIMATOR, argv
+    flagged = parser.parse_args(["--algo", algo, "--tuned", "--estimator", "oracle", "--out", "x"])
+    assert config_from_arguments(flagged).estimator == "oracle"
