@@ -51,14 +51,11 @@ def _summary(values: np.ndarray) -> dict[str, float]:
 
 def located_mm(estimate: Estimate, node_arc_mm: np.ndarray) -> np.ndarray:
     """The (B,) contact location (mm) the metrics score: ``estimate.force_location_mm`` where it
-    reports a contact, else the arc of the node where its force distribution peaks (the paper's
-    argmax); NaN stays NaN where the distribution is not finite (estimators without force)."""
+    reports a contact or its force distribution is not finite (estimators without force: NaN),
+    else the arc of the node where its force distribution peaks (the paper's argmax)."""
     distribution = np.asarray(estimate.force_distribution_n, dtype=np.float64)
-    arcs = np.asarray(node_arc_mm, dtype=np.float64)
     finite = np.all(np.isfinite(distribution), axis=1)
-    peak = np.where(
-        finite, arcs[np.argmax(np.where(finite[:, None], distribution, 0.0), axis=1)], np.nan
-    )
+    peak = np.asarray(node_arc_mm, dtype=np.float64)[np.argmax(np.nan_to_num(distribution), axis=1)]
     reported = np.asarray(estimate.force_location_mm, dtype=np.float64)
     return np.where(np.asarray(estimate.contact, dtype=bool) | ~finite, reported, peak)
 
