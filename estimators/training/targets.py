@@ -116,7 +116,8 @@ def location_divergence(predicted: torch.Tensor, target: torch.Tensor) -> torch.
     if not bool(rows.any()):
         return predicted.sum() * 0.0
     q = target[rows] / mass[rows, None]
-    p = predicted[rows] / predicted[rows].sum(dim=1, keepdim=True).clamp_min(1e-12)
+    p = predicted[rows]
+    p = p / p.sum(dim=1, keepdim=True).clamp_min(1e-12)
     log_ratio = torch.log(q.clamp_min(1e-12)) - torch.log(p.clamp_min(1e-12))
     return (q * log_ratio).sum(dim=1).mean()
 
