@@ -1,7 +1,8 @@
 """Latency and throughput of every shipped estimator (a script, not a test).
 
 For each registry name: the batch-1 latency of ``estimate`` (what one env step pays; FC and
-Conv1D take their compiled path, :mod:`estimators.compiled_network`) and the batch-1024
+Conv1D take their compiled path, :mod:`estimators.compiled_network`), the batch-16 latency
+(what one step of the native vector env of 16 sub-envs pays, the same path) and the batch-1024
 throughput (what evaluation and data labelling pay; the networks take torch's path). The
 strains are 1024 samples of the shipped static data set when ``--data`` exists, otherwise
 seeded random strains of the right scale. The oracle needs ground truth and is skipped.
@@ -38,13 +39,18 @@ def main() -> None:
     batch = strains(args.data)
     names = [name for name in available_estimators() if not name.startswith("oracle")]
     width = max(len("estimator"), *map(len, names)) + 1
-    print(f"{'estimator':{width}s} {'batch-1 (ms)':>13s} {'batch-1024 (samples/s)':>23s}")
+    print(
+        f"{'estimator':{width}s} {'batch-1 (ms)':>13s} {'batch-16 (ms)':>14s} "
+        f"{'batch-1024 (samples/s)':>23s}"
+    )
     for name in names:
         estimator = make_estimator(name)
         one = median_seconds(lambda e=estimator: e.estimate(batch[:1]), args.number, repeats=5)
         estimator.reset()  # a Kalman smoother tracks one batch size per episode
+        vector = median_seconds(lambda e=estimator: e.estimate(batch[:16]), 20, repeats=5)
+        estimator.reset()
         many = median_seconds(lambda e=estimator: e.estimate(batch), 3, repeats=5)
-        print(f"{name:{width}s} {1e3 * one:13.3f} {batch.shape[0] / many:23.0f}")
+        print(f"{name:{width}s} {1e3 * one:13.3f} {1e3 * vector:14.3f} {batch.shape[0] / many:23.0f}")
 
 
 if __name__ == "__main__":

@@ -2,13 +2,18 @@
 for the small batches of an env step.
 
 At batch 1 torch spends more time dispatching its operators than computing: the Conv1D network
-is about 1.6 M multiply-adds, ~0.06 ms of BLAS work, but its torch forward plus the un-scaling
-around it took ~0.5 ms here. :class:`CompiledNetwork` snapshots the weights of an eval-mode
-network into float32 arrays and evaluates the whole estimator path of
-:meth:`estimators.learned.LearnedEstimator.predict` in one numba call per batch: z-score (dead
-gratings imputed as 0), encoder (each Conv1d as an im2col matrix product, max-pool 2, ReLU; or
-Linear + ReLU), the heads, and the un-scaling to curvature (1/m), bending direction (rad), force
-distribution (N), force (N) and location (mm).
+is about 1.6 M multiply-adds, but its torch forward plus the un-scaling around it took ~0.5 ms
+here. :class:`CompiledNetwork` snapshots the weights of an eval-mode network into float32 arrays
+and evaluates the whole estimator path of :meth:`estimators.learned.LearnedEstimator.predict`
+for a batch in a few calls: z-score (dead gratings imputed as 0), encoder (each Conv1d as an
+im2col matrix product, max-pool 2, ReLU; or Linear + ReLU), the heads, and the un-scaling to
+curvature (1/m), bending direction (rad), force distribution (N), force (N) and location (mm),
+with the shape integrated from the curvature. Everything but the Conv1D products is compiled
+(numba). The Conv1D products and its heads are numpy's stacked ``matmul``: one BLAS call per
+sample, so each sample's outputs are the bits a batch of one gives it, on numpy's bundled
+BLAS, which ran these small products twice as fast as the SciPy BLAS that numba's ``np.dot``
+calls, with the same bits (``conv1d`` at batch 16: 1.3 ms against 2.3 ms with the products
+inside the compiled calls; ``benchmarks/bench_estimators.py``).
 
 The matrix products run in float32 like torch's, so the outputs agree with the torch path to
 float32 rounding (tested in ``tests/estimators/test_compiled_network.py``). LSTM encoders are not
@@ -33,49 +38,81 @@ _FC, _CONV = 0, 1
 
 
 @numba.njit(cache=True)
-def _conv_features(
-    z: np.ndarray, weights: tuple, biases: tuple, kernel_size: int, out: np.ndarray
-) -> None:
-    """Conv1D encoder features of one z-scored sample ``z`` (M,) float32 into ``out`` (F,).
+def _z_scores(strains: np.ndarray, mean_ue: np.ndarray, std_ue: np.ndarray):
+    """The z-scores (B, M) float32 of strains (B, M) µε (dead gratings, NaN, imputed as 0) and
+    the dead mask (B, M)."""
+    batch, m = strains.shape
+    dead = np.isnan(strains)
+    z = np.empty((batch, m), dtype=np.float32)
+    for b in range(batch):
+        for i in range(m):
+            z[b, i] = 0.0 if dead[b, i] else (strains[b, i] - mean_ue[i]) / std_ue[i]
+    return z, dead
 
-    Activations are held position-major (L, C) and each stage's weights transposed,
-    (C_in * K, C_out): the product (L, C_in * K) @ (C_in * K, C_out) is about twice as fast in
-    BLAS at these sizes as the channel-major one. ``out`` is torch's (C, L) flattening."""
+
+@numba.njit(cache=True)
+def _im2col(x: np.ndarray, kernel_size: int) -> np.ndarray:
+    """The im2col columns (B, L, C * K) of activations ``x`` (B, L, C) float32 held
+    position-major, in (c, k) order, zero-padded by K // 2 at both ends."""
+    batch, length, channels = x.shape
     pad = kernel_size // 2
-    x = np.empty((z.shape[0], 1), dtype=np.float32)
-    x[:, 0] = z
-    for stage in range(len(weights)):
-        w, b = weights[stage], biases[stage]
-        length, channels = x.shape
-        cols = np.zeros((length, channels * kernel_size), dtype=np.float32)
+    cols = np.zeros((batch, length, channels * kernel_size), dtype=np.float32)
+    for b in range(batch):
         for position in range(length):
             for k in range(kernel_size):
                 source = position + k - pad
                 if 0 <= source < length:
                     for c in range(channels):
-                        cols[position, c * kernel_size + k] = x[source, c]
-        y = np.dot(cols, w)  # (L, C_out)
-        half = length // 2
-        pooled = np.empty((half, w.shape[1]), dtype=np.float32)
-        for position in range(half):
-            for c in range(w.shape[1]):
-                v = max(y[2 * position, c], y[2 * position + 1, c]) + b[c]
-                pooled[position, c] = v if v > 0.0 else 0.0
-        x = pooled
-    length, channels = x.shape
-    for c in range(channels):
-        for position in range(length):
-            out[c * length + position] = x[position, c]
+                        cols[b, position, c * kernel_size + k] = x[b, source, c]
+    return cols
 
 
 @numba.njit(cache=True)
-def _fc_features(z: np.ndarray, weights: tuple, biases: tuple, out: np.ndarray) -> None:
-    """FC encoder features of one z-scored sample ``z`` (M,) float32 into ``out`` (F,)."""
-    x = z.copy()
-    for stage in range(len(weights)):
-        y = np.dot(weights[stage], x) + biases[stage]
-        x = np.maximum(y, np.float32(0.0))
-    out[:] = x
+def _pool_relu(y: np.ndarray, bias: np.ndarray) -> np.ndarray:
+    """Max-pool 2 along the positions of a convolution's products ``y`` (B, L, C_out), its bias
+    added after the pooling (the same value: the bias is constant along L), then ReLU."""
+    batch, length, channels = y.shape
+    half = length // 2
+    pooled = np.empty((batch, half, channels), dtype=np.float32)
+    for b in range(batch):
+        for position in range(half):
+            for c in range(channels):
+                v = max(y[b, 2 * position, c], y[b, 2 * position + 1, c]) + bias[c]
+                pooled[b, position, c] = v if v > 0.0 else 0.0
+    return pooled
+
+
+def _conv_features(z: np.ndarray, weights: tuple, biases: tuple, kernel_size: int) -> np.ndarray:
+    """Conv1D encoder features (B, F) float32 of z-scores ``z`` (B, M) float32.
+
+    Each stage is an im2col product, activations held position-major (B, L, C) and the weights
+    transposed, (C_in * K, C_out): about twice as fast in BLAS at these sizes as the
+    channel-major one. The products are numpy's stacked ``matmul``, which calls BLAS once per
+    sample with that sample's own operands, so each row gets the bits a batch of one gives it
+    (the vector env's sub-envs equal single envs); and numpy's bundled BLAS, not the SciPy BLAS
+    that numba's ``np.dot`` calls, runs them (twice as fast at these sizes here, the same
+    bits). The features are torch's (C, L) flattening."""
+    x = z[:, :, None]
+    for w, b in zip(weights, biases, strict=True):
+        x = _pool_relu(np.matmul(_im2col(x, kernel_size), w), b)
+    return np.ascontiguousarray(np.swapaxes(x, 1, 2)).reshape(x.shape[0], -1)
+
+
+@numba.njit(cache=True)
+def _fc_heads(
+    z: np.ndarray, weights: tuple, biases: tuple, head_weight: np.ndarray, head_bias: np.ndarray
+) -> np.ndarray:
+    """The heads' outputs (B, H) float32 of an FC encoder on z-scores ``z`` (B, M) float32:
+    per sample ``W @ x + b`` and ReLU per stage, then the heads (products this small run
+    faster inside one compiled call than as numpy calls)."""
+    raw = np.empty((z.shape[0], head_weight.shape[0]), dtype=np.float32)
+    for row in range(z.shape[0]):
+        x = z[row].copy()
+        for stage in range(len(weights)):
+            y = np.dot(weights[stage], x) + biases[stage]
+            x = np.maximum(y, np.float32(0.0))
+        raw[row] = np.dot(head_weight, x) + head_bias
+    return raw
 
 
 @numba.njit(cache=True)
@@ -84,63 +121,46 @@ def _sigmoid(x: float) -> float:
 
 
 @numba.njit(cache=True)
-def _predict(
-    strains: np.ndarray,
-    mean_ue: np.ndarray,
-    std_ue: np.ndarray,
-    encoder: int,
-    weights: tuple,
-    biases: tuple,
-    kernel_size: int,
-    feature_size: int,
-    head_weight: np.ndarray,
-    head_bias: np.ndarray,
+def _unscaled(
+    raw: np.ndarray,
+    dead: np.ndarray,
     head: int,
     scales: np.ndarray,
     node_arc_mm: np.ndarray,
     contact_threshold_n: float,
 ):
-    """The estimator path of a batch of strains (B, M) µε; see the module docstring.
+    """The heads' outputs ``raw`` (B, H) float32 un-scaled to curvature, direction, force
+    distribution, force, location and contact; with ``dead`` the fields of :func:`prediction`.
 
     ``scales``: (curvature min, span, direction min, span, components scale, force min, span,
     F_max), the un-scaling of the heads."""
-    batch, m = strains.shape
+    batch, m = dead.shape
     kappa = np.empty((batch, m))
     phi = np.empty((batch, m))
     distribution = np.empty((batch, m))
     force = np.empty(batch)
     location = np.empty(batch)
     contact = np.empty(batch, dtype=np.bool_)
-    dead = np.isnan(strains)
-    z = np.empty(m, dtype=np.float32)
-    features = np.empty(feature_size, dtype=np.float32)
     for b in range(batch):
-        for i in range(m):
-            z[i] = 0.0 if dead[b, i] else (strains[b, i] - mean_ue[i]) / std_ue[i]
-        if encoder == _CONV:
-            _conv_features(z, weights, biases, kernel_size, features)
-        else:
-            _fc_features(z, weights, biases, features)
-        raw = np.dot(head_weight, features) + head_bias
         if head == _PAPER:
             for i in range(m):
-                curvature = _sigmoid(raw[i]) * scales[1] + scales[0]
+                curvature = _sigmoid(raw[b, i]) * scales[1] + scales[0]
                 kappa[b, i] = curvature if curvature > 0.0 else 0.0
-                phi[b, i] = _sigmoid(raw[m + i]) * scales[3] + scales[2]
+                phi[b, i] = _sigmoid(raw[b, m + i]) * scales[3] + scales[2]
             offset = 2 * m
         else:
             for i in range(m):
-                cx = np.tanh(raw[2 * i]) * scales[4]
-                cy = np.tanh(raw[2 * i + 1]) * scales[4]
+                cx = np.tanh(raw[b, 2 * i]) * scales[4]
+                cy = np.tanh(raw[b, 2 * i + 1]) * scales[4]
                 kappa[b, i] = np.hypot(cx, cy)
                 phi[b, i] = np.arctan2(cy, cx)
             offset = 2 * m
         best = 0
         for i in range(m):
-            distribution[b, i] = _sigmoid(raw[offset + i]) * scales[7]
+            distribution[b, i] = _sigmoid(raw[b, offset + i]) * scales[7]
             if distribution[b, i] > distribution[b, best]:
                 best = i
-        magnitude = _sigmoid(raw[offset + m]) * scales[6] + scales[5]
+        magnitude = _sigmoid(raw[b, offset + m]) * scales[6] + scales[5]
         force[b] = magnitude if magnitude > 0.0 else 0.0
         contact[b] = force[b] > contact_threshold_n
         location[b] = node_arc_mm[best] if contact[b] else 0.0
@@ -148,31 +168,22 @@ def _predict(
 
 
 @numba.njit(cache=True)
-def _estimate(
-    strains: np.ndarray,
-    mean_ue: np.ndarray,
-    std_ue: np.ndarray,
-    encoder: int,
-    weights: tuple,
-    biases: tuple,
-    kernel_size: int,
-    feature_size: int,
-    head_weight: np.ndarray,
-    head_bias: np.ndarray,
+def _unscaled_and_shape(
+    raw: np.ndarray,
+    dead: np.ndarray,
     head: int,
     scales: np.ndarray,
     node_arc_mm: np.ndarray,
     contact_threshold_n: float,
     cell_lengths_mm: np.ndarray,
 ):
-    """:func:`_predict` and the shape integrated from its curvature without twist
+    """:func:`_unscaled` and the shape integrated from its curvature without twist
     (:func:`~estimators.shape_integration.integrate_nodes` over the cell halves
     ``cell_lengths_mm``), in one call: the fields of an
     :class:`~estimators.interface.Estimate`, in its order."""
-    kappa, phi, distribution, force, location, contact, dead = _predict(
-        strains, mean_ue, std_ue, encoder, weights, biases, kernel_size, feature_size,
-        head_weight, head_bias, head, scales, node_arc_mm, contact_threshold_n,
-    )  # fmt: skip
+    kappa, phi, distribution, force, location, contact, dead = _unscaled(
+        raw, dead, head, scales, node_arc_mm, contact_threshold_n
+    )
     twist = np.zeros_like(kappa)
     nodes, tip = integrate_nodes(kappa, phi, twist, cell_lengths_mm)
     return kappa, phi, twist, nodes, tip, distribution, force, location, contact, dead
@@ -221,7 +232,6 @@ class CompiledNetwork:
         as32 = _flushed_float32
         self._weights = tuple(as32(w) for w in weights)
         self._biases = tuple(as32(b) for b in biases)
-        self._feature_size = int(encoder.output_size)
         if network.head == "paper":
             heads = [network.curvature_head, network.direction_head]
             self._head = _PAPER
@@ -249,24 +259,36 @@ class CompiledNetwork:
     def predict(self, strains_ue: np.ndarray) -> dict[str, np.ndarray]:
         """The keys of :meth:`~estimators.learned.LearnedEstimator.predict` for (B, M) float64
         strains (µε, NaN for dead gratings; the caller has checked shape and infinities)."""
-        return prediction(*_predict(*self._arguments(strains_ue)))
+        raw, dead = self._heads(strains_ue)
+        return prediction(
+            *_unscaled(raw, dead, self._head, self._scales, self._node_arc_mm, self._threshold)
+        )
 
     def estimate(self, strains_ue: np.ndarray, cell_lengths_mm: np.ndarray) -> Estimate:
         """The :class:`~estimators.interface.Estimate` of
         :meth:`~estimators.learned.LearnedEstimator.estimate` (the prediction, no twist, the
         shape integrated over the cell halves ``cell_lengths_mm`` (2M,) mm of
-        :class:`~estimators.shape_integration.ShapeIntegrator`) in one compiled call; strains as
-        for :meth:`predict`."""
-        return Estimate(*_estimate(*self._arguments(strains_ue), cell_lengths_mm))
-
-    def _arguments(self, strains_ue: np.ndarray) -> tuple:
-        """The arguments of :func:`_predict` for (B, M) strains, µε."""
-        return (
-            np.ascontiguousarray(strains_ue, dtype=np.float64), self._mean, self._std,
-            self._encoder, self._weights, self._biases, self._kernel_size, self._feature_size,
-            self._head_weight, self._head_bias, self._head, self._scales, self._node_arc_mm,
-            self._threshold,
+        :class:`~estimators.shape_integration.ShapeIntegrator`); strains as for
+        :meth:`predict`."""
+        raw, dead = self._heads(strains_ue)
+        return Estimate(
+            *_unscaled_and_shape(
+                raw, dead, self._head, self._scales, self._node_arc_mm, self._threshold,
+                cell_lengths_mm,
+            )
         )  # fmt: skip
+
+    def _heads(self, strains_ue: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The heads' scaled outputs (B, H) float32 of (B, M) strains µε, and the dead mask."""
+        z, dead = _z_scores(
+            np.ascontiguousarray(strains_ue, dtype=np.float64), self._mean, self._std
+        )
+        if self._encoder == _FC:
+            raw = _fc_heads(z, self._weights, self._biases, self._head_weight, self._head_bias)
+        else:
+            features = _conv_features(z, self._weights, self._biases, self._kernel_size)
+            raw = np.matmul(self._head_weight, features[:, :, None])[:, :, 0] + self._head_bias
+        return raw, dead
 
 
 def prediction(

@@ -85,13 +85,17 @@ def test_compiled_matches_torch_with_dead_gratings(data, norm, kind, head, sizes
     assert 0 < a.contact.sum() < len(strains)  # both branches of the contact decision
 
 
-def test_batch_one_equals_its_row_of_a_batch(data, norm) -> None:
-    net = random_net("conv1d", "paper", seed=4, norm=norm, data=data, channels=[4, 8, 16])
-    estimator = LearnedEstimator.from_parts(net, norm, LAYOUT).freeze()
-    batch = estimator.estimate(data.strains_ue[:5])
-    single = estimator.estimate(data.strains_ue[3])
-    for field in FIELDS:
-        np.testing.assert_array_equal(getattr(single, field)[0], getattr(batch, field)[3])
+@pytest.mark.parametrize(("kind", "head", "sizes"), CASES)
+def test_batch_one_equals_its_row_of_a_batch(data, norm, kind, head, sizes) -> None:
+    """Each row of a batch gets the bits a batch of one gives it (the vector env's sub-envs
+    equal single envs): one product per sample, never one for the stacked batch."""
+    net = random_net(kind, head, seed=4, norm=norm, data=data, **sizes)
+    estimator = LearnedEstimator.from_parts(net, norm, LAYOUT, kind).freeze()
+    batch = estimator.estimate(data.strains_ue[:16])
+    for row in (0, 3, 15):
+        single = estimator.estimate(data.strains_ue[row])
+        for field in FIELDS:
+            assert getattr(single, field)[0].tobytes() == getattr(batch, field)[row].tobytes()
 
 
 def test_large_batches_take_the_torch_path(data, norm) -> None:
