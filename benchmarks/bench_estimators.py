@@ -50,7 +50,8 @@ def main() -> None:
         vector = median_seconds(lambda e=estimator: e.estimate(batch[:16]), 20, repeats=5)
         estimator.reset()
         many = median_seconds(lambda e=estimator: e.estimate(batch), 3, repeats=5)
-        print(f"{name:{width}s} {1e3 * one:13.3f} {1e3 * vector:14.3f} {batch.shape[0] / many:23.0f}")
+        rate = batch.shape[0] / many
+        print(f"{name:{width}s} {1e3 * one:13.3f} {1e3 * vector:14.3f} {rate:23.0f}")
 
 
 if __name__ == "__main__":
