@@ -76,7 +76,7 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
             :class:`~fbg_env.estimation.interface.Estimator`; a stateful instance can serve only
             ``num_envs=1``).
         dynamics: as the single env's; here ``"compiled"`` by default (pybullet's step
-            reproduced in the batched compiled call, equal to it to rounding and 1.8-1.9x as
+            reproduced in the batched compiled call, equal to it to rounding and 1.8-2.0x as
             fast as ``"pybullet"`` for N=16, see ``benchmarks/bench_vector_env.py``).
         **env_kwargs: the single env's other constructor arguments (``render_mode`` excepted:
             the vector env does not render).
