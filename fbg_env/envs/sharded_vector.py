@@ -178,8 +178,6 @@ class ShardedVectorEnv(VectorEnv):
         start_method: the ``multiprocessing`` start method of the workers.
         worker_cpus: CPUs to pin the workers to (worker ``w`` on ``worker_cpus[w % len]``, Linux
             only), or None to let the OS place them.
-        worker_cpus: CPUs to pin the workers to (worker ``w`` on ``worker_cpus[w % len]``, Linux
-            only), or None to let the OS place them.
         **env_kwargs: the single env's other constructor arguments (they must pickle).
     """
 
