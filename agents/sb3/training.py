@@ -31,6 +31,7 @@ import torch
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
 from agents.constrained import LagrangianCostWrapper
@@ -248,6 +249,10 @@ def train_agent(
             reset = True
             if config.bc_episodes > 0:
                 _warm_start(model, config, out, progress)
+        if tb is None:
+            # SB3's default logger makes an empty /tmp/SB3-<time> folder per learn() call even
+            # when it writes nothing; the learning curve is this run's own CSV.
+            model.set_logger(Logger(folder=None, output_formats=[]))
         # saved with the model and every checkpoint: evaluations rebuild this observation
         setattr(model, ENV_OPTIONS_ATTR, observation_env_kwargs(config))
         remaining = config.total_timesteps - model.num_timesteps

@@ -71,6 +71,18 @@ def test_tiny_ppo_run_writes_a_loadable_model(tiny_run: Path) -> None:
         assert 0.0 <= float(r["success_rate"]) <= 1.0
 
 
+def test_training_leaves_no_logger_folder_in_the_temp_dir(tmp_path: Path, monkeypatch) -> None:
+    import tempfile
+
+    temp = tmp_path / "tmp"
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    train_agent(_tiny(64), tmp_path / "run", progress=False)
+    assert (tmp_path / "run" / "model.zip").exists()
+    assert list(temp.glob("SB3-*")) == []
+
+
 def test_resume_continues_the_timestep_count(tmp_path: Path) -> None:
     from stable_baselines3 import PPO
 
