@@ -10,6 +10,7 @@ import pytest
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecCheckNan, VecEnv
 
@@ -156,6 +157,7 @@ def test_train_env_is_native_by_default_and_ppo_learns_on_it() -> None:
     env = make_train_env(config)
     assert isinstance(env, NativeVecEnv) and env.duals is not None
     model = PPO("MlpPolicy", env, n_steps=64, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    model.set_logger(Logger(folder=None, output_formats=[]))  # no /tmp/SB3-<time> folder
     model.learn(256)
     assert model.num_timesteps >= 256
     env.close()
