@@ -30,6 +30,12 @@ def held_out(dataset: Any) -> Any:
     return rows
 
 
+def held_out_rows(dataset: Any) -> np.ndarray:
+    """Indices (K,) into ``dataset`` of the rows :func:`held_out` returns (whole sequences, in
+    the data set's order)."""
+    return np.flatnonzero(np.isin(dataset.sequence_id, held_out(dataset).sequence_id))
+
+
 def checkpoint_path(name: str) -> Path:
     """The shipped checkpoint of the learned estimator ``name``: ``pretrained/<name>.pt``."""
     return PRETRAINED_DIR / f"{name}.pt"

@@ -53,6 +53,10 @@ _TRAIN_FLAGS = {
         "--kind conv1d --head components --shape-weight 30 --location-weight 0.01 "
         "--data data/static_paper.npz"
     ),
+    "paper_conv1d_components_location_k5": (
+        "--kind conv1d --head components --shape-weight 30 --location-weight 0.01 "
+        "--kernel-size 5 --data data/static_paper.npz"
+    ),
 }
 
 #: Learned estimators (each usable when ``estimators/pretrained/<name>.pt`` ships): the paper's
@@ -62,7 +66,9 @@ _TRAIN_FLAGS = {
 #: ``conv1d_kidney``, trained on kidney data, ``conv1d_kidney_location``, the same with the
 #: scale-free force-location loss (``TrainConfig.location_weight``), and ``conv1d_augmented``,
 #: the ``paper_conv1d_components`` recipe on probe-bench data measured by devices of 2.5x the
-#: calibration spread and 5x the temperature offset.
+#: calibration spread and 5x the temperature offset. ``paper_conv1d_components_location_k5`` is
+#: ``paper_conv1d_components_location`` with convolutions 5 wide (the paper gives no kernel size;
+#: the reference rows use 3).
 LEARNED_KINDS = tuple(_TRAIN_FLAGS)
 
 
@@ -171,6 +177,7 @@ ONE_DEVICE = (
     "paper_conv1d",
     "paper_conv1d_components",
     "paper_conv1d_components_location",
+    "paper_conv1d_components_location_k5",
 )
 
 #: Estimators for control experiments only, left out of :func:`default_estimators`:

@@ -47,11 +47,18 @@ _DISPLAY = {
     "paper_conv1d_components_location": (
         "Conv1D (one device, kappa cos/sin head, shape loss x30, location loss)"
     ),
+    "paper_conv1d_components_location_k5": (
+        "Conv1D (one device, kappa cos/sin head, shape loss x30, location loss, kernel 5)"
+    ),
     "oracle": "Oracle",
 }
 _PAPER_PREFIX = "paper_"
 #: Variants compared with the paper's row of the architecture they vary.
-_PAPER_ARCHITECTURE = {"conv1d_components": "conv1d", "conv1d_components_location": "conv1d"}
+_PAPER_ARCHITECTURE = {
+    "conv1d_components": "conv1d",
+    "conv1d_components_location": "conv1d",
+    "conv1d_components_location_k5": "conv1d",
+}
 
 
 def display_name(name: str) -> str:

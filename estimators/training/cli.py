@@ -56,6 +56,12 @@ def build_parser() -> argparse.ArgumentParser:
         "default 0: the paper's recipe)",
     )
     parser.add_argument(
+        "--kernel-size",
+        type=positive_int,
+        default=None,
+        help="Conv1D kernel size, odd (default 3; the paper gives none); --kind conv1d only",
+    )
+    parser.add_argument(
         "--threads", type=positive_int, default=defaults.num_threads, help="torch CPU threads"
     )
     parser.add_argument("--no-resume", action="store_true", help="ignore a <out>.latest.pt")
@@ -74,6 +80,13 @@ def main_train(argv: Sequence[str] | None = None) -> int:
     missing = [str(path) for path in args.data if not path.is_file()]
     if missing:
         parser.error(f"--data: no such file {', '.join(missing)}")
+    hyperparameters = {}
+    if args.kernel_size is not None:
+        if args.kind != "conv1d":
+            parser.error(f"--kernel-size is for --kind conv1d, got --kind {args.kind}")
+        if args.kernel_size % 2 == 0:
+            parser.error(f"--kernel-size must be odd ('same' padding), got {args.kernel_size}")
+        hyperparameters["kernel_size"] = args.kernel_size
     try:
         config = TrainConfig(
             kind=args.kind,
@@ -85,6 +98,7 @@ def main_train(argv: Sequence[str] | None = None) -> int:
             lr=args.lr,
             shape_weight=args.shape_weight,
             location_weight=args.location_weight,
+            hyperparameters=hyperparameters,
             num_threads=args.threads,
         )
         dataset = load_datasets(args.data)

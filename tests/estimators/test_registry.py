@@ -153,3 +153,6 @@ def test_each_shipped_checkpoint_was_trained_with_its_registered_flags() -> None
         assert (config["kind"], config["head"]) == (args.kind, args.head), kind
         assert config["shape_weight"] == args.shape_weight, kind
         assert config.get("location_weight", 0.0) == args.location_weight, kind
+        kernel = 3 if args.kernel_size is None else args.kernel_size
+        if config["kind"] == "conv1d":
+            assert config["hyperparameters"]["kernel_size"] == kernel, kind

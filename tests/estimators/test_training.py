@@ -219,3 +219,24 @@ def test_cli_trains_and_reports_clear_errors(data, tmp_path: Path, capsys) -> No
     assert "corrupt" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main_train(["--kind", "gru", "--data", str(path), "--out", str(out)])
+    with pytest.raises(SystemExit):
+        main_train(["--kind", "fc", "--data", str(path), "--out", str(out), "--kernel-size", "5"])
+    assert "--kernel-size is for --kind conv1d" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main_train(
+            ["--kind", "conv1d", "--data", str(path), "--out", str(out), "--kernel-size", "2"]
+        )
+    assert "must be odd" in capsys.readouterr().err
+
+
+def test_cli_kernel_size_reaches_the_network(data, tmp_path: Path) -> None:
+    """``--kernel-size 5`` trains a Conv1D whose convolutions are 5 wide, recorded in the
+    checkpoint's config (the shipped ``*_k5`` networks)."""
+    path = data.save(tmp_path / "d.npz")
+    out = tmp_path / "k5.pt"
+    args = ["--kind", "conv1d", "--data", str(path), "--out", str(out), "--epochs", "1"]
+    assert main_train([*args, "--kernel-size", "5", "--no-progress", "--threads", "1"]) == 0
+    saved = load_checkpoint(out)
+    assert saved["config"]["hyperparameters"]["kernel_size"] == 5
+    weights = [v for k, v in saved["model_state"].items() if k.endswith("weight") and v.ndim == 3]
+    assert weights and all(w.shape[-1] == 5 for w in weights)
