@@ -104,29 +104,39 @@ def _ideal(
     return np.asarray(strains, dtype=np.float64), np.asarray(std, dtype=np.float64)
 
 
+def _jacobian(protocol: SimulationProtocol, draw: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The (M, 4) derivatives of the strains (µε) by arc (mm), force (N), bend (rad) and
+    temperature (°C) at one replayed sample, and the (M,) noise std (µε) there.
+
+    Each derivative is a central difference whose stencil is clipped to the parameter's range
+    (arc within the tube, force above 0, bend within the tendon's limit, which the simulator
+    clips to), so a sample at a limit gets a one-sided difference rather than a halved one.
+    """
+    config = protocol.sim.config
+    point = {"bend": draw["bend"], "arc": draw["arc"], "force": draw["force"]}
+    steps = {
+        "arc": (ARC_STEP_MM, 0.0, config.tube_length_mm),
+        "force": (max(FORCE_STEP_REL * draw["force"], MIN_FORCE_STEP_N), 0.0, math.inf),
+        "bend": (BEND_STEP_RAD, -config.max_bend_rad, config.max_bend_rad),
+    }
+    _, std = _ideal(protocol, azimuth=draw["az"], **point)
+    columns = []
+    for key, (step, low, high) in steps.items():
+        plus = {**point, key: min(point[key] + step, high)}
+        minus = {**point, key: max(point[key] - step, low)}
+        span = plus[key] - minus[key]
+        strains_plus = _ideal(protocol, azimuth=draw["az"], **plus)[0]
+        strains_minus = _ideal(protocol, azimuth=draw["az"], **minus)[0]
+        columns.append((strains_plus - strains_minus) / span)
+    columns.append(np.full(std.shape, protocol.sensor.noise.apparent_strain_ue_per_c))
+    return np.stack(columns, axis=1), std
+
+
 def _bounds(protocol: SimulationProtocol, draw: dict) -> tuple[float, float]:
     """(known-nuisance, unknown-nuisance) bound on the arc, mm, of one replayed sample."""
-    bend, arc, force, az = draw["bend"], draw["arc"], draw["force"], draw["az"]
-    length = protocol.sim.config.tube_length_mm
-    arc_step = min(ARC_STEP_MM, length - arc, arc)
-    force_step = max(FORCE_STEP_REL * force, MIN_FORCE_STEP_N)
-    force_step = min(force_step, 0.5 * force) if force > 0 else force_step
-    _, std = _ideal(protocol, bend, arc, force, az)
-    columns = []
-    for shift in (
-        {"arc": arc_step},
-        {"force": force_step},
-        {"bend": BEND_STEP_RAD},
-    ):
-        (key, step) = next(iter(shift.items()))
-        plus = dict(bend=bend, arc=arc, force=force, azimuth=az)
-        minus = dict(plus)
-        plus[key] += step
-        minus[key] -= step
-        columns.append((_ideal(protocol, **plus)[0] - _ideal(protocol, **minus)[0]) / (2 * step))
+    derivatives, std = _jacobian(protocol, draw)
     noise = protocol.sensor.noise
-    columns.append(np.full(std.shape, noise.apparent_strain_ue_per_c))
-    jacobian = np.stack(columns, axis=1) / std[:, None]
+    jacobian = derivatives / std[:, None]
     information = jacobian.T @ jacobian
     if noise.temperature_enabled and noise.temperature_offset_std_c > 0:
         information[3, 3] += 1.0 / noise.temperature_offset_std_c**2

@@ -13,8 +13,10 @@ import pytest
 from estimators.data import StrainDataset, generate_dynamic, generate_static
 from estimators.data.protocols import SimulationProtocol
 from estimators.evaluation.location_bound import (
+    BEND_STEP_RAD,
     _bounds,
     _ideal,
+    _jacobian,
     _replay_draws,
     settings_of,
     static_location_bound,
@@ -75,6 +77,25 @@ def test_bound_falls_as_one_over_force_and_nuisance_only_raises_it(
         ahead, _ = _ideal(protocol, draw["bend"], draw["arc"] + 0.5, draw["force"], draw["az"])
         slope = (ahead - here) / 0.5 / std
         assert known == pytest.approx(1.0 / np.sqrt(np.sum(slope**2)), rel=0.05)
+    finally:
+        protocol.close()
+
+
+def test_a_sample_at_the_bend_limit_gets_a_one_sided_difference(
+    static_set: StrainDataset,
+) -> None:
+    """The simulator clips the bend to the tendon's limit, so at the limit the bend derivative is
+    the backward difference (a central one would be half of it)."""
+    protocol = SimulationProtocol(settings_of(static_set))
+    try:
+        protocol.sensor.reset(np.random.default_rng(0))
+        limit = protocol.sim.config.max_bend_rad
+        draw = {"bend": limit, "arc": 100.0, "force": 0.1, "az": math.pi}
+        derivatives, _ = _jacobian(protocol, draw)
+        here, _ = _ideal(protocol, limit, 100.0, 0.1, math.pi)
+        behind, _ = _ideal(protocol, limit - BEND_STEP_RAD, 100.0, 0.1, math.pi)
+        np.testing.assert_allclose(derivatives[:, 2], (here - behind) / BEND_STEP_RAD, rtol=1e-9)
+        assert np.all(np.isfinite(_bounds(protocol, draw)))
     finally:
         protocol.close()
 
