@@ -9,10 +9,10 @@ Run: ``python examples/errors_by_force.py --data data/static_paper.npz
 ``fbg train-estimator --out``; ``--all-rows`` scores every row; by default a static set is
 scored on the 20 % the shipped networks never trained on, as ``fbg evaluate-estimators``
 does).
-Prints a table: per force bin (rows without contact first), the rows in it, the share of them
-the estimate reports a contact for (on the rows without contact: its false contacts), and their
-errors,
-then every row and the rows within the probe bench's 0.5 N training range.
+``--by location`` bins the contacts by their true location instead (and adds the bin's median
+true force). Prints a table: per bin (rows without contact first), the rows in it, the share
+of them the estimate reports a contact for (on the rows without contact: its false contacts),
+and their errors, then every row and the rows within the probe bench's 0.5 N training range.
 """
 
 from __future__ import annotations
@@ -30,6 +30,10 @@ from estimators.registry import available_estimators, make_estimator
 
 #: Bin edges of the true contact force, N (the last bin is open).
 FORCE_BINS_N = (0.0, 0.02, 0.05, 0.1, 0.2, 0.5, np.inf)
+
+#: Bin edges of the true contact location, mm from the proximal end (``--by location``; the
+#: last bin is open).
+LOCATION_BINS_MM = (0.0, 60.0, 75.0, 90.0, 105.0, np.inf)
 
 #: The largest probe force of the static data sets, N (the networks' training range).
 TRAINING_RANGE_N = 0.5
@@ -61,14 +65,38 @@ def sample_errors(
     }
 
 
-def _row(label: str, errors: dict[str, np.ndarray], rows: np.ndarray) -> str:
+def groups(
+    errors: dict[str, np.ndarray], true_location_mm: np.ndarray, by: str = "force"
+) -> list[tuple[str, np.ndarray]]:
+    """(label, row mask) of each non-empty bin of the contact rows: by the true force
+    (:data:`FORCE_BINS_N`, N) or by the true location (:data:`LOCATION_BINS_MM`, mm)."""
+    if by not in ("force", "location"):
+        raise ValueError(f"groups: by must be 'force' or 'location', got {by!r}")
+    contact = errors["contact"]
+    values = errors["true_force_n"] if by == "force" else np.asarray(true_location_mm)
+    edges = FORCE_BINS_N if by == "force" else LOCATION_BINS_MM
+    out = []
+    for low, high in itertools.pairwise(edges):
+        rows = contact & (values >= low) & (values < high)
+        label = f">= {low:g}" if np.isinf(high) else f"{low:g}-{high:g}"
+        if rows.any():
+            out.append((label, rows))
+    return out
+
+
+def _row(
+    label: str, errors: dict[str, np.ndarray], rows: np.ndarray, median_force: bool = False
+) -> str:
     located = rows & errors["contact"]
     loc = errors["location_error_mm"][located].mean() if located.any() else np.nan
     arg = errors["argmax_location_error_mm"][located].mean() if located.any() else np.nan
     force = errors["force_error_mn"][rows].mean()
     flagged = 100.0 * errors["reported_contact"][rows].mean()
     loc_text, arg_text = ("-", "-") if np.isnan(loc) else (f"{loc:.2f}", f"{arg:.2f}")
-    return f"{label:<18}{rows.sum():>7}{flagged:>10.1f}{force:>12.1f}{loc_text:>15}{arg_text:>13}"
+    line = f"{label:<18}{rows.sum():>7}{flagged:>10.1f}{force:>12.1f}{loc_text:>15}{arg_text:>13}"
+    if median_force:
+        line += f"{1000.0 * np.median(errors['true_force_n'][rows]):>15.1f}"
+    return line
 
 
 def main() -> None:
@@ -78,6 +106,12 @@ def main() -> None:
     which.add_argument("--estimator", help="a learned estimator's name")
     which.add_argument("--checkpoint", type=Path, help="or a checkpoint file (.pt) of one")
     parser.add_argument("--all-rows", action="store_true", help="score every row, not a split")
+    parser.add_argument(
+        "--by",
+        choices=("force", "location"),
+        default="force",
+        help="bin the contact rows by the true force (default) or the true location",
+    )
     args = parser.parse_args()
     if not args.data.is_file():
         parser.error(f"--data: no such file {args.data}")
@@ -101,19 +135,19 @@ def main() -> None:
     errors = sample_errors(estimator, dataset)
     force, contact = errors["true_force_n"], errors["contact"]
     print(f"{args.estimator} on {args.data} ({len(dataset)} rows, {contact.sum()} in contact)")
+    by_location = args.by == "location"
+    label = "true location (mm)" if by_location else "true force (N)"
     print(
-        f"{'true force (N)':<18}{'rows':>7}{'contact %':>10}{'force (mN)':>12}{'location (mm)':>15}"
-        f"{'argmax (mm)':>13}"
+        f"{label:<18}{'rows':>7}{'contact %':>10}{'force (mN)':>12}{'location (mm)':>15}"
+        f"{'argmax (mm)':>13}" + (f"{'median F (mN)':>15}" if by_location else "")
     )
     if (~contact).any():
-        print(_row("no contact", errors, ~contact))
-    for low, high in itertools.pairwise(FORCE_BINS_N):
-        rows = contact & (force >= low) & (force < high)
-        label = f">= {low:g}" if np.isinf(high) else f"{low:g}-{high:g}"
-        if rows.any():
-            print(_row(label, errors, rows))
-    print(_row("all", errors, np.ones_like(contact)))
-    print(_row(f"<= {TRAINING_RANGE_N:g} (training)", errors, force <= TRAINING_RANGE_N))
+        print(_row("no contact", errors, ~contact, by_location))
+    for name, rows in groups(errors, dataset.force_location_mm, args.by):
+        print(_row(name, errors, rows, by_location))
+    print(_row("all", errors, np.ones_like(contact), by_location))
+    training = force <= TRAINING_RANGE_N
+    print(_row(f"<= {TRAINING_RANGE_N:g} (training)", errors, training, by_location))
 
 
 if __name__ == "__main__":

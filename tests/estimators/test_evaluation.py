@@ -293,6 +293,15 @@ def test_errors_by_force_example_scores_misses_as_the_tables_do(tmp_path) -> Non
     np.testing.assert_array_equal(reported[hit], argmax[hit])
     np.testing.assert_array_equal(reported[~hit], true[~hit])  # a miss costs its whole arc
     assert hit.any() and (~hit).any()
+    for by in ("force", "location"):  # the bins partition the contact rows
+        masks = [rows for _, rows in example.groups(errors, data.force_location_mm, by)]
+        np.testing.assert_array_equal(np.sum(masks, axis=0), contact.astype(int))
+    by_place = dict(example.groups(errors, data.force_location_mm, "location"))
+    for label, rows in by_place.items():
+        low = float(label.split("-")[0].removeprefix(">= "))
+        assert np.all(data.force_location_mm[rows] >= low)
+    with pytest.raises(ValueError, match="by must be"):
+        example.groups(errors, data.force_location_mm, "bend")
     result = subprocess.run(
         [sys.executable, str(path), "--data", str(tmp_path / "none.npz"), "--estimator", "conv1d"],
         capture_output=True, text=True, timeout=120, cwd=root,
