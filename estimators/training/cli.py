@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from estimators.data import load_datasets
-from estimators.networks import HEADS, KINDS
+from estimators.networks import DEFAULT_HYPERPARAMETERS, HEADS, KINDS
 from estimators.training.config import TrainConfig
 from estimators.training.loop import train_estimator
 from fbg_env.utils.cli_args import non_negative_int, positive_int
@@ -59,7 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--kernel-size",
         type=positive_int,
         default=None,
-        help="Conv1D kernel size, odd (default 3; the paper gives none); --kind conv1d only",
+        help="Conv1D kernel size, odd (default "
+        f"{DEFAULT_HYPERPARAMETERS['conv1d']['kernel_size']}; the paper gives none); "
+        "--kind conv1d only",
     )
     parser.add_argument(
         "--threads", type=positive_int, default=defaults.num_threads, help="torch CPU threads"

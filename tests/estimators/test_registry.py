@@ -140,6 +140,7 @@ def test_each_shipped_checkpoint_was_trained_with_its_registered_flags() -> None
     checkpoint records (encoder, head, loss weights), so the hint and the README's command make
     that network and not another."""
     from estimators.checkpoints import load_checkpoint
+    from estimators.networks import DEFAULT_HYPERPARAMETERS
     from estimators.training.cli import build_parser
 
     shipped = [kind for kind in registry.LEARNED_KINDS if registry.checkpoint_path(kind).exists()]
@@ -153,6 +154,7 @@ def test_each_shipped_checkpoint_was_trained_with_its_registered_flags() -> None
         assert (config["kind"], config["head"]) == (args.kind, args.head), kind
         assert config["shape_weight"] == args.shape_weight, kind
         assert config.get("location_weight", 0.0) == args.location_weight, kind
-        kernel = 3 if args.kernel_size is None else args.kernel_size
+        default = DEFAULT_HYPERPARAMETERS["conv1d"]["kernel_size"]
+        kernel = default if args.kernel_size is None else args.kernel_size
         if config["kind"] == "conv1d":
             assert config["hyperparameters"]["kernel_size"] == kernel, kind
