@@ -49,6 +49,12 @@ def _release_generator() -> None:
 Chunk = tuple[GeneratorSettings, list[tuple[int, np.random.SeedSequence]]]
 
 
+def task_seeds(seed: int, count: int) -> list[np.random.SeedSequence]:
+    """The seed of each of ``count`` samples / trajectories of a data set generated with
+    ``seed``: one ``SeedSequence(seed)`` spawns a child per task (task ``i`` gets child ``i``)."""
+    return np.random.SeedSequence(seed).spawn(count)
+
+
 def _run_chunk(chunk: Chunk) -> list[tuple[int, list[dict], dict]]:
     """One task: the rows and diagnostics of each (index, seed) of the chunk."""
     settings, tasks = chunk
@@ -84,7 +90,7 @@ def generate_rows(
         workers = default_workers()
     if workers is not None:
         workers = min(int(workers), count)
-    seeds = np.random.SeedSequence(seed).spawn(count)
+    seeds = task_seeds(seed, count)
     tasks = list(enumerate(seeds))
     chunks: list[Chunk] = [
         (settings, tasks[i : i + chunk_size]) for i in range(0, count, chunk_size)

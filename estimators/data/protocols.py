@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -66,6 +66,19 @@ class GeneratorSettings:
     # one device for every sample (the paper's platform): its calibration seed; None = a new
     # device per sample / trajectory
     device_seed: int | None = None
+
+    @classmethod
+    def from_metadata(cls, metadata: dict) -> GeneratorSettings:
+        """The settings a data set was generated with, from its metadata (``kind``, ``noise``
+        and the ``generator`` fields :mod:`~estimators.data.generation` wrote; the count and
+        other extra keys there are not settings and are skipped)."""
+        names = {f.name for f in fields(cls)} - {"kind", "noise"}
+        known = {k: v for k, v in dict(metadata.get("generator", {})).items() if k in names}
+        for key in ("initial_bends_deg", "insertion_range_mm"):
+            if key in known:
+                known[key] = tuple(known[key])
+        known["anatomy_seeds"] = tuple(tuple(s) for s in known.get("anatomy_seeds", ()))
+        return cls(kind=metadata["kind"], noise=dict(metadata["noise"]), **known)
 
 
 class SimulationProtocol:

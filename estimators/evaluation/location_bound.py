@@ -37,11 +37,13 @@ Units: mm, N, rad, µε.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from tqdm.auto import tqdm
 
+from estimators.data.pool import task_seeds
 from estimators.data.protocols import GeneratorSettings, SimulationProtocol
 from fbg_env.sim.simulator import ActuatorState
 
@@ -62,19 +64,6 @@ class LocationBound:
     true_location_mm: np.ndarray
     known_nuisance_mm: np.ndarray
     unknown_nuisance_mm: np.ndarray
-
-
-def settings_of(dataset: Any) -> GeneratorSettings:
-    """The :class:`GeneratorSettings` a data set was generated with (from its metadata)."""
-    metadata = dataset.metadata
-    generator = dict(metadata.get("generator", {}))
-    names = {f.name for f in fields(GeneratorSettings)} - {"kind", "noise"}
-    known = {key: value for key, value in generator.items() if key in names}
-    for key in ("initial_bends_deg", "insertion_range_mm"):
-        if key in known:
-            known[key] = tuple(known[key])
-    known["anatomy_seeds"] = tuple(tuple(s) for s in known.get("anatomy_seeds", ()))
-    return GeneratorSettings(kind=metadata["kind"], noise=dict(metadata["noise"]), **known)
 
 
 def _replay_draws(protocol: SimulationProtocol, seed: np.random.SeedSequence) -> dict:
@@ -172,20 +161,15 @@ def static_location_bound(
             f"{dataset.metadata.get('kind')!r}"
         )
     count = int(dataset.metadata["generator"]["num_samples"])
-    seeds = np.random.SeedSequence(int(dataset.metadata["seed"])).spawn(count)
+    seeds = task_seeds(int(dataset.metadata["seed"]), count)
     rows = np.arange(len(dataset)) if rows is None else np.asarray(rows, dtype=np.int64)
     if rows.ndim != 1 or (rows.size and (rows.min() < 0 or rows.max() >= len(dataset))):
         raise ValueError(f"static_location_bound: rows must index the {len(dataset)} rows")
     rows = rows[np.asarray(dataset.contact, dtype=bool)[rows]]
-    protocol = SimulationProtocol(settings_of(dataset))
+    protocol = SimulationProtocol(GeneratorSettings.from_metadata(dataset.metadata))
     kept, known, unknown = [], [], []
     try:
-        iterator = rows
-        if progress:
-            from tqdm import tqdm
-
-            iterator = tqdm(rows, desc="location bound", unit="sample")
-        for row in iterator:
+        for row in tqdm(rows, desc="location bound", unit="sample", disable=not progress):
             draw = _replay_draws(protocol, seeds[int(dataset.sequence_id[row])])
             replayed = (
                 draw["with_contact"]

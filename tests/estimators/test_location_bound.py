@@ -11,14 +11,13 @@ import numpy as np
 import pytest
 
 from estimators.data import StrainDataset, generate_dynamic, generate_static
-from estimators.data.protocols import SimulationProtocol
+from estimators.data.protocols import GeneratorSettings, SimulationProtocol
 from estimators.evaluation.location_bound import (
     BEND_STEP_RAD,
     _bounds,
     _ideal,
     _jacobian,
     _replay_draws,
-    settings_of,
     static_location_bound,
 )
 
@@ -35,7 +34,7 @@ def test_every_contact_row_is_replayed_from_its_seed(static_set: StrainDataset) 
     its temperature strain leave residuals of the sensor's own noise (a chi-square per grating
     near 1; a wrong draw order or device would leave hundreds of µε)."""
     ds = static_set
-    protocol = SimulationProtocol(settings_of(ds))
+    protocol = SimulationProtocol(GeneratorSettings.from_metadata(ds.metadata))
     seeds = np.random.SeedSequence(ds.metadata["seed"]).spawn(len(ds))
     u = protocol.sensor.noise.apparent_strain_ue_per_c
     try:
@@ -59,7 +58,7 @@ def test_bound_falls_as_one_over_force_and_nuisance_only_raises_it(
     """For light contacts the strains are linear in the force, so the bound halves when the force
     doubles; not knowing bend, force and temperature can only raise it; a contact on the stiff
     shaft is placed worse than one on the soft bending section."""
-    protocol = SimulationProtocol(settings_of(static_set))
+    protocol = SimulationProtocol(GeneratorSettings.from_metadata(static_set.metadata))
     try:
         protocol.sensor.reset(np.random.default_rng(0))
         draw = {"bend": math.radians(60.0), "arc": 100.0, "force": 0.02, "az": math.pi}
@@ -86,7 +85,7 @@ def test_a_sample_at_the_bend_limit_gets_a_one_sided_difference(
 ) -> None:
     """The simulator clips the bend to the tendon's limit, so at the limit the bend derivative is
     the backward difference (a central one would be half of it)."""
-    protocol = SimulationProtocol(settings_of(static_set))
+    protocol = SimulationProtocol(GeneratorSettings.from_metadata(static_set.metadata))
     try:
         protocol.sensor.reset(np.random.default_rng(0))
         limit = protocol.sim.config.max_bend_rad
