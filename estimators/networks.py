@@ -198,7 +198,8 @@ class ShapeForceNet(nn.Module):
 def resolve_hyperparameters(kind: str, overrides: Mapping[str, Any] | None = None) -> dict:
     """The paper's hyperparameters of ``kind`` updated by ``overrides`` (JSON-safe dict).
 
-    Raises ValueError for an unknown kind or an override key the encoder does not have.
+    Raises ValueError for an unknown kind, an override key the encoder does not have, or a
+    Conv1D ``kernel_size`` that is not odd and >= 1 ("same" padding keeps the node axis).
     """
     if kind not in KINDS:
         raise ValueError(f"network kind must be one of {KINDS}, got {kind!r}")
@@ -210,6 +211,10 @@ def resolve_hyperparameters(kind: str, overrides: Mapping[str, Any] | None = Non
         if key not in params:
             raise ValueError(f"unknown {kind} hyperparameter {key!r}; valid: {sorted(params)}")
         params[key] = [int(v) for v in value] if isinstance(value, (list, tuple)) else int(value)
+    if kind == "conv1d" and (params["kernel_size"] < 1 or params["kernel_size"] % 2 == 0):
+        raise ValueError(
+            f"conv1d kernel_size must be odd and >= 1 ('same' padding), got {params['kernel_size']}"
+        )
     return params
 
 

@@ -10,9 +10,13 @@ Run: ``python examples/errors_by_force.py --data data/static_paper.npz
 scored on the 20 % the shipped networks never trained on, as ``fbg evaluate-estimators``
 does).
 ``--by location`` bins the contacts by their true location instead (and adds the bin's median
-true force). Prints a table: per bin (rows without contact first), the rows in it, the share
-of them the estimate reports a contact for (on the rows without contact: its false contacts),
-and their errors, then every row and the rows within the probe bench's 0.5 N training range.
+true force); ``--by second`` by the force of the second-largest contact over the largest's (a
+data set that recorded every contact: ``StrainDataset.contacts_recorded``), where the dominant
+contact's label is ambiguous. On such a data set a last column gives the argmax's distance to
+the nearest of the row's contacts, whichever is the largest. Prints a table: per bin (rows
+without contact first), the rows in it, the share of them the estimate reports a contact for
+(on the rows without contact: its false contacts), and their errors, then every row and the
+rows within the probe bench's 0.5 N training range.
 """
 
 from __future__ import annotations
@@ -35,6 +39,12 @@ FORCE_BINS_N = (0.0, 0.02, 0.05, 0.1, 0.2, 0.5, np.inf)
 #: last bin is open).
 LOCATION_BINS_MM = (0.0, 60.0, 75.0, 90.0, 105.0, np.inf)
 
+#: What ``--by`` bins the contact rows by.
+BY = ("force", "location", "second")
+
+#: Bin edges of the second-largest contact force over the largest (``--by second``).
+SECOND_BINS = (0.0, 1e-12, 0.5, 0.7, 0.85, 1.0 + 1e-12)
+
 #: The largest probe force of the static data sets, N (the networks' training range).
 TRAINING_RANGE_N = 0.5
 
@@ -55,13 +65,19 @@ def sample_errors(
         argmax.append(estimator.node_arc_mm[np.argmax(p["force_distribution_n"], axis=1)])
     contact = np.asarray(dataset.contact, dtype=bool)
     true = np.where(contact, dataset.force_location_mm, np.nan)
+    peak = np.concatenate(argmax)
+    forces = np.asarray(dataset.contact_forces_n, dtype=np.float64)
+    to_each = np.where(forces > 0.0, np.abs(peak[:, None] - dataset.contact_arcs_mm), np.inf)
+    nearest = np.where(contact, np.min(to_each, axis=1), np.nan)
     return {
         "true_force_n": np.asarray(dataset.force_n, dtype=np.float64),
         "contact": contact,
         "reported_contact": np.concatenate(flagged),
         "force_error_mn": 1000.0 * np.abs(np.concatenate(force) - dataset.force_n),
         "location_error_mm": np.abs(np.concatenate(reported) - true),
-        "argmax_location_error_mm": np.abs(np.concatenate(argmax) - true),
+        "argmax_location_error_mm": np.abs(peak - true),
+        "nearest_contact_mm": nearest,
+        "second_share": np.where(contact, forces[:, 1] / np.maximum(forces[:, 0], 1e-300), 0.0),
     }
 
 
@@ -69,23 +85,36 @@ def groups(
     errors: dict[str, np.ndarray], true_location_mm: np.ndarray, by: str = "force"
 ) -> list[tuple[str, np.ndarray]]:
     """(label, row mask) of each non-empty bin of the contact rows: by the true force
-    (:data:`FORCE_BINS_N`, N) or by the true location (:data:`LOCATION_BINS_MM`, mm)."""
-    if by not in ("force", "location"):
-        raise ValueError(f"groups: by must be 'force' or 'location', got {by!r}")
+    (:data:`FORCE_BINS_N`, N), by the true location (:data:`LOCATION_BINS_MM`, mm) or by the
+    second-largest contact's share of the largest's force (:data:`SECOND_BINS`)."""
+    if by not in BY:
+        raise ValueError(f"groups: by must be one of {BY}, got {by!r}")
     contact = errors["contact"]
-    values = errors["true_force_n"] if by == "force" else np.asarray(true_location_mm)
-    edges = FORCE_BINS_N if by == "force" else LOCATION_BINS_MM
+    values = {
+        "force": errors["true_force_n"],
+        "location": np.asarray(true_location_mm),
+        "second": errors["second_share"],
+    }[by]
+    edges = {"force": FORCE_BINS_N, "location": LOCATION_BINS_MM, "second": SECOND_BINS}[by]
     out = []
     for low, high in itertools.pairwise(edges):
         rows = contact & (values >= low) & (values < high)
-        label = f">= {low:g}" if np.isinf(high) else f"{low:g}-{high:g}"
+        if by == "second":
+            low = 0.0 if low <= 1e-12 else low
+            label = "one contact" if high <= 1e-12 else f"{low:g}-{min(high, 1.0):g}"
+        else:
+            label = f">= {low:g}" if np.isinf(high) else f"{low:g}-{high:g}"
         if rows.any():
             out.append((label, rows))
     return out
 
 
 def _row(
-    label: str, errors: dict[str, np.ndarray], rows: np.ndarray, median_force: bool = False
+    label: str,
+    errors: dict[str, np.ndarray],
+    rows: np.ndarray,
+    median_force: bool = False,
+    nearest: bool = False,
 ) -> str:
     located = rows & errors["contact"]
     loc = errors["location_error_mm"][located].mean() if located.any() else np.nan
@@ -96,6 +125,9 @@ def _row(
     line = f"{label:<18}{rows.sum():>7}{flagged:>10.1f}{force:>12.1f}{loc_text:>15}{arg_text:>13}"
     if median_force:
         line += f"{1000.0 * np.median(errors['true_force_n'][rows]):>15.1f}"
+    if nearest:
+        near = errors["nearest_contact_mm"][located].mean() if located.any() else np.nan
+        line += f"{'-' if np.isnan(near) else f'{near:.2f}':>14}"
     return line
 
 
@@ -108,9 +140,10 @@ def main() -> None:
     parser.add_argument("--all-rows", action="store_true", help="score every row, not a split")
     parser.add_argument(
         "--by",
-        choices=("force", "location"),
+        choices=BY,
         default="force",
-        help="bin the contact rows by the true force (default) or the true location",
+        help="bin the contact rows by the true force (default), the true location, or the "
+        "second-largest contact's share of the largest's force",
     )
     args = parser.parse_args()
     if not args.data.is_file():
@@ -130,24 +163,29 @@ def main() -> None:
     if not isinstance(estimator, LearnedEstimator):
         parser.error(f"--estimator must be a learned network (no '+kalman'), got {args.estimator}")
     dataset = StrainDataset.load(args.data)
+    if args.by == "second" and not dataset.contacts_recorded:
+        parser.error(f"--by second: {args.data} has the dominant contact only; regenerate it")
     if dataset.metadata.get("kind") == "static" and not args.all_rows:
         dataset = held_out(dataset)
     errors = sample_errors(estimator, dataset)
     force, contact = errors["true_force_n"], errors["contact"]
     print(f"{args.estimator} on {args.data} ({len(dataset)} rows, {contact.sum()} in contact)")
-    by_location = args.by == "location"
-    label = "true location (mm)" if by_location else "true force (N)"
+    median = args.by != "force"
+    near = dataset.contacts_recorded
+    label = {"force": "true force (N)", "location": "true location (mm)", "second": "F2 / F1"}
     print(
-        f"{label:<18}{'rows':>7}{'contact %':>10}{'force (mN)':>12}{'location (mm)':>15}"
-        f"{'argmax (mm)':>13}" + (f"{'median F (mN)':>15}" if by_location else "")
+        f"{label[args.by]:<18}{'rows':>7}{'contact %':>10}{'force (mN)':>12}{'location (mm)':>15}"
+        f"{'argmax (mm)':>13}"
+        + (f"{'median F (mN)':>15}" if median else "")
+        + (f"{'nearest (mm)':>14}" if near else "")
     )
     if (~contact).any():
-        print(_row("no contact", errors, ~contact, by_location))
+        print(_row("no contact", errors, ~contact, median, near))
     for name, rows in groups(errors, dataset.force_location_mm, args.by):
-        print(_row(name, errors, rows, by_location))
-    print(_row("all", errors, np.ones_like(contact), by_location))
+        print(_row(name, errors, rows, median, near))
+    print(_row("all", errors, np.ones_like(contact), median, near))
     training = force <= TRAINING_RANGE_N
-    print(_row(f"<= {TRAINING_RANGE_N:g} (training)", errors, training, by_location))
+    print(_row(f"<= {TRAINING_RANGE_N:g} (training)", errors, training, median, near))
 
 
 if __name__ == "__main__":

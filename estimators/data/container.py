@@ -33,7 +33,25 @@ DEFAULT_CONTACT_THRESHOLD_N = 1e-3
 #: The paper's dynamic tests: initial bends (deg) in contact with the fixture.
 PAPER_INITIAL_BENDS_DEG = (30.0, 85.0, 120.0, 185.0)
 
-# name -> (shape after N, with "M" for the node count; dtype; must be finite)
+#: Contacts a row records (``contact_forces_n``, ``contact_arcs_mm``): the largest first. In
+#: the kidney data sets 2 % of the rows have more than three contacts above 1 mN, none more than
+#: five, and the fourth carries at most a few per cent of the force.
+CONTACTS_PER_ROW = 4
+
+
+def contact_columns(contacts: Sequence[Any], threshold_n: float) -> tuple[np.ndarray, np.ndarray]:
+    """A row's ``contact_forces_n`` and ``contact_arcs_mm``, each (K,): the largest
+    K = :data:`CONTACTS_PER_ROW` of ``contacts`` (objects with ``force_n`` in N and ``arc_mm``
+    in mm, largest first, as ``GroundTruth.contacts``) above ``threshold_n`` (N), zero-padded."""
+    forces = np.zeros(CONTACTS_PER_ROW)
+    arcs = np.zeros(CONTACTS_PER_ROW)
+    kept = [c for c in contacts if c.force_n > threshold_n][:CONTACTS_PER_ROW]
+    for k, c in enumerate(kept):
+        forces[k], arcs[k] = c.force_n, c.arc_mm
+    return forces, arcs
+
+
+# name -> (shape after N, with "M" for the node count, "K" for CONTACTS_PER_ROW; dtype; finite)
 ROW_FIELDS: dict[str, tuple[tuple[Any, ...], Any, bool]] = {
     "strains_ue": (("M",), np.float32, False),
     "curvature_per_m": (("M",), np.float64, True),
@@ -51,7 +69,11 @@ ROW_FIELDS: dict[str, tuple[tuple[Any, ...], Any, bool]] = {
     "commanded_force_n": ((), np.float64, True),
     "commanded_arc_mm": ((), np.float64, True),
     "temperature_c": ((), np.float64, True),
+    "contact_forces_n": (("K",), np.float64, True),
+    "contact_arcs_mm": (("K",), np.float64, True),
 }
+#: Row fields a file written before they existed may lack: rebuilt from the dominant contact.
+_OPTIONAL_FIELDS = ("contact_forces_n", "contact_arcs_mm")
 _METADATA_KEY = "metadata_json"
 _NODE_ARC_KEY = "node_arc_mm"
 
@@ -93,6 +115,11 @@ class StrainDataset:
         node_arc_mm: (M,) arc positions of the sensing nodes, mm.
         metadata: JSON-safe provenance: format_version, kind, seed, layout, noise, generator
             settings, package version, statistics and timing.
+        contact_forces_n: (N, K) the row's K = :data:`CONTACTS_PER_ROW` largest contact forces
+            above the contact threshold, largest first, 0 where there are fewer, N (column 0 is
+            ``force_n`` on a row with contact). None: the dominant contact only (files and
+            callers from before the field).
+        contact_arcs_mm: (N, K) their arc positions, mm from the proximal end (0 where none).
     """
 
     strains_ue: np.ndarray
@@ -113,6 +140,8 @@ class StrainDataset:
     temperature_c: np.ndarray
     node_arc_mm: np.ndarray
     metadata: dict = field(default_factory=dict)
+    contact_forces_n: np.ndarray | None = None
+    contact_arcs_mm: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         arcs = np.array(self.node_arc_mm, dtype=np.float64)
@@ -124,8 +153,10 @@ class StrainDataset:
         m = arcs.shape[0]
         n = np.shape(self.strains_ue)[0] if np.ndim(self.strains_ue) else -1
         for name, (tail, dtype, finite) in ROW_FIELDS.items():
+            if name in _OPTIONAL_FIELDS and getattr(self, name) is None:
+                continue  # rebuilt from the dominant contact below
             raw = np.asarray(getattr(self, name))
-            expected = (n, *(m if t == "M" else t for t in tail))
+            expected = (n, *(m if t == "M" else t if t != "K" else CONTACTS_PER_ROW for t in tail))
             if raw.shape != expected:
                 raise ValueError(
                     f"StrainDataset.{name}: expected shape {expected} (N={n}, M={m}), "
@@ -140,11 +171,46 @@ class StrainDataset:
                 bad = int(np.sum(~np.isfinite(array)))
                 raise ValueError(f"StrainDataset.{name}: {bad} non-finite values in ground truth")
             object.__setattr__(self, name, readonly(array))
+        self._check_contacts()
         if np.any(np.isinf(self.strains_ue)):
             raise ValueError("StrainDataset.strains_ue: infinite strains (only NaN may mark dead)")
         if not isinstance(self.metadata, dict):
             raise ValueError(
                 f"StrainDataset.metadata must be a dict, got {type(self.metadata).__name__}"
+            )
+
+    def _check_contacts(self) -> None:
+        """Fill the contact columns from the dominant contact if absent; check them otherwise:
+        forces >= 0 and largest first, column 0 the dominant contact on rows with contact."""
+        if (self.contact_forces_n is None) != (self.contact_arcs_mm is None):
+            raise ValueError(
+                "StrainDataset: give both contact_forces_n and contact_arcs_mm, or neither"
+            )
+        if self.contact_forces_n is None:
+            forces = np.zeros((len(self), CONTACTS_PER_ROW))
+            arcs = np.zeros((len(self), CONTACTS_PER_ROW))
+            forces[:, 0] = np.where(self.contact, self.force_n, 0.0)
+            arcs[:, 0] = np.where(self.contact, self.force_location_mm, 0.0)
+            object.__setattr__(self, "contact_forces_n", readonly(forces))
+            object.__setattr__(self, "contact_arcs_mm", readonly(arcs))
+            object.__setattr__(self, "_contacts_recorded", False)
+            return
+        object.__setattr__(self, "_contacts_recorded", True)
+        forces = self.contact_forces_n
+        if np.any(forces < 0.0) or np.any(np.diff(forces, axis=1) > 0.0):
+            raise ValueError(
+                "StrainDataset.contact_forces_n: expected forces >= 0, largest first in each row"
+            )
+        rows = self.contact
+        if not (
+            np.allclose(forces[rows, 0], self.force_n[rows], rtol=1e-9, atol=0.0)
+            and np.allclose(
+                self.contact_arcs_mm[rows, 0], self.force_location_mm[rows], rtol=0.0, atol=1e-9
+            )
+        ):
+            raise ValueError(
+                "StrainDataset: column 0 of contact_forces_n / contact_arcs_mm must be the "
+                "dominant contact (force_n, force_location_mm) on every row with contact"
             )
 
     # ------------------------------------------------------------------ basics
@@ -164,8 +230,17 @@ class StrainDataset:
     def num_sequences(self) -> int:
         return int(np.unique(self.sequence_id).size)
 
+    @property
+    def contacts_recorded(self) -> bool:
+        """Whether ``contact_forces_n`` holds every contact the generator saw (False: only the
+        dominant one, rebuilt for a file or caller from before the field)."""
+        return bool(self._contacts_recorded)
+
     def _rows(self) -> dict[str, np.ndarray]:
-        return {name: getattr(self, name) for name in ROW_FIELDS}
+        """The row arrays; the contact columns only where they were recorded (so a file from
+        before them, saved again, does not claim to know every contact)."""
+        skip = () if self._contacts_recorded else _OPTIONAL_FIELDS
+        return {name: getattr(self, name) for name in ROW_FIELDS if name not in skip}
 
     def subset(self, mask: np.ndarray | Sequence[int]) -> StrainDataset:
         """The rows selected by a boolean (N,) ``mask`` or by an index array (in that order)."""
@@ -218,7 +293,10 @@ class StrainDataset:
                 raise ValueError(f"concatenate: item {i} is a {type(part).__name__}")
             if part.node_arc_mm.shape != arcs.shape or not np.allclose(part.node_arc_mm, arcs):
                 raise ValueError(f"concatenate: item {i} has different node arcs (fiber layout)")
-        rows: dict[str, list[np.ndarray]] = {name: [] for name in ROW_FIELDS}
+        recorded = all(part.contacts_recorded for part in parts)
+        rows: dict[str, list[np.ndarray]] = {
+            name: [] for name in ROW_FIELDS if recorded or name not in _OPTIONAL_FIELDS
+        }
         offset = 0
         for part in parts:
             values = part._rows()
@@ -296,10 +374,11 @@ class StrainDataset:
                         f"{where}: format_version {version!r}, this package reads "
                         f"{FORMAT_VERSION}; regenerate the data set"
                     )
-                missing = sorted({*ROW_FIELDS, _NODE_ARC_KEY} - present)
+                missing = sorted({*ROW_FIELDS, _NODE_ARC_KEY} - present - {*_OPTIONAL_FIELDS})
                 if missing:
                     raise ValueError(f"{where}: missing entries {missing}")
-                arrays = {name: archive[name] for name in (*ROW_FIELDS, _NODE_ARC_KEY)}
+                names = [name for name in (*ROW_FIELDS, _NODE_ARC_KEY) if name in present]
+                arrays = {name: archive[name] for name in names}
         except ValueError as error:
             if str(error).startswith(where):
                 raise

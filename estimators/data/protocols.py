@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from estimators.data.container import PAPER_INITIAL_BENDS_DEG
+from estimators.data.container import PAPER_INITIAL_BENDS_DEG, contact_columns
 from fbg_env.anatomy.clinical_kidney import sample_kidney
 from fbg_env.sensing.sensor import FBGSensor
 from fbg_env.sensing.sensor_noise import SensorNoiseConfig
@@ -173,6 +173,7 @@ class SimulationProtocol:
         strains = self.sensor.measure(truth.profile, dt_s, rng)
         force = truth.max_contact_force_n
         contact = force > self.settings.contact_threshold_n
+        forces, arcs = contact_columns(truth.contacts, self.settings.contact_threshold_n)
         return {
             "strains_ue": strains.astype(np.float32),
             "curvature_per_m": truth.curvature_per_m,
@@ -190,6 +191,8 @@ class SimulationProtocol:
             "commanded_force_n": commanded_force_n,
             "commanded_arc_mm": commanded_arc_mm,
             "temperature_c": self.sensor.temperature_c,
+            "contact_forces_n": forces,
+            "contact_arcs_mm": arcs,
         }
 
     def _probe_draw(

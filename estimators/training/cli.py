@@ -10,7 +10,7 @@ from pathlib import Path
 
 from estimators.data import load_datasets
 from estimators.networks import DEFAULT_HYPERPARAMETERS, HEADS, KINDS
-from estimators.training.config import TrainConfig
+from estimators.training.config import FORCE_TARGETS, TrainConfig
 from estimators.training.loop import train_estimator
 from fbg_env.utils.cli_args import non_negative_int, positive_int
 
@@ -56,6 +56,20 @@ def build_parser() -> argparse.ArgumentParser:
         "default 0: the paper's recipe)",
     )
     parser.add_argument(
+        "--sigma-nodes",
+        type=float,
+        default=defaults.sigma_nodes,
+        help="width of the force-distribution target's Gaussian in node spacings "
+        f"(TrainConfig.sigma_nodes; default {defaults.sigma_nodes:g}: the paper's)",
+    )
+    parser.add_argument(
+        "--force-target",
+        choices=FORCE_TARGETS,
+        default=defaults.force_target,
+        help="force-distribution target: the dominant contact's Gaussian (default: the "
+        "paper's) or the envelope of every recorded contact's (TrainConfig.force_target)",
+    )
+    parser.add_argument(
         "--kernel-size",
         type=positive_int,
         default=None,
@@ -86,8 +100,6 @@ def main_train(argv: Sequence[str] | None = None) -> int:
     if args.kernel_size is not None:
         if args.kind != "conv1d":
             parser.error(f"--kernel-size is for --kind conv1d, got --kind {args.kind}")
-        if args.kernel_size % 2 == 0:
-            parser.error(f"--kernel-size must be odd ('same' padding), got {args.kernel_size}")
         hyperparameters["kernel_size"] = args.kernel_size
     try:
         config = TrainConfig(
@@ -100,6 +112,8 @@ def main_train(argv: Sequence[str] | None = None) -> int:
             lr=args.lr,
             shape_weight=args.shape_weight,
             location_weight=args.location_weight,
+            sigma_nodes=args.sigma_nodes,
+            force_target=args.force_target,
             hyperparameters=hyperparameters,
             num_threads=args.threads,
         )

@@ -11,6 +11,11 @@ from typing import Any
 
 from estimators.networks import HEADS, KINDS, resolve_hyperparameters
 
+#: What the force-distribution target holds: ``"dominant"``, the paper's Gaussian of the largest
+#: contact alone; ``"contacts"``, the upper envelope of one such Gaussian per recorded contact
+#: (each with its own force), so its peak is still the dominant contact's place and height.
+FORCE_TARGETS = ("dominant", "contacts")
+
 #: Config fields that may change when resuming (they do not alter the epochs already run).
 RESUMABLE_CHANGES = ("max_epochs", "patience", "num_threads")
 
@@ -39,6 +44,11 @@ class TrainConfig:
             force, so a 30 mN contact teaches where it is as much as a 0.4 N one (the MSE of the
             distribution in N / F_max gives it a hundredth of the gradient).
         sigma_nodes: sigma_f of the force distribution in node spacings (paper: 3).
+        force_target: the force-distribution target, one of :data:`FORCE_TARGETS`: the
+            dominant contact's Gaussian (the paper's) or the envelope of every contact's
+            (needs a data set that recorded them, ``StrainDataset.contacts_recorded``). In
+            kidneys a second contact of similar force is common (the tip on a wall and the
+            shaft on the sheath's lip), and the dominant one's label then jumps between them.
         dead_grating_probability: training augmentation, probability that an input grating is
             replaced by its imputed value 0 (0 = off, the paper's recipe).
         hyperparameters: encoder size overrides (see ``networks.DEFAULT_HYPERPARAMETERS``).
@@ -59,6 +69,7 @@ class TrainConfig:
     force_magnitude_weight: float = 1.0
     location_weight: float = 0.0
     sigma_nodes: float = 3.0
+    force_target: str = "dominant"
     dead_grating_probability: float = 0.0
     hyperparameters: dict[str, Any] = field(default_factory=dict)
     num_threads: int = 2
@@ -68,6 +79,11 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.kind must be one of {KINDS}, got {self.kind!r}")
         if self.head not in HEADS:
             raise ValueError(f"TrainConfig.head must be one of {HEADS}, got {self.head!r}")
+        if self.force_target not in FORCE_TARGETS:
+            raise ValueError(
+                f"TrainConfig.force_target must be one of {FORCE_TARGETS}, got "
+                f"{self.force_target!r}"
+            )
         object.__setattr__(
             self, "hyperparameters", resolve_hyperparameters(self.kind, self.hyperparameters)
         )

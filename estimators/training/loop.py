@@ -131,8 +131,10 @@ def train_estimator(
                 f"{len(train_set)} train / {len(val_set)} validation rows"
             )
         normalization = Normalization.fit(train_set)
-        train_t = make_targets(train_set, normalization, config.head, config.sigma_nodes)
-        val_t = make_targets(val_set, normalization, config.head, config.sigma_nodes)
+        train_t, val_t = (
+            make_targets(part, normalization, config.head, config.sigma_nodes, config.force_target)
+            for part in (train_set, val_set)
+        )
 
         torch.manual_seed(config.seed)
         network = build_network(

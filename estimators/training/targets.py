@@ -16,7 +16,7 @@ from torch import nn
 from estimators.interface import gaussian_force_distribution
 from estimators.networks import ShapeForceNet
 from estimators.normalization import Normalization, wrap_angle
-from estimators.training.config import TrainConfig
+from estimators.training.config import FORCE_TARGETS, TrainConfig
 from fbg_env.sensing.fiber_layout import FiberLayout
 
 
@@ -47,21 +47,56 @@ def dataset_fingerprint(dataset: Any) -> str:
     return digest.hexdigest()
 
 
+def force_distribution_target(
+    dataset: Any, sigma_nodes: float = 3.0, force_target: str = "dominant"
+) -> np.ndarray:
+    """The (N, M) force-distribution target of a StrainDataset-like object, N.
+
+    ``"dominant"``: the paper's Gaussian (sigma ``sigma_nodes`` node spacings) of the largest
+    contact, zero without contact. ``"contacts"``: the upper envelope (node-wise maximum) of one
+    such Gaussian per contact in ``dataset.contact_forces_n`` / ``contact_arcs_mm``, so the peak
+    stays at the dominant contact and equals its force while the others keep their own heights.
+    """
+    if force_target not in FORCE_TARGETS:
+        raise ValueError(f"force_target must be one of {FORCE_TARGETS}, got {force_target!r}")
+    arcs = np.asarray(dataset.node_arc_mm, dtype=np.float64)
+    contact = np.asarray(dataset.contact, dtype=bool)
+    if force_target == "dominant":
+        force = np.asarray(dataset.force_n, dtype=np.float64)
+        location = np.where(contact, dataset.force_location_mm, 0.0)
+        magnitude = np.where(contact, force, 0.0)
+        return gaussian_force_distribution(magnitude, location, arcs, sigma_nodes)
+    if not getattr(dataset, "contacts_recorded", False):
+        raise ValueError(
+            'force_target="contacts" needs a data set that recorded every contact '
+            "(contact_forces_n); this one has the dominant contact only: regenerate it"
+        )
+    forces = np.where(contact[:, None], dataset.contact_forces_n, 0.0)
+    places = np.asarray(dataset.contact_arcs_mm, dtype=np.float64)
+    columns = [
+        gaussian_force_distribution(forces[:, k], places[:, k], arcs, sigma_nodes)
+        for k in range(forces.shape[1])
+    ]
+    return np.max(columns, axis=0)
+
+
 def make_targets(
-    dataset: Any, normalization: Normalization, head: str, sigma_nodes: float = 3.0
+    dataset: Any,
+    normalization: Normalization,
+    head: str,
+    sigma_nodes: float = 3.0,
+    force_target: str = "dominant",
 ) -> dict[str, torch.Tensor]:
     """Scaled inputs and targets (float32 tensors) of a StrainDataset-like object.
 
     Keys: ``"inputs"`` (N, M) z-scores, ``"curvature"``/``"direction"`` (N, M) in [0, 1] or
-    ``"components"`` (N, M, 2) in [-1, 1], ``"force_distribution"`` (N, M) in [0, 1] (N / F_max),
-    ``"force_magnitude"`` (N,) in [0, 1].
+    ``"components"`` (N, M, 2) in [-1, 1], ``"force_distribution"`` (N, M) in [0, 1] (N / F_max;
+    :func:`force_distribution_target`), ``"force_magnitude"`` (N,) in [0, 1].
     """
     z, _ = normalization.strains.transform(dataset.strains_ue)
-    arcs = np.asarray(dataset.node_arc_mm, dtype=np.float64)
     force = np.asarray(dataset.force_n, dtype=np.float64)
-    location = np.where(np.asarray(dataset.contact), dataset.force_location_mm, 0.0)
     magnitude = np.where(np.asarray(dataset.contact), force, 0.0)
-    distribution = gaussian_force_distribution(magnitude, location, arcs, sigma_nodes)
+    distribution = force_distribution_target(dataset, sigma_nodes, force_target)
     out = {
         "inputs": z,
         "force_distribution": distribution / normalization.force_scale_n,

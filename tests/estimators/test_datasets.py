@@ -385,6 +385,14 @@ def test_kidney_waypoints_roam_the_actuator_range_and_back_off_at_the_limit(
         )[:20]
         if later.size and insertion[row] > 3.0:
             assert insertion[later].min() < insertion[row] - 1.0
+    # every contact is recorded, not just the dominant one: the tip on a wall with the shaft
+    # on the sheath's lip, or on a second wall
+    assert ds.contacts_recorded
+    several = ds.contact_forces_n[:, 1] > 0.0
+    assert several.sum() > len(ds) // 10
+    apart = np.abs(ds.contact_arcs_mm[several, 1] - ds.contact_arcs_mm[several, 0])
+    assert np.median(apart) > 10.0
+    assert np.all(ds.contact_forces_n[~ds.contact] == 0.0)
     # no wall meshes are built for data generation (SDF contact only)
     assert not list(kidney_cache.glob("*.obj"))
     with pytest.raises(ValueError, match="motion must be one of"):

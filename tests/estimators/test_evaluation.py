@@ -316,3 +316,65 @@ def test_errors_by_force_example_scores_misses_as_the_tables_do(tmp_path) -> Non
             capture_output=True, text=True, timeout=120, cwd=root,
         )  # fmt: skip
         assert result.returncode == 2 and message in result.stderr, result.stderr
+
+
+def test_errors_by_force_example_scores_the_nearest_contact_and_bins_by_the_second() -> None:
+    """On a data set with every contact recorded, ``nearest_contact_mm`` is the argmax's
+    distance to the closest of the row's contacts (never more than to the dominant one), and
+    the ``second`` bins (the second contact's share of the largest's force) partition the
+    contact rows, single contacts in their own bin."""
+    import importlib.util
+    from pathlib import Path
+
+    from estimators.data import StrainDataset
+
+    path = Path(__file__).resolve().parents[2] / "examples" / "errors_by_force.py"
+    spec = importlib.util.spec_from_file_location("errors_by_force", path)
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    base = make_dataset(60, seed=4, contact_probability=0.8)
+    arcs = np.asarray(base.node_arc_mm)
+    rng = np.random.default_rng(1)
+    forces, places = base.contact_forces_n.copy(), base.contact_arcs_mm.copy()
+    second = base.contact & (rng.random(len(base)) < 0.6)
+    forces[second, 1] = base.force_n[second] * rng.uniform(0.1, 1.0, second.sum())
+    places[second, 1] = rng.uniform(10.0, 110.0, second.sum())
+    data = StrainDataset(
+        **base._rows(), node_arc_mm=arcs, metadata=base.metadata,
+        contact_forces_n=forces, contact_arcs_mm=places,
+    )  # fmt: skip
+    peak = rng.integers(0, arcs.size, len(data))
+
+    class Peaked:
+        node_arc_mm = arcs
+
+        def predict(self, strains: np.ndarray) -> dict[str, np.ndarray]:
+            n = strains.shape[0]
+            distribution = np.zeros((n, arcs.size))
+            distribution[np.arange(n), peak[:n]] = 1.0
+            return {
+                "force_distribution_n": distribution,
+                "force_location_mm": np.zeros(n),
+                "force_n": np.zeros(n),
+                "contact": np.zeros(n, bool),
+            }
+
+    errors = example.sample_errors(Peaked(), data, batch_size=1000)
+    contact = np.asarray(data.contact, dtype=bool)
+    at = arcs[peak]
+    expected = np.where(
+        second, np.minimum(np.abs(at - places[:, 0]), np.abs(at - places[:, 1])),
+        np.abs(at - places[:, 0]),
+    )  # fmt: skip
+    np.testing.assert_allclose(errors["nearest_contact_mm"][contact], expected[contact])
+    assert np.isnan(errors["nearest_contact_mm"][~contact]).all()
+    assert np.all(
+        errors["nearest_contact_mm"][contact] <= errors["argmax_location_error_mm"][contact]
+    )
+    assert np.any(
+        errors["nearest_contact_mm"][contact] < errors["argmax_location_error_mm"][contact]
+    )
+    bins = example.groups(errors, data.force_location_mm, "second")
+    np.testing.assert_array_equal(np.sum([rows for _, rows in bins], axis=0), contact.astype(int))
+    single = dict(bins)["one contact"]
+    np.testing.assert_array_equal(single, contact & ~second)

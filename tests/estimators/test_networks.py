@@ -83,6 +83,8 @@ def test_hyperparameter_overrides_make_tiny_networks() -> None:
         (lambda: build_network("fc", M, hidden=[3]), "hidden"),
         (lambda: build_network("fc", 2), "num_nodes"),
         (lambda: build_network("conv1d", 6, channels=[4, 4, 4]), "too few"),
+        (lambda: build_network("conv1d", M, kernel_size=4), "kernel_size must be odd"),
+        (lambda: build_network("conv1d", M, kernel_size=-1), "kernel_size must be odd"),
         (lambda: ShapeForceNet(FCEncoder(M), M, head="x"), "head"),
     ],
 )

@@ -11,6 +11,7 @@ import torch
 from synthetic_strains import make_dataset
 
 from estimators.checkpoints import load_checkpoint
+from estimators.data import StrainDataset
 from estimators.learned import LearnedEstimator
 from estimators.normalization import Normalization
 from estimators.training import (
@@ -240,3 +241,52 @@ def test_cli_kernel_size_reaches_the_network(data, tmp_path: Path) -> None:
     assert saved["config"]["hyperparameters"]["kernel_size"] == 5
     weights = [v for k, v in saved["model_state"].items() if k.endswith("weight") and v.ndim == 3]
     assert weights and all(w.shape[-1] == 5 for w in weights)
+
+
+def test_cli_force_target_reaches_the_loss(data, tmp_path: Path, capsys) -> None:
+    """``--force-target contacts`` trains on every recorded contact (the config says so and a
+    second contact changes the weights); a data set without the columns is refused.
+    ``--sigma-nodes`` reaches the config and is checked there."""
+    forces = data.contact_forces_n.copy()
+    places = data.contact_arcs_mm.copy()
+    second = data.contact & (data.force_location_mm > 60.0)
+    forces[second, 1] = 0.5 * data.force_n[second]
+    places[second, 1] = data.force_location_mm[second] - 40.0
+    recorded = StrainDataset(
+        **data._rows(),
+        node_arc_mm=data.node_arc_mm,
+        metadata=data.metadata,
+        contact_forces_n=forces,
+        contact_arcs_mm=places,
+    )
+    path = recorded.save(tmp_path / "contacts.npz")
+    base = ["--kind", "fc", "--data", str(path), "--epochs", "1", "--no-progress"]
+    for target in ("dominant", "contacts"):
+        out = tmp_path / f"{target}.pt"
+        assert main_train([*base, "--out", str(out), "--force-target", target]) == 0
+        assert load_checkpoint(out)["config"]["force_target"] == target
+        assert load_checkpoint(out)["config"]["sigma_nodes"] == 3.0
+    narrow = tmp_path / "narrow.pt"
+    assert main_train([*base, "--out", str(narrow), "--sigma-nodes", "1.5"]) == 0
+    assert load_checkpoint(narrow)["config"]["sigma_nodes"] == 1.5
+    with pytest.raises(SystemExit):
+        main_train([*base, "--out", str(narrow), "--sigma-nodes", "0", "--no-resume"])
+    assert "sigma_nodes must be > 0" in capsys.readouterr().err
+    a, b = weights(tmp_path / "dominant.pt"), weights(tmp_path / "contacts.pt")
+    assert any(not torch.equal(a[k], b[k]) for k in a)
+    old = data.save(tmp_path / "old.npz")
+    with pytest.raises(SystemExit):
+        main_train(
+            [
+                "--kind",
+                "fc",
+                "--data",
+                str(old),
+                "--out",
+                str(tmp_path / "x.pt"),
+                "--force-target",
+                "contacts",
+                "--no-progress",
+            ]
+        )
+    assert "regenerate it" in capsys.readouterr().err
