@@ -3,7 +3,9 @@
 Run: ``python benchmarks/bench_sensor.py`` with the package installed (or ``PYTHONPATH=.``
 from the repository root). Reports the median over repeats of
 
-* ``FBGSensor.measure`` (one profile, full noise model) and ``FBGSensor.ideal``,
+* ``FBGSensor.measure`` (one profile, full noise model), the same with the in-situ calibration
+  routine's correction (``in_situ=CalibrationFixture()``; the routine itself runs once per
+  reset, timed too), and ``FBGSensor.ideal``,
 * ``HelixStrainModel.strains_batch`` (many profiles on one arc grid), per call and per profile.
 
 On a loaded machine multi-threaded OpenBLAS makes the large-batch numbers erratic (threads spin
@@ -16,6 +18,7 @@ import numpy as np
 
 from fbg_env.sensing.calibration import Calibration
 from fbg_env.sensing.fiber_layout import FiberLayout
+from fbg_env.sensing.in_situ_calibration import CalibrationFixture
 from fbg_env.sensing.sensor import FBGSensor
 from fbg_env.sim.ground_truth import CurvatureProfile
 from fbg_env.utils.benchmark import median_seconds
@@ -39,6 +42,17 @@ def main() -> None:
 
     t = median_seconds(lambda: sensor.measure(profile, 0.05, rng), number=20000)
     print(f"FBGSensor.measure : {t * 1e6:8.2f} µs/call  {1 / t:12,.0f} measurements/s")
+    corrected = FBGSensor(
+        calibration=Calibration.from_device_seed(FiberLayout(), 1), in_situ=CalibrationFixture()
+    )
+    corrected.reset(rng)
+    t_in_situ = median_seconds(lambda: corrected.measure(profile, 0.05, rng), number=20000)
+    print(
+        f"  with in-situ    : {t_in_situ * 1e6:8.2f} µs/call  ({t_in_situ / t:.2f}x; the "
+        "correction and the temperature compensation)"
+    )
+    t = median_seconds(lambda: corrected.reset(rng), number=20)
+    print(f"  its routine     : {t * 1e3:8.2f} ms per reset (7 poses x 10 readings, the fit)")
     t = median_seconds(lambda: sensor.ideal(profile), number=20000)
     print(f"FBGSensor.ideal   : {t * 1e6:8.2f} µs/call  {1 / t:12,.0f} measurements/s")
 

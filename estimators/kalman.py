@@ -130,6 +130,7 @@ class KalmanSmoothedEstimator(Estimator):
         if not isinstance(base, Estimator):
             raise ValueError(f"KalmanSmoothedEstimator: base must be an Estimator, got {base!r}")
         super().__init__(base.num_nodes)
+        self.in_situ_strains = base.in_situ_strains  # it reads what its base reads
         if not isinstance(residuals, ResidualStats):
             raise ValueError(f"residuals must be a ResidualStats, got {residuals!r}")
         if residuals.num_nodes != self.num_nodes:

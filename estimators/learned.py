@@ -105,6 +105,7 @@ class LearnedEstimator(Estimator):
         )
         self.checkpoint_path = Path(checkpoint)
         self.metrics: dict[str, Any] = dict(content.get("metrics", {}))
+        self.in_situ_strains = bool(content.get("in_situ_strains", False))
         self.freeze()
 
     @classmethod

@@ -43,6 +43,10 @@ _TRAIN_FLAGS = {
     "conv1d_augmented": (
         "--kind conv1d --head components --shape-weight 30 --data data/static_wide.npz"
     ),
+    "conv1d_kidney_in_situ": (
+        "--kind conv1d --head components --location-weight 0.01 "
+        "--data data/kidney_train_mixed_in_situ.npz"
+    ),
     "paper_fc": "--kind fc --data data/static_paper.npz",
     "paper_lstm": "--kind lstm --data data/static_paper.npz",
     "paper_conv1d": "--kind conv1d --data data/static_paper.npz",
@@ -68,7 +72,9 @@ _TRAIN_FLAGS = {
 #: the ``paper_conv1d_components`` recipe on probe-bench data measured by devices of 2.5x the
 #: calibration spread and 5x the temperature offset. ``paper_conv1d_components_location_k5`` is
 #: ``paper_conv1d_components_location`` with convolutions 5 wide (the paper gives no kernel size;
-#: the reference rows use 3).
+#: the reference rows use 3). ``conv1d_kidney_in_situ`` is ``conv1d_kidney_location``'s recipe
+#: on strains read through the in-situ calibration routine
+#: (:mod:`fbg_env.sensing.in_situ_calibration`), which the env then runs on every device.
 LEARNED_KINDS = tuple(_TRAIN_FLAGS)
 
 
@@ -180,6 +186,12 @@ ONE_DEVICE = (
     "paper_conv1d_components_location_k5",
 )
 
+#: Networks that read strains through the in-situ calibration routine (``in_situ_strains``: the
+#: env runs it for them): another sensing pipeline, compared with the others on the same motions
+#: in their own tables (README, "Devices outside the training range"), so left out of
+#: :func:`default_estimators`.
+IN_SITU = ("conv1d_kidney_in_situ",)
+
 #: Estimators for control experiments only, left out of :func:`default_estimators`:
 #: ``oracle_contacts`` is the oracle with every contact in its force distribution (the same
 #: dominant contact, so the same observation as ``oracle`` unless the env's
@@ -189,12 +201,13 @@ CONTROL_EXPERIMENTS = ("oracle_contacts",)
 
 def default_estimators() -> tuple[str, ...]:
     """The names sweeps run by default (``fbg ablate``, ``fbg evaluate-estimators``): every
-    available one but the one-device reference networks (:data:`ONE_DEVICE`) and the control
-    experiments' variants (:data:`CONTROL_EXPERIMENTS`)."""
+    available one but the one-device reference networks (:data:`ONE_DEVICE`), the in-situ
+    pipeline's (:data:`IN_SITU`) and the control experiments' variants
+    (:data:`CONTROL_EXPERIMENTS`)."""
     return tuple(
         name
         for name in available_estimators()
-        if name.removesuffix(KALMAN_SUFFIX) not in (*ONE_DEVICE, *CONTROL_EXPERIMENTS)
+        if name.removesuffix(KALMAN_SUFFIX) not in (*ONE_DEVICE, *IN_SITU, *CONTROL_EXPERIMENTS)
     )
 
 

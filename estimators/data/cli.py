@@ -65,6 +65,12 @@ def build_parser() -> argparse.ArgumentParser:
         "paper's platform); default: a new device per sample (static, kidney) or trajectory",
     )
     parser.add_argument(
+        "--in-situ-calibration",
+        action="store_true",
+        help="run the in-situ calibration routine on every device (a few known bends before "
+        "use) and record the strains corrected to the nominal device's",
+    )
+    parser.add_argument(
         "--max-force",
         type=float,
         default=None,
@@ -136,6 +142,8 @@ def main_dataset(argv: Sequence[str] | None = None) -> int:
     count = args.samples if args.samples is not None else _DEFAULT_COUNTS[args.kind]
     seed = args.seed if args.seed is not None else _DEFAULT_SEEDS[args.kind]
     options = {} if args.device_seed is None else {"device_seed": args.device_seed}
+    if args.in_situ_calibration:
+        options["in_situ_calibration"] = True
     kidney_only = {  # flag: (generate_kidney argument, value)
         "--motion": ("motion", args.motion),
         "--anatomies": ("num_anatomies", args.anatomies),

@@ -231,6 +231,22 @@ class StrainDataset:
         return int(np.unique(self.sequence_id).size)
 
     @property
+    def in_situ_strains(self) -> bool:
+        """Whether the strains were corrected by the in-situ calibration routine (the
+        generator's ``in_situ_calibration``; for a concatenation, all its parts' setting).
+        ValueError if the parts disagree: a network cannot train on both."""
+        parts = self.metadata.get("parts")
+        if isinstance(parts, list) and parts:
+            flags = {bool(dict(part.get("generator", {})).get("in_situ", False)) for part in parts}
+            if len(flags) > 1:
+                raise ValueError(
+                    "this data set concatenates strains with and without the in-situ "
+                    "calibration routine; use one kind"
+                )
+            return flags.pop()
+        return bool(dict(self.metadata.get("generator", {})).get("in_situ", False))
+
+    @property
     def contacts_recorded(self) -> bool:
         """Whether ``contact_forces_n`` holds every contact the generator saw (False: only the
         dominant one, rebuilt for a file or caller from before the field)."""

@@ -147,6 +147,12 @@ def _check_device_spread(transfer_std_rel: float | None, angle_std_rad: float | 
     )
 
 
+def _check_in_situ(in_situ_calibration: bool) -> bool:
+    if not isinstance(in_situ_calibration, (bool, np.bool_)):
+        raise ValueError(f"in_situ_calibration must be a bool, got {in_situ_calibration!r}")
+    return bool(in_situ_calibration)
+
+
 def _check_device_seed(device_seed: int | None) -> int | None:
     if device_seed is None:
         return None
@@ -237,6 +243,7 @@ def generate_static(
     transfer_std_rel: float | None = None,
     angle_std_rad: float | None = None,
     device_seed: int | None = None,
+    in_situ_calibration: bool = False,
     backend: str = "local",
     ray_address: str | None = None,
 ) -> StrainDataset:
@@ -268,6 +275,9 @@ def generate_static(
         device_seed: one device for every sample, the calibration drawn from this seed (the
             paper's platform: one tube, calibrated once); None (default) draws a new device per
             sample.
+        in_situ_calibration: run the in-situ calibration routine on every device and record the
+            strains it corrects to the nominal device's
+            (:mod:`fbg_env.sensing.in_situ_calibration`; the same option of every generator).
         backend: ``"local"`` (this process or worker processes) or ``"ray"`` (one Ray task per
             chunk); the data set is the same, bitwise, on either
             (:mod:`fbg_env.utils.execution`).
@@ -298,6 +308,7 @@ def generate_static(
         transfer_std_rel=transfer_std_rel,
         angle_std_rad=angle_std_rad,
         device_seed=_check_device_seed(device_seed),
+        in_situ=_check_in_situ(in_situ_calibration),
     )
     return _generate(
         settings,
@@ -331,6 +342,7 @@ def generate_dynamic(
     contact_threshold_n: float = DEFAULT_CONTACT_THRESHOLD_N,
     mp_context: str = "spawn",
     device_seed: int | None = None,
+    in_situ_calibration: bool = False,
     backend: str = "local",
     ray_address: str | None = None,
 ) -> StrainDataset:
@@ -377,6 +389,7 @@ def generate_dynamic(
         min_force_n=float(min_force_n),
         sweep=sweep,
         device_seed=_check_device_seed(device_seed),
+        in_situ=_check_in_situ(in_situ_calibration),
     )
     return _generate(
         settings,
@@ -409,6 +422,7 @@ def generate_kidney(
     contact_threshold_n: float = DEFAULT_CONTACT_THRESHOLD_N,
     mp_context: str = "spawn",
     device_seed: int | None = None,
+    in_situ_calibration: bool = False,
     motion: str = "sweep",
     num_waypoints: int = 8,
     transfer_std_rel: float | None = None,
@@ -477,6 +491,7 @@ def generate_kidney(
         bend_speed_fraction=float(bend_speed_fraction),
         turn_back_force_n=float(turn_back_force_n),
         device_seed=_check_device_seed(device_seed),
+        in_situ=_check_in_situ(in_situ_calibration),
         motion=motion,
         num_waypoints=num_waypoints if motion == "waypoints" else 0,
         transfer_std_rel=transfer_std_rel,

@@ -16,6 +16,7 @@ import numpy as np
 
 from estimators.data.container import PAPER_INITIAL_BENDS_DEG, contact_columns
 from fbg_env.anatomy.clinical_kidney import sample_kidney
+from fbg_env.sensing.in_situ_calibration import CalibrationFixture
 from fbg_env.sensing.sensor import FBGSensor
 from fbg_env.sensing.sensor_noise import SensorNoiseConfig
 from fbg_env.sim.scenes import KidneyScene, ProbeScene
@@ -66,6 +67,8 @@ class GeneratorSettings:
     # one device for every sample (the paper's platform): its calibration seed; None = a new
     # device per sample / trajectory
     device_seed: int | None = None
+    # run the in-situ calibration routine on every device (its corrected strains are recorded)
+    in_situ: bool = False
 
     @classmethod
     def from_metadata(cls, metadata: dict) -> GeneratorSettings:
@@ -97,6 +100,8 @@ class SimulationProtocol:
             self.sensor = FBGSensor(noise=noise, randomize_calibration=True, **spread)
         else:
             self.sensor = FBGSensor.for_device(settings.device_seed, noise=noise, **spread)
+        if settings.in_situ:
+            self.sensor.in_situ = CalibrationFixture()
         if settings.kind == "kidney":
             scene = KidneyScene(
                 build_anatomies(settings.anatomy_seeds),

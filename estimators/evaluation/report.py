@@ -40,6 +40,7 @@ _DISPLAY = {
     "conv1d_kidney": "Conv1D kidney (components head, kidney data)",
     "conv1d_kidney_location": "Conv1D kidney, location loss (components head, kidney data)",
     "conv1d_augmented": "Conv1D augmented (components head, shape loss x30, 2.5x device spread)",
+    "conv1d_kidney_in_situ": "Conv1D kidney, location loss, in-situ calibrated strains",
     "paper_fc": "FC (one device)",
     "paper_lstm": "LSTM (one device)",
     "paper_conv1d": "Conv1D (one device)",
@@ -236,8 +237,8 @@ def main_evaluate(argv: Sequence[str] | None = None) -> int:
         "--estimators",
         nargs="+",
         default=None,
-        help="names (default: every available one but the oracle and the one-device "
-        "reference networks, paper_*)",
+        help="names (default: every available one but the oracle, the one-device "
+        "reference networks, paper_*, and the in-situ pipeline's, *_in_situ)",
     )
     parser.add_argument(
         "--checkpoint",

@@ -117,6 +117,7 @@ def train_estimator(
     if not isinstance(config, TrainConfig):
         raise ValueError(f"train_estimator: config must be a TrainConfig, got {config!r}")
     layout = dataset_layout(dataset)
+    in_situ = bool(getattr(dataset, "in_situ_strains", False))  # ValueError for a mix
     if len(dataset) < 2:
         raise ValueError(f"train_estimator: need >= 2 samples, got {len(dataset)}")
     previous_threads = torch.get_num_threads()
@@ -249,7 +250,11 @@ def train_estimator(
             layout,
             metrics,
             epoch=state["best_epoch"],
-            extra={"history": state["history"], "train_time_s": train_time},
+            extra={
+                "history": state["history"],
+                "train_time_s": train_time,
+                "in_situ_strains": in_situ,
+            },
         )
         if not keep_latest:
             latest.unlink(missing_ok=True)

@@ -17,6 +17,7 @@ from fbg_env.estimation import registry as estimator_registry
 from fbg_env.estimation.interface import Estimate, Estimator
 from fbg_env.rendering.renderer import SceneRenderer
 from fbg_env.sensing.fiber_layout import FiberLayout
+from fbg_env.sensing.in_situ_calibration import CalibrationFixture
 from fbg_env.sensing.sensor import FBGSensor
 from fbg_env.sensing.sensor_noise import SensorNoiseConfig
 from fbg_env.sim.ground_truth import GroundTruth
@@ -126,6 +127,7 @@ class FBGUreteroscopeEnv(gym.Env):
         reachable_tolerance_mm: float = DEFAULT_TOLERANCE_MM,
         dynamics: str = "pybullet",
         force_profile_bins: int = 0,
+        in_situ_calibration: bool | None = None,
     ) -> None:
         """Create the environment.
 
@@ -164,6 +166,11 @@ class FBGUreteroscopeEnv(gym.Env):
                 observation: the largest value of the estimate's force distribution in each of
                 P arc bins (:mod:`fbg_env.envs.observation`). 0 (default): the observation
                 carries the dominant contact only. Not with ``estimator="raw"``.
+            in_situ_calibration: run the in-situ calibration routine on every device at reset
+                and observe the strains it corrects to the nominal device's
+                (:mod:`fbg_env.sensing.in_situ_calibration`). None (default): when the
+                estimator expects such strains (its ``in_situ_strains``, e.g. a network trained
+                on a ``--in-situ-calibration`` data set).
         """
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
@@ -235,6 +242,14 @@ class FBGUreteroscopeEnv(gym.Env):
             dynamics=dynamics,
         )
         self.estimator_name, self.estimator = self._resolve_estimator(estimator)
+        if in_situ_calibration is None:
+            in_situ_calibration = bool(getattr(self.estimator, "in_situ_strains", False))
+        elif not isinstance(in_situ_calibration, (bool, np.bool_)):
+            raise TypeError(
+                f"in_situ_calibration must be a bool or None, got {in_situ_calibration!r}"
+            )
+        if in_situ_calibration:
+            self.sensor.in_situ = CalibrationFixture()
         kind = "raw" if self.estimator is None else "estimate"
         #: The observation type (its ``space``, ``encode`` and ``decode``).
         self.observer: ObservationType = make_observation(

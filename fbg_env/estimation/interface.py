@@ -80,6 +80,10 @@ class Estimator(ABC):
     #: estimator serves one env, a stateless one may serve a batch of envs in one call (the
     #: native vector env, :mod:`fbg_env.envs.ureteroscope_vector`).
     stateful: bool = False
+    #: Whether the estimator expects strains corrected by the in-situ calibration routine
+    #: (:mod:`fbg_env.sensing.in_situ_calibration`): the env then runs it on every device,
+    #: unless told otherwise (its ``in_situ_calibration`` argument).
+    in_situ_strains: bool = False
 
     def __init__(self, num_nodes: int) -> None:
         if isinstance(num_nodes, bool) or not isinstance(num_nodes, Integral):

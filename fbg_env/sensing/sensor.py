@@ -13,10 +13,16 @@ Device calibration, three ways:
 * ``FBGSensor(randomize_calibration=True)`` -- a new device drawn at every :meth:`FBGSensor.reset`
   from the episode generator (domain randomisation / many-device data sets).
 
+In-situ calibration (``in_situ=CalibrationFixture()``,
+:mod:`fbg_env.sensing.in_situ_calibration`): at every :meth:`reset` the sensor runs the routine
+on its device (a few known bends before use) and from then on :meth:`measure` returns the
+strains as the nominal device would have read them (:attr:`FBGSensor.in_situ_calibration`).
+
 Randomness: every draw comes from the ``np.random.Generator`` passed to :meth:`reset` and
 :meth:`measure`. At reset the order is: device calibration (if randomised), temperature offset (if
-temperature errors are active), dead gratings (if dropout_probability > 0). Per measurement: the
-temperature step, then the noise.
+temperature errors are active), dead gratings (if dropout_probability > 0); the in-situ routine
+(if enabled) reads from a child generator (``rng.spawn``), leaving the episode's stream and
+temperature as they would be without it. Per measurement: the temperature step, then the noise.
 """
 
 from __future__ import annotations
@@ -34,6 +40,11 @@ from fbg_env.sensing.calibration import (
     check_spread,
 )
 from fbg_env.sensing.fiber_layout import FiberLayout
+from fbg_env.sensing.in_situ_calibration import (
+    CalibrationFixture,
+    InSituCalibration,
+    calibrate_in_situ,
+)
 from fbg_env.sensing.sensor_noise import SensorNoiseConfig, TemperatureDrift
 from fbg_env.sensing.strain_model import HelixStrainModel
 from fbg_env.sensing.wavelength import (
@@ -78,6 +89,8 @@ class FBGSensor:
         poisson_ratio: Poisson ratio of the tube (silicone ~0.49) for the nominal/drawn devices.
         bragg_wavelength_nm: Bragg wavelength for :meth:`wavelength_shift_pm`, nm.
         photoelastic: photo-elastic coefficient p_e for :meth:`wavelength_shift_pm`.
+        in_situ: the in-situ calibration routine's fixture, run at every :meth:`reset`; None
+            (default): none, the strains as the device reads them.
     """
 
     def __init__(
@@ -94,6 +107,7 @@ class FBGSensor:
         poisson_ratio: float = SILICONE_POISSON_RATIO,
         bragg_wavelength_nm: float = DEFAULT_BRAGG_WAVELENGTH_NM,
         photoelastic: float = DEFAULT_PHOTOELASTIC,
+        in_situ: CalibrationFixture | None = None,
     ) -> None:
         layout = FiberLayout() if layout is None else layout
         noise = SensorNoiseConfig() if noise is None else noise
@@ -124,6 +138,10 @@ class FBGSensor:
         self._any_dead = False
         self._apparent_ue_per_c = noise.apparent_strain_ue_per_c
         self._was_reset = False
+        if in_situ is not None and not isinstance(in_situ, CalibrationFixture):
+            raise ValueError(f"FBGSensor: in_situ must be a CalibrationFixture, got {in_situ!r}")
+        self.in_situ = in_situ
+        self._in_situ: InSituCalibration | None = None
 
     @classmethod
     def for_device(
@@ -182,6 +200,11 @@ class FBGSensor:
         return self._apparent_ue_per_c * self.temperature_c
 
     @property
+    def in_situ_calibration(self) -> InSituCalibration | None:
+        """The current device's in-situ fit (None without the routine or before a reset)."""
+        return self._in_situ
+
+    @property
     def dead_gratings(self) -> np.ndarray:
         """(M,) bool, True where the grating reads NaN this episode."""
         return self._dead.copy()
@@ -208,6 +231,26 @@ class FBGSensor:
             self._dead = np.zeros(self.num_samples, dtype=bool)
         self._any_dead = bool(self._dead.any())
         self._was_reset = True
+        self._in_situ = None  # the routine reads the device as it is
+        if self.in_situ is not None:
+            self._in_situ = self._run_in_situ(rng)
+
+    def _run_in_situ(self, rng: np.random.Generator) -> InSituCalibration:
+        """The in-situ routine on the current device. Its readings draw from a child of ``rng``
+        (``Generator.spawn``: the episode's own stream is not advanced, so the episode is the
+        one it would be without the routine), and the temperature walk is put back where the
+        reset left it (the routine runs before use, not during the episode)."""
+        try:
+            child = rng.spawn(1)[0]
+        except (TypeError, ValueError) as error:
+            raise ValueError(
+                "FBGSensor: the in-situ routine needs a generator made from a seed "
+                f"(np.random.default_rng(seed) or a gymnasium env's np_random): {error}"
+            ) from error
+        temperature = self._temperature._temperature_c
+        fit = calibrate_in_situ(self, child, self.in_situ)
+        self._temperature._temperature_c = temperature
+        return fit
 
     def ideal(self, profile: CurvatureProfile) -> np.ndarray:
         """Noise-free gauge-averaged strains (M,) µε with the current device calibration."""
@@ -229,15 +272,16 @@ class FBGSensor:
         dt_s = _checked_dt(dt_s, "FBGSensor.measure")
         strains, kappa = self._model.evaluate(profile, self._calibration)
         noise = self._noise
-        if not noise.enabled:
-            return strains
-        if noise.temperature_enabled:
-            strains += self._apparent_ue_per_c * self._temperature.step(dt_s, rng)
-        if noise.white_noise_ue > 0.0 or noise.curvature_noise_ue_per_inv_m > 0.0:
-            std = np.hypot(noise.white_noise_ue, noise.curvature_noise_ue_per_inv_m * kappa)
-            strains += std * rng.standard_normal(self.num_samples)
-        if noise.dropout_probability > 0.0 and self._any_dead:
-            strains[self._dead] = np.nan
+        if noise.enabled:
+            if noise.temperature_enabled:
+                strains += self._apparent_ue_per_c * self._temperature.step(dt_s, rng)
+            if noise.white_noise_ue > 0.0 or noise.curvature_noise_ue_per_inv_m > 0.0:
+                std = np.hypot(noise.white_noise_ue, noise.curvature_noise_ue_per_inv_m * kappa)
+                strains += std * rng.standard_normal(self.num_samples)
+            if noise.dropout_probability > 0.0 and self._any_dead:
+                strains[self._dead] = np.nan
+        if self._in_situ is not None:
+            return self._in_situ.correct(strains)
         return strains
 
     def wavelength_shift_pm(self, strains_ue: np.ndarray) -> np.ndarray:

@@ -11,6 +11,9 @@ in one :meth:`SensorBatch.measure` call. Each row is the bits its sensor's own `
 * the noise takes each sensor's draws from its own generator in its own order (the temperature
   step, then the M normal draws), and adds them element by element as ``measure`` does.
 
+A sensor with an in-situ calibration (``FBGSensor(in_situ=...)``) has its row corrected by it,
+as its ``measure`` does.
+
 Every sensor must share one layout, gauge count and noise configuration (the sub-envs of one
 vector env do); the devices (calibrations) may differ, and each one's operators are restacked
 only when its calibration changes (a new device at reset).
@@ -93,7 +96,7 @@ class SensorBatch:
         kappa = np.hypot(mean[:, 0], mean[:, 1])
         noise = sensors[0].noise
         if not noise.enabled:
-            return strains
+            return self._in_situ_corrected(sensors, strains)
         if noise.temperature_enabled:
             drift = np.array(
                 [
@@ -110,6 +113,15 @@ class SensorBatch:
             for k, sensor in enumerate(sensors):
                 if sensor._any_dead:
                     strains[k, sensor._dead] = np.nan
+        return self._in_situ_corrected(sensors, strains)
+
+    @staticmethod
+    def _in_situ_corrected(sensors: Sequence[FBGSensor], strains: np.ndarray) -> np.ndarray:
+        """Each row corrected by its sensor's in-situ calibration, if it has one (row by row:
+        the single sensor's own product, so the bits are its ``measure``'s)."""
+        for k, sensor in enumerate(sensors):
+            if sensor.in_situ_calibration is not None:
+                strains[k] = sensor.in_situ_calibration.correct(strains[k])
         return strains
 
     def _load_operators(self, rows: Sequence[int], profiles: Sequence[CurvatureProfile]) -> None:

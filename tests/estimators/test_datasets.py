@@ -325,6 +325,11 @@ def test_cli_generates_and_saves(tmp_path: Path, capsys: pytest.CaptureFixture[s
     )
     assert code == 0 and len(StrainDataset.load(out)) == 2
     assert json.loads(capsys.readouterr().out)["stats"]["rows"] == 2
+    assert not StrainDataset.load(out).in_situ_strains
+    flagged = tmp_path / "in_situ.npz"
+    argv = ["static", "--out", str(flagged), "--samples", "2", "--workers", "1", "--no-progress"]
+    assert main_dataset([*argv, "--in-situ-calibration"]) == 0
+    assert StrainDataset.load(flagged).in_situ_strains
 
 
 # ---------------------------------------------------------------------- one device, waypoints
@@ -354,6 +359,24 @@ def test_device_seed_gives_one_device_for_every_sample() -> None:
     for bad in (-1, 1.5, True):
         with pytest.raises(ValueError, match="device_seed must be an int >= 0 or None"):
             generate_static(1, seed=0, workers=1, device_seed=bad, **FAST)
+
+
+def test_in_situ_calibration_measures_the_same_setups_corrected() -> None:
+    """``in_situ_calibration=True``: the same setups and labels (the routine draws from a child
+    generator), strains corrected toward the nominal device's, and the flag in the metadata and
+    on the data set; concatenating it with raw strains is refused for training."""
+    raw = generate_static(3, seed=5, workers=1, **FAST)
+    fixed = generate_static(3, seed=5, workers=1, in_situ_calibration=True, **FAST)
+    assert fixed.metadata["generator"]["in_situ"] is True and fixed.in_situ_strains
+    assert not raw.in_situ_strains
+    for name in ("tip_mm", "force_n", "curvature_vector_per_m", "temperature_c"):
+        np.testing.assert_array_equal(getattr(fixed, name), getattr(raw, name), err_msg=name)
+    assert not np.allclose(fixed.strains_ue, raw.strains_ue)
+    assert StrainDataset.concatenate([fixed, fixed]).in_situ_strains
+    with pytest.raises(ValueError, match="with and without the in-situ"):
+        _ = StrainDataset.concatenate([fixed, raw]).in_situ_strains
+    with pytest.raises(ValueError, match="in_situ_calibration must be a bool"):
+        generate_static(1, seed=0, workers=1, in_situ_calibration="yes", **FAST)
 
 
 def test_kidney_waypoints_roam_the_actuator_range_and_back_off_at_the_limit(

@@ -125,14 +125,20 @@ def test_register_estimator_adds_a_name(monkeypatch) -> None:
 
 
 def test_sweeps_leave_out_the_one_device_reference_networks() -> None:
-    from estimators.registry import CONTROL_EXPERIMENTS, ONE_DEVICE, default_estimators
+    from estimators.registry import CONTROL_EXPERIMENTS, IN_SITU, ONE_DEVICE, default_estimators
 
     defaults = default_estimators()
     assert set(defaults) <= set(available_estimators())
     for name in available_estimators():
         base = name.removesuffix("+kalman")
-        assert (name in defaults) == (base not in (*ONE_DEVICE, *CONTROL_EXPERIMENTS)), name
+        left_out = (*ONE_DEVICE, *IN_SITU, *CONTROL_EXPERIMENTS)
+        assert (name in defaults) == (base not in left_out), name
     assert "oracle" in defaults and "model" in defaults
+    # the in-situ networks say so (the env runs the routine for them), and only they
+    for name in available_estimators():
+        base = name.removesuffix("+kalman")
+        if base in registry.LEARNED_KINDS:
+            assert make_estimator(name).in_situ_strains == (base in IN_SITU), name
 
 
 def test_each_shipped_checkpoint_was_trained_with_its_registered_flags() -> None:
@@ -154,6 +160,10 @@ def test_each_shipped_checkpoint_was_trained_with_its_registered_flags() -> None
         assert (config["kind"], config["head"]) == (args.kind, args.head), kind
         assert config["shape_weight"] == args.shape_weight, kind
         assert config.get("location_weight", 0.0) == args.location_weight, kind
+        assert config.get("force_target", "dominant") == args.force_target, kind
+        assert config.get("sigma_nodes", 3.0) == args.sigma_nodes, kind
+        in_situ = load_checkpoint(registry.checkpoint_path(kind)).get("in_situ_strains", False)
+        assert in_situ == ("in_situ" in args.data[0].name), kind
         default = DEFAULT_HYPERPARAMETERS["conv1d"]["kernel_size"]
         kernel = default if args.kernel_size is None else args.kernel_size
         if config["kind"] == "conv1d":

@@ -139,7 +139,7 @@ def test_location_divergence_scores_where_not_how_much() -> None:
     predicted = _gaussians([3], [0.2]).requires_grad_()
     empty = location_divergence(predicted, torch.zeros(1, 40))
     empty.backward()
-    assert float(empty) == 0.0 and predicted.grad is not None
+    assert float(empty.detach()) == 0.0 and predicted.grad is not None
 
 
 def test_location_weight_adds_its_term_only_when_set(data) -> None:
@@ -290,3 +290,27 @@ def test_cli_force_target_reaches_the_loss(data, tmp_path: Path, capsys) -> None
             ]
         )
     assert "regenerate it" in capsys.readouterr().err
+
+
+def test_a_network_trained_on_in_situ_strains_says_so(data, tmp_path: Path) -> None:
+    """The checkpoint records whether its strains came through the in-situ calibration routine
+    (the data set's generator setting); the loaded estimator and its Kalman wrapper expose it,
+    so the env knows to run the routine."""
+    from estimators.kalman import KalmanSmoothedEstimator
+    from estimators.residual_stats import ResidualStats
+
+    generator = {**data.metadata.get("generator", {}), "in_situ": True}
+    metadata = {**data.metadata, "generator": generator}
+    flagged = StrainDataset(**data._rows(), node_arc_mm=data.node_arc_mm, metadata=metadata)
+    config = TrainConfig(kind="fc", max_epochs=1, num_threads=1)
+    for dataset, expected in ((data, False), (flagged, True)):
+        out = tmp_path / f"{expected}.pt"
+        train_estimator(dataset, config, out, progress=False)
+        assert load_checkpoint(out)["in_situ_strains"] is expected
+        network = LearnedEstimator(out)
+        assert network.in_situ_strains is expected
+        residuals = ResidualStats(np.full((network.num_nodes, 2), 1.0), 0.01, 4.0, 10)
+        assert KalmanSmoothedEstimator(network, residuals).in_situ_strains is expected
+    mixed = StrainDataset.concatenate([flagged, data])
+    with pytest.raises(ValueError, match="with and without the in-situ"):
+        train_estimator(mixed, config, tmp_path / "mixed.pt", progress=False)

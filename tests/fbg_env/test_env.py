@@ -302,3 +302,43 @@ def test_force_profile_bins_are_checked_by_the_env() -> None:
         gym.make("FBGUreteroscope-v0", estimator="raw", force_profile_bins=4)
     with pytest.raises(ValueError, match="force_profile_bins must be an int >= 0"):
         gym.make("FBGUreteroscope-v0", force_profile_bins=-2)
+
+
+def test_in_situ_calibration_follows_the_estimator_unless_told() -> None:
+    """An estimator that expects in-situ-corrected strains gets them (the sensor runs the
+    routine at every reset, and the observed strains are the corrected ones); ``False`` turns
+    it off, ``True`` turns it on for any estimator; the trajectory is otherwise the same."""
+    from estimators.registry import make_estimator
+
+    def fit_of(environment):
+        return environment.sensor.in_situ_calibration
+
+    class Corrected(type(make_estimator("oracle"))):
+        in_situ_strains = True
+
+    wanted = FBGUreteroscopeEnv(estimator=Corrected(40))
+    refused = FBGUreteroscopeEnv(estimator=Corrected(40), in_situ_calibration=False)
+    forced = FBGUreteroscopeEnv(estimator="raw", in_situ_calibration=True)
+    plain = FBGUreteroscopeEnv(estimator="raw")
+    assert wanted.sensor.in_situ is not None and forced.sensor.in_situ is not None
+    assert refused.sensor.in_situ is None and plain.sensor.in_situ is None
+    _, first = forced.reset(seed=3)
+    _, second = plain.reset(seed=3)
+    fit = fit_of(forced)
+    np.testing.assert_allclose(
+        first["strains_ue"], fit.correct(second["strains_ue"]), rtol=0, atol=1e-9
+    )
+    assert fit is not None and plain.sensor.in_situ_calibration is None
+    for _ in range(10):
+        action = np.array([1.0, 0.0, 0.6])
+        _, _, _, _, info_forced = forced.step(action)
+        _, _, _, _, info_plain = plain.step(action)
+        assert info_forced["contact_force_n"] == info_plain["contact_force_n"]
+        np.testing.assert_allclose(
+            info_forced["strains_ue"], fit.correct(info_plain["strains_ue"]), rtol=0, atol=1e-9
+        )
+        assert np.abs(info_forced["strains_ue"] - info_plain["strains_ue"]).max() > 1.0
+    with pytest.raises(TypeError, match="in_situ_calibration must be a bool or None"):
+        FBGUreteroscopeEnv(in_situ_calibration="yes")
+    for environment in (wanted, refused, forced, plain):
+        environment.close()

@@ -242,3 +242,42 @@ def test_bad_inputs_raise() -> None:
     # A profile with non-finite values cannot even be built.
     with pytest.raises(ValueError, match="finite"):
         CurvatureProfile.constant(120.0, float("nan"))
+
+
+def test_in_situ_routine_at_reset_makes_the_device_read_as_the_nominal_one() -> None:
+    """``FBGSensor(in_situ=...)``: every reset fits the new device, and measure returns what the
+    nominal device would read (exactly, for a constant bend without noise); ``ideal`` stays the
+    device's own strains. Without the option nothing changes."""
+    from fbg_env.sensing.in_situ_calibration import CalibrationFixture, constant_profile
+
+    plain = FBGSensor(noise=SensorNoiseConfig.off(), randomize_calibration=True)
+    sensor = FBGSensor(
+        noise=SensorNoiseConfig.off(), randomize_calibration=True, in_situ=CalibrationFixture()
+    )
+    assert sensor.in_situ_calibration is None
+    bend = constant_profile(sensor.layout, np.array([25.0, -40.0]))
+    wanted = sensor.model.strains(bend, sensor.nominal_calibration)
+    fits = []
+    for seed in (0, 1):
+        plain.reset(np.random.default_rng(seed))
+        sensor.reset(np.random.default_rng(seed))
+        fits.append(sensor.in_situ_calibration)
+        np.testing.assert_array_equal(sensor.calibration.transfer, plain.calibration.transfer)
+        raw = plain.measure(bend, 0.05, np.random.default_rng(0))
+        assert np.abs(raw - wanted).mean() > 5.0
+        np.testing.assert_array_equal(sensor.ideal(bend), raw)
+        np.testing.assert_allclose(
+            sensor.measure(bend, 0.05, np.random.default_rng(0)), wanted, rtol=0, atol=1e-8
+        )
+    assert fits[0] is not fits[1]  # a new device, a new fit
+    with pytest.raises(ValueError, match="in_situ must be a CalibrationFixture"):
+        FBGSensor(in_situ=True)
+    # the routine leaves the episode as it would be without it: the generator's stream and the
+    # temperature (noise on)
+    noisy = FBGSensor(randomize_calibration=True, in_situ=CalibrationFixture())
+    quiet = FBGSensor(randomize_calibration=True)
+    a, b = np.random.default_rng(7), np.random.default_rng(7)
+    noisy.reset(a)
+    quiet.reset(b)
+    assert noisy.temperature_c == quiet.temperature_c != 0.0
+    assert a.random() == b.random()

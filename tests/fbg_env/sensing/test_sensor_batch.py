@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from fbg_env.sensing.fiber_layout import FiberLayout
+from fbg_env.sensing.in_situ_calibration import CalibrationFixture
 from fbg_env.sensing.sensor import FBGSensor
 from fbg_env.sensing.sensor_batch import SensorBatch
 from fbg_env.sensing.sensor_noise import SensorNoiseConfig
@@ -23,24 +24,32 @@ def _profile(rng: np.random.Generator, knots: np.ndarray) -> CurvatureProfile:
     )
 
 
-def _sensors(noise: SensorNoiseConfig, count: int) -> list[FBGSensor]:
-    return [FBGSensor(noise=noise, randomize_calibration=True) for _ in range(count)]
+def _sensors(
+    noise: SensorNoiseConfig, count: int, in_situ: CalibrationFixture | None = None
+) -> list[FBGSensor]:
+    return [
+        FBGSensor(noise=noise, randomize_calibration=True, in_situ=in_situ) for _ in range(count)
+    ]
 
 
 @pytest.mark.parametrize(
-    "noise",
+    ("noise", "in_situ"),
     [
-        SensorNoiseConfig(dropout_probability=0.2),  # noise, temperature and dead gratings
-        SensorNoiseConfig(temperature_enabled=False),
-        SensorNoiseConfig.off(),
+        (SensorNoiseConfig(dropout_probability=0.2), None),  # noise, temperature, dead gratings
+        (SensorNoiseConfig(temperature_enabled=False), None),
+        (SensorNoiseConfig.off(), None),
+        (SensorNoiseConfig(dropout_probability=0.2), CalibrationFixture()),
+        (SensorNoiseConfig.off(), CalibrationFixture()),
     ],
 )
-def test_each_row_is_its_sensors_own_measurement_bit_for_bit(noise: SensorNoiseConfig) -> None:
+def test_each_row_is_its_sensors_own_measurement_bit_for_bit(
+    noise: SensorNoiseConfig, in_situ: CalibrationFixture | None
+) -> None:
     """Four devices (each drawn at reset), through new devices at a second reset, for all rows
     and for a subset in another order: the same strains, NaN included, and the same draws
-    left in each generator as measuring one sensor at a time."""
+    left in each generator as measuring one sensor at a time; with the in-situ routine too."""
     knots = np.linspace(0.0, 120.0, 24)
-    alone, together = _sensors(noise, 4), _sensors(noise, 4)
+    alone, together = _sensors(noise, 4, in_situ), _sensors(noise, 4, in_situ)
     batch = SensorBatch(together)
     rng = np.random.default_rng(3)
     for episode in range(2):
@@ -61,6 +70,9 @@ def test_each_row_is_its_sensors_own_measurement_bit_for_bit(noise: SensorNoiseC
             assert a.random() == b.random()  # the same number of draws
     if noise.dropout_probability > 0:
         assert any(sensor.dead_gratings.any() for sensor in together)
+    assert all(
+        (sensor.in_situ_calibration is not None) == (in_situ is not None) for sensor in together
+    )
 
 
 def test_bad_batches_and_arguments_are_refused() -> None:
