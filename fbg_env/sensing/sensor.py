@@ -247,9 +247,9 @@ class FBGSensor:
                 "FBGSensor: the in-situ routine needs a generator made from a seed "
                 f"(np.random.default_rng(seed) or a gymnasium env's np_random): {error}"
             ) from error
-        temperature = self._temperature._temperature_c
+        temperature = self._temperature.temperature_c
         fit = calibrate_in_situ(self, child, self.in_situ)
-        self._temperature._temperature_c = temperature
+        self._temperature.restore(temperature)
         return fit
 
     def ideal(self, profile: CurvatureProfile) -> np.ndarray:

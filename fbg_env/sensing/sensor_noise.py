@@ -158,6 +158,14 @@ class TemperatureDrift:
         """Current deviation from the zeroing temperature, °C."""
         return self._temperature_c
 
+    def restore(self, temperature_c: float) -> None:
+        """Put the walk back at ``temperature_c`` (°C), e.g. after a calibration routine that
+        ran outside the episode (:meth:`FBGSensor.reset
+        <fbg_env.sensing.sensor.FBGSensor.reset>` with ``in_situ``)."""
+        if not math.isfinite(temperature_c):
+            raise ValueError(f"TemperatureDrift.restore: expected a finite °C, got {temperature_c}")
+        self._temperature_c = float(temperature_c)
+
     def reset(self, rng: np.random.Generator) -> float:
         """Draw the episode's initial offset (one normal draw); returns it, °C."""
         self._temperature_c = self.offset_std_c * float(rng.standard_normal())

@@ -236,22 +236,29 @@ def test_location_error_over_strong_contacts_leaves_out_the_light_ones(data) -> 
     assert "contacts >=" not in format_table({"x": result}).splitlines()[0]
 
 
+def _errors_by_force_example():
+    """``examples/errors_by_force.py`` loaded as a module, and its path."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "examples" / "errors_by_force.py"
+    spec = importlib.util.spec_from_file_location("errors_by_force", path)
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    return example, path
+
+
 def test_errors_by_force_example_scores_misses_as_the_tables_do(tmp_path) -> None:
     """``examples/errors_by_force.py``: a contact the network reports is scored at its reported
     location both ways; one it misses costs its whole arc position as reported and only the
     argmax's error by the paper's rule (the accuracy tables'); rows without contact have no
     location error; the force error is in mN. The script rejects a missing data file with exit
     status 2."""
-    import importlib.util
     import subprocess
     import sys
-    from pathlib import Path
 
-    root = Path(__file__).resolve().parents[2]
-    path = root / "examples" / "errors_by_force.py"
-    spec = importlib.util.spec_from_file_location("errors_by_force", path)
-    example = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(example)
+    example, path = _errors_by_force_example()
+    root = path.parents[1]
     data = make_dataset(60, seed=4, contact_probability=0.8)
     arcs = np.asarray(data.node_arc_mm)
     rng = np.random.default_rng(0)
@@ -323,15 +330,9 @@ def test_errors_by_force_example_scores_the_nearest_contact_and_bins_by_the_seco
     distance to the closest of the row's contacts (never more than to the dominant one), and
     the ``second`` bins (the second contact's share of the largest's force) partition the
     contact rows, single contacts in their own bin."""
-    import importlib.util
-    from pathlib import Path
-
     from estimators.data import StrainDataset
 
-    path = Path(__file__).resolve().parents[2] / "examples" / "errors_by_force.py"
-    spec = importlib.util.spec_from_file_location("errors_by_force", path)
-    example = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(example)
+    example, _ = _errors_by_force_example()
     base = make_dataset(60, seed=4, contact_probability=0.8)
     arcs = np.asarray(base.node_arc_mm)
     rng = np.random.default_rng(1)

@@ -124,3 +124,7 @@ def test_temperature_offset_and_drift_statistics() -> None:
         drift.step(-0.1, rng)
     with pytest.raises(ValueError, match="offset_std_c"):
         TemperatureDrift(-1.0, 0.1)
+    drift.restore(0.75)  # the walk goes on from where it is put back
+    assert drift.temperature_c == 0.75 and drift.step(0.0, rng) == 0.75
+    with pytest.raises(ValueError, match="expected a finite"):
+        drift.restore(float("nan"))
