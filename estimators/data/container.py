@@ -156,7 +156,8 @@ class StrainDataset:
             if name in _OPTIONAL_FIELDS and getattr(self, name) is None:
                 continue  # rebuilt from the dominant contact below
             raw = np.asarray(getattr(self, name))
-            expected = (n, *(m if t == "M" else t if t != "K" else CONTACTS_PER_ROW for t in tail))
+            sizes = {"M": m, "K": CONTACTS_PER_ROW}
+            expected = (n, *(sizes.get(t, t) for t in tail))
             if raw.shape != expected:
                 raise ValueError(
                     f"StrainDataset.{name}: expected shape {expected} (N={n}, M={m}), "
