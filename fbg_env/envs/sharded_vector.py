@@ -1,23 +1,28 @@
-"""The native vector env spread over worker processes: one batched shard of scopes per core.
+"""The native vector env spread over processes: one batched shard of scopes per core.
 
 ``gym.make_vec("FBGUreteroscope-v0", num_envs=16, vectorization_mode="vector_entry_point",
 num_workers=2)`` makes a :class:`ShardedVectorEnv`. Sub-envs ``0 .. N-1`` are split into
-``num_workers`` contiguous shards (sizes differing by at most one). Each worker process holds an
-in-process :class:`~fbg_env.envs.ureteroscope_vector.FBGUreteroscopeVectorEnv` of its shard, with
-its batched physics and one estimator call per step for the shard. The parent sends each shard
-its rows of the actions, the workers step at the same time, and the parent joins their
-observations, rewards, flags and ``info`` dicts into those of one vector env of N.
+``num_workers`` contiguous shards (sizes differing by at most one). Shard 0 is stepped in this
+process, by an in-process :class:`~fbg_env.envs.ureteroscope_vector.FBGUreteroscopeVectorEnv`
+of its scopes; each other shard by one worker process holding such an env of its own (its
+batched physics, one estimator call per step for the shard). A step sends each worker its rows
+of the actions, steps shard 0 here while the workers step theirs, and joins the shards'
+observations, rewards, flags and ``info`` dicts into those of one vector env of N. With
+``num_workers=2`` on 2 cores that is this process and one worker, one core each
+(``benchmarks/bench_vector_env.py`` compares it with the in-process env of the same N).
 
 Everything a user sees is that of the in-process vector env of the same N: sub-env ``i`` is
 seeded ``seed + i``, the autoreset modes and ``info`` layout are the same (the tests hold a
 sharded env equal to the unsharded one, info dicts included). What differs:
 
-* there is no ``envs`` list in this process; ``call``, ``get_attr`` and ``set_attr`` (and
+* there is no ``envs`` list; ``call``, ``get_attr`` and ``set_attr`` (and
   :meth:`ShardedVectorEnv.call_at` / :meth:`ShardedVectorEnv.set_attr_at` for some sub-envs)
-  run in the workers and return what pickles;
-* the estimator must be a registry name (each worker builds its own);
+  run where the sub-env lives: shard 0's return its objects themselves, a worker's return what
+  pickles (copies), and a worker's errors come back as a ``RuntimeError``;
+* the estimator must be a registry name (each process builds its own);
 * each worker runs single-threaded (``OMP_NUM_THREADS`` and friends are 1 when it starts, and
-  torch is told one thread): the parallelism is the workers'.
+  torch is told one thread): the parallelism is the shards'. This process keeps its own thread
+  settings; set ``OMP_NUM_THREADS=1`` so that its BLAS does not compete with the workers.
 
 Workers start with the ``spawn`` method by default (``start_method``): nothing of the parent's
 state (pybullet clients, torch threads) is inherited. A worker that raises sends its error back,
@@ -118,8 +123,29 @@ def _single_threaded_environment() -> Iterator[None]:
                 os.environ[name] = value
 
 
+def serve(env: FBGUreteroscopeVectorEnv, command: str, payload: Any) -> Any:
+    """What a shard's vector env ``env`` returns for ``(command, payload)``: ``"step"``
+    (actions), ``"reset"`` ((seeds, options)), ``"call"`` ((indices, name, args, kwargs)),
+    ``"get_attr"`` (name) or ``"set_attr"`` ((indices, name, value))."""
+    if command == "step":
+        return env.step(payload)
+    if command == "reset":
+        seeds, options = payload
+        return env.reset(seed=seeds, options=options)
+    if command == "call":
+        indices, name, args, kwargs = payload
+        return env.call_at(indices, name, *args, **kwargs)
+    if command == "get_attr":
+        return env.get_attr(payload)
+    if command == "set_attr":
+        indices, name, value = payload
+        return env.set_attr_at(indices, name, value)
+    raise ValueError(f"unknown command {command!r}")
+
+
 def _worker(connection: Connection, num_envs: int, kwargs: dict[str, Any], cpu: int | None) -> None:
-    """A worker's loop: build the shard's vector env, then serve ``(command, payload)``."""
+    """A worker's loop: build the shard's vector env, then serve ``(command, payload)``
+    (:func:`serve`, and ``"close"``)."""
     try:
         import torch
 
@@ -127,9 +153,7 @@ def _worker(connection: Connection, num_envs: int, kwargs: dict[str, Any], cpu: 
         if cpu is not None and hasattr(os, "sched_setaffinity"):
             os.sched_setaffinity(0, {cpu})
         env = FBGUreteroscopeVectorEnv(num_envs=num_envs, **kwargs)
-        connection.send(
-            ("ok", (env.single_observation_space, env.single_action_space, env.metadata))
-        )
+        connection.send(("ok", None))
     except BaseException:  # reported to the parent, which raises it
         connection.send(("error", traceback.format_exc()))
         connection.close()
@@ -140,44 +164,31 @@ def _worker(connection: Connection, num_envs: int, kwargs: dict[str, Any], cpu: 
         except EOFError:  # the parent went away
             break
         try:
-            if command == "step":
-                result = env.step(payload)
-            elif command == "reset":
-                seeds, options = payload
-                result = env.reset(seed=seeds, options=options)
-            elif command == "call":
-                indices, name, args, kwargs_ = payload
-                result = env.call_at(indices, name, *args, **kwargs_)
-            elif command == "get_attr":
-                result = env.get_attr(payload)
-            elif command == "set_attr":
-                indices, name, value = payload
-                result = env.set_attr_at(indices, name, value)
-            elif command == "close":
+            if command == "close":
                 env.close()
                 connection.send(("ok", None))
                 break
-            else:
-                raise ValueError(f"unknown command {command!r}")
-            connection.send(("ok", result))
+            connection.send(("ok", serve(env, command, payload)))
         except BaseException:  # reported to the parent, which raises it
             connection.send(("error", traceback.format_exc()))
     connection.close()
 
 
 class ShardedVectorEnv(VectorEnv):
-    """``num_envs`` FBGUreteroscope-v0 envs stepped in ``num_workers`` processes (see the module
-    docstring).
+    """``num_envs`` FBGUreteroscope-v0 envs stepped in ``num_workers`` shards, shard 0 in this
+    process and each other one in a worker process (see the module docstring).
 
     Args:
         num_envs: sub-envs, >= 1.
-        num_workers: worker processes, in [1, num_envs] (each steps a contiguous shard).
+        num_workers: shards, in [1, num_envs] (each a contiguous range of sub-envs): this
+            process and ``num_workers - 1`` worker processes.
         max_episode_steps: steps after which an episode is truncated (None: no limit).
         autoreset_mode: an :class:`~gymnasium.vector.AutoresetMode` or its value string.
-        estimator: a registry name (each worker builds its own).
+        estimator: a registry name (each process builds its own).
         start_method: the ``multiprocessing`` start method of the workers.
-        worker_cpus: CPUs to pin the workers to (worker ``w`` on ``worker_cpus[w % len]``, Linux
-            only), or None to let the OS place them.
+        worker_cpus: CPUs to pin the worker processes to (the worker of shard ``w`` on
+            ``worker_cpus[(w - 1) % len]``, Linux only; this process is not pinned), or None to
+            let the OS place them.
         **env_kwargs: the single env's other constructor arguments (they must pickle).
     """
 
@@ -203,20 +214,12 @@ class ShardedVectorEnv(VectorEnv):
         if isinstance(estimator, Estimator):
             raise ValueError(
                 f"a sharded vector env needs the estimator's registry name, got an instance "
-                f"({estimator.name}); each worker builds its own"
+                f"({estimator.name}); each process builds its own"
             )
         if start_method not in mp.get_all_start_methods():
             raise ValueError(
                 f"start_method must be one of {mp.get_all_start_methods()}, got {start_method!r}"
             )
-        self.num_envs = int(num_envs)
-        self.num_workers = int(num_workers)
-        kwargs = {
-            "max_episode_steps": max_episode_steps,
-            "autoreset_mode": autoreset_mode,
-            "estimator": estimator,
-            **env_kwargs,
-        }
         cpus = None if worker_cpus is None else [int(c) for c in worker_cpus]
         if cpus is not None:
             available = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
@@ -225,34 +228,47 @@ class ShardedVectorEnv(VectorEnv):
                     f"worker_cpus must be CPUs this process may use ({sorted(available)}), "
                     f"got {worker_cpus!r}"
                 )
-        context = mp.get_context(start_method)
-        self._connections: list[Connection] = []
-        self._processes: list[mp.process.BaseProcess] = []
+        self.num_envs = int(num_envs)
+        self.num_workers = int(num_workers)
+        kwargs = {
+            "max_episode_steps": max_episode_steps,
+            "autoreset_mode": autoreset_mode,
+            "estimator": estimator,
+            **env_kwargs,
+        }
         self._closed_workers = False
+        self._connections: dict[int, Connection] = {}
+        self._processes: list[mp.process.BaseProcess] = []
+        # Shard 0 first: bad arguments raise here, as the in-process env's, before any worker.
+        start, stop = self._bounds[0]
+        self._local = FBGUreteroscopeVectorEnv(num_envs=stop - start, **kwargs)
+        context = mp.get_context(start_method)
         with _single_threaded_environment():
-            for w, (start, stop) in enumerate(self._bounds):
+            for w in range(1, self.num_workers):
+                start, stop = self._bounds[w]
                 parent, child = context.Pipe()
-                cpu = None if cpus is None else cpus[w % len(cpus)]
+                cpu = None if cpus is None else cpus[(w - 1) % len(cpus)]
                 process = context.Process(
                     target=_worker, args=(child, stop - start, kwargs, cpu), daemon=True
                 )
                 process.start()
                 child.close()
-                self._connections.append(parent)
+                self._connections[w] = parent
                 self._processes.append(process)
         try:
-            replies = self._receive_all()
+            self._receive(list(self._connections))
         except BaseException:
+            self._local.close()
             self._terminate()
             raise
-        observation_space, action_space, metadata = replies[0]
-        self.metadata = metadata
-        self.autoreset_mode = metadata["autoreset_mode"]
+        local = self._local
+        self.metadata = local.metadata
+        self.autoreset_mode = local.autoreset_mode
         self.max_episode_steps = max_episode_steps
-        self.single_observation_space = observation_space
-        self.single_action_space = action_space
-        self.observation_space = batch_space(observation_space, self.num_envs)
-        self.action_space = batch_space(action_space, self.num_envs)
+        self.single_observation_space = local.single_observation_space
+        self.single_action_space = local.single_action_space
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.render_mode = None
         self._last_obs = np.zeros(self.observation_space.shape, dtype=self.observation_space.dtype)
 
@@ -268,27 +284,22 @@ class ShardedVectorEnv(VectorEnv):
         seeds = sub_env_seeds(seed, self.num_envs)
         options = dict(options) if options is not None else {}
         mask = checked_reset_mask(options.pop("reset_mask", None), self.num_envs)
-        asked = []
+        requests: dict[int, tuple[str, Any]] = {}
         for w, (start, stop) in enumerate(self._bounds):
             shard_options = dict(options)
             if mask is not None:
                 if not mask[start:stop].any():
                     continue
                 shard_options["reset_mask"] = mask[start:stop].copy()
-            self._connections[w].send(("reset", (seeds[start:stop], shard_options or None)))
-            asked.append(w)
-        replies = self._receive(asked)
-        if mask is None:
-            obs = np.concatenate([reply[0] for reply in replies])
-        else:
-            obs = self._last_obs.copy()
-            for w, reply in zip(asked, replies, strict=True):
-                start, stop = self._bounds[w]
-                obs[start:stop] = reply[0]
+            requests[w] = ("reset", (seeds[start:stop], shard_options or None))
+        replies = self._request(requests)
+        obs = self._last_obs.copy()
+        for w, reply in replies.items():
+            start, stop = self._bounds[w]
+            obs[start:stop] = reply[0]
         self._last_obs = obs
         info = merge_infos(
-            [(self._bounds[w][0], reply[1]) for w, reply in zip(asked, replies, strict=True)],
-            self.num_envs,
+            [(self._bounds[w][0], reply[1]) for w, reply in replies.items()], self.num_envs
         )
         return obs.copy(), info
 
@@ -297,9 +308,10 @@ class ShardedVectorEnv(VectorEnv):
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Step every sub-env with its row of ``actions`` (N, 3), the shards in parallel."""
         actions = checked_actions(actions, self.num_envs, self.single_action_space.shape)
-        for connection, (start, stop) in zip(self._connections, self._bounds, strict=True):
-            connection.send(("step", actions[start:stop]))
-        replies = self._receive_all()
+        requests = {
+            w: ("step", actions[start:stop]) for w, (start, stop) in enumerate(self._bounds)
+        }
+        replies = list(self._request(requests).values())
         obs = np.concatenate([r[0] for r in replies])
         self._last_obs = obs
         rewards = np.concatenate([r[1] for r in replies])
@@ -315,36 +327,35 @@ class ShardedVectorEnv(VectorEnv):
         if self._closed_workers:
             return
         self._closed_workers = True
-        for connection, process in zip(self._connections, self._processes, strict=True):
+        self._local.close()
+        for w, process in zip(self._connections, self._processes, strict=True):
             if process.is_alive():
                 with contextlib.suppress(BrokenPipeError, EOFError, OSError):
-                    connection.send(("close", None))
-                    if connection.poll(30):
-                        connection.recv()
+                    self._connections[w].send(("close", None))
+                    if self._connections[w].poll(30):
+                        self._connections[w].recv()
         self._terminate()
 
     # ------------------------------------------------------------------ sub-env access
     def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
-        """``getattr(sub_env, name)`` of every sub-env (in its worker), called with the
-        arguments if callable; the results must pickle."""
+        """``getattr(sub_env, name)`` of every sub-env (where it lives), called with the
+        arguments if callable; a worker's results must pickle."""
         return tuple(self.call_at(range(self.num_envs), name, *args, **kwargs))
 
     def call_at(self, indices: Sequence[int], name: str, *args: Any, **kwargs: Any) -> list[Any]:
         """:meth:`call` for the sub-envs ``indices`` only, in their order."""
         indices = self._indices(indices)
-        groups = self._by_worker(indices)
-        for w, local in groups.items():
-            self._connections[w].send(("call", (local, name, args, kwargs)))
-        results = {
-            w: iter(reply) for w, reply in zip(groups, self._receive(list(groups)), strict=True)
-        }
-        return [next(results[self._worker_of(i)]) for i in indices]
+        groups = self._by_shard(indices)
+        replies = self._request(
+            {w: ("call", (local, name, args, kwargs)) for w, local in groups.items()}
+        )
+        results = {w: iter(reply) for w, reply in replies.items()}
+        return [next(results[self._shard_of(i)]) for i in indices]
 
     def get_attr(self, name: str) -> tuple[Any, ...]:
         """Attribute ``name`` of every sub-env (not called, as the in-process env's)."""
-        for connection in self._connections:
-            connection.send(("get_attr", name))
-        return tuple(value for reply in self._receive_all() for value in reply)
+        replies = self._request(dict.fromkeys(range(self.num_workers), ("get_attr", name)))
+        return tuple(value for w in range(self.num_workers) for value in replies[w])
 
     def set_attr(self, name: str, values: Any | Sequence[Any]) -> None:
         """Set attribute ``name`` of the sub-envs: one value for all, or a list of N."""
@@ -357,10 +368,8 @@ class ShardedVectorEnv(VectorEnv):
 
     def set_attr_at(self, indices: Sequence[int], name: str, value: Any) -> None:
         """Set attribute ``name`` of the sub-envs ``indices`` to ``value``."""
-        groups = self._by_worker(self._indices(indices))
-        for w, local in groups.items():
-            self._connections[w].send(("set_attr", (local, name, value)))
-        self._receive(list(groups))
+        groups = self._by_shard(self._indices(indices))
+        self._request({w: ("set_attr", (local, name, value)) for w, local in groups.items()})
 
     # ------------------------------------------------------------------ internals
     def _indices(self, indices: Sequence[int]) -> list[int]:
@@ -370,24 +379,38 @@ class ShardedVectorEnv(VectorEnv):
             raise ValueError(f"sub-env indices must be in [0, {self.num_envs}), got {bad}")
         return out
 
-    def _worker_of(self, i: int) -> int:
+    def _shard_of(self, i: int) -> int:
         for w, (start, stop) in enumerate(self._bounds):
             if start <= i < stop:
                 return w
         raise ValueError(f"sub-env index {i} out of range")
 
-    def _by_worker(self, indices: Sequence[int]) -> dict[int, list[int]]:
+    def _by_shard(self, indices: Sequence[int]) -> dict[int, list[int]]:
         groups: dict[int, list[int]] = {}
         for i in indices:
-            w = self._worker_of(i)
+            w = self._shard_of(i)
             groups.setdefault(w, []).append(i - self._bounds[w][0])
         return groups
 
-    def _receive_all(self) -> list[Any]:
-        return self._receive(range(self.num_workers))
+    def _request(self, requests: dict[int, tuple[str, Any]]) -> dict[int, Any]:
+        """Each shard's ``(command, payload)`` of ``requests`` served: the workers' sent first,
+        shard 0's served here while they work, then the workers' replies read; the results by
+        shard, in shard order. Every sent request's reply is read, even when shard 0 raises."""
+        remote = [w for w in sorted(requests) if w != 0]
+        for w in remote:
+            self._connections[w].send(requests[w])
+        results: dict[int, Any] = {}
+        try:
+            if 0 in requests:
+                results[0] = serve(self._local, *requests[0])
+        finally:
+            replies = self._receive(remote)
+        results.update(zip(remote, replies, strict=True))
+        return dict(sorted(results.items()))
 
-    def _receive(self, workers: Sequence[int] | range) -> list[Any]:
-        """The replies of ``workers``, in order; a worker's error raised here."""
+    def _receive(self, workers: Sequence[int]) -> list[Any]:
+        """The replies of the workers of shards ``workers``, in order; a worker's error raised
+        here."""
         replies, errors = [], []
         for w in workers:
             try:
@@ -408,7 +431,7 @@ class ShardedVectorEnv(VectorEnv):
             if process.is_alive():
                 process.terminate()
                 process.join(timeout=5)
-        for connection in self._connections:
+        for connection in self._connections.values():
             connection.close()
 
     def __del__(self) -> None:  # pragma: no cover - best effort at interpreter shutdown

@@ -140,13 +140,15 @@ def test_sharded_env_steps_as_the_in_process_env(mode: str) -> None:
     # Attributes are read, not called (a class is callable: it came back as a new env before).
     assert sharded.get_attr("__class__") == local.get_attr("__class__")
     assert sharded.call_at([2, 0], "privileged_observation")[0].shape == (31,)
-    sharded.set_attr_at([1], "custom_flag", 5)
-    assert sharded.call_at([1], "__getattribute__", "custom_flag") == [5]
-    with pytest.raises(RuntimeError, match="custom_flag"):
+    sharded.set_attr_at([1, 2], "custom_flag", 5)  # one sub-env here, one in the worker
+    assert sharded.call_at([2, 1], "__getattribute__", "custom_flag") == [5, 5]
+    with pytest.raises(AttributeError, match="custom_flag"):  # shard 0's own error
         sharded.call_at([0], "__getattribute__", "custom_flag")
-    # A sub-env holds pybullet clients: asking for it whole is a clear error, not a copy.
+    # Shard 0's sub-envs live in this process: their attributes come back as they are.
+    assert sharded.call_at([0], "__getattribute__", "sim")[0] is sharded._local.envs[0].sim
+    # A worker's sub-env holds pybullet clients: asking for it whole is a clear error, not a copy.
     with pytest.raises(RuntimeError, match="cannot be pickled"):
-        sharded.call_at([0], "__dict__")
+        sharded.call_at([2], "__dict__")
     with pytest.raises(RuntimeError, match=r"(?s)worker 1 \(sub-envs 2-2\).*no_such_method"):
         sharded.call_at([2], "no_such_method")
     with pytest.raises(ValueError, match="actions must have shape"):
@@ -169,5 +171,6 @@ def test_bad_sharded_arguments_raise_clearly() -> None:
         ShardedVectorEnv(num_envs=2, num_workers=2, start_method="teleport")
     with pytest.raises(ValueError, match="worker_cpus"):
         ShardedVectorEnv(num_envs=2, num_workers=2, worker_cpus=[10_000])
-    with pytest.raises(RuntimeError, match=r"(?s)worker 0.*target_group"):
+    # Shard 0 is built here first: its error is the in-process env's, before any worker starts.
+    with pytest.raises(ValueError, match="target_group"):
         ShardedVectorEnv(num_envs=2, num_workers=2, target_group="kidney-stone")
