@@ -21,9 +21,10 @@ and turned into actuator targets, the observations of all sub-envs in one ``enco
 call, the vector ``info`` and autoreset, glue).
 The vector env runs with each ``dynamics``: ``"pybullet"`` (each scope's pybullet world steps
 it) and ``"compiled"`` (the vector env's default: the step in the compiled call,
-:mod:`fbg_env.sim.chain_dynamics`), and compiled over
-``--workers`` worker processes (:mod:`fbg_env.envs.sharded_vector`; the parts are not timed
-there). The single env runs with its default, pybullet.
+:mod:`fbg_env.sim.chain_dynamics`), and compiled in ``--workers`` shards
+(:mod:`fbg_env.envs.sharded_vector`: shard 0 in this process, the others in worker processes;
+the parts are not timed there, but the uncounted steps run there too, so that every row's
+episodes go through the same states). The single env runs with its default, pybullet.
 
 ``--one-world`` first compares stepping N bare chains in one pybullet world against N one-chain
 worlds (why each scope keeps its own client, :mod:`fbg_env.sim.batched`).
@@ -253,7 +254,7 @@ def main() -> None:
         "--workers",
         type=int,
         default=2,
-        help="worker processes of the sharded rows (num_workers; 1: no sharded rows)",
+        help="processes of the sharded rows (num_workers: this one and W-1 workers; 1: none)",
     )
     args = parser.parse_args()
     if args.steps < 1 or args.blocks < 1 or args.num_envs < 1:
@@ -286,7 +287,7 @@ def main() -> None:
     vector_steps = max(1, args.steps // args.num_envs)
     for load in vector.values():  # warm up (compiled kernels, caches, the workers)
         load.run(30)
-        load.run(5, timed=bool(load.timers))
+        load.run(5, timed=True)
         load.reset_counts()
     single.run(20)
     single.tally = Tally()
@@ -296,8 +297,9 @@ def main() -> None:
         single.run(args.steps)
         for load in vector.values():
             load.run(vector_steps)
-            if load.timers:  # the same steps again with the parts timed (in-process only)
-                load.run(vector_steps, timed=True)
+            # Steps not counted in the throughput, with the parts timed (in-process rows); the
+            # sharded rows run them too, so that every row's episodes go through the same states.
+            load.run(vector_steps, timed=True)
     reference = panda_tally.per_second
     print(f"PandaReach-v3 (random actions): {reference:.0f} steps/s")
     print(
@@ -313,7 +315,7 @@ def main() -> None:
     for (policy, dynamics, workers), load in vector.items():
         t, s = load.tally, load.shares
         label = f"N={args.num_envs} {policy}, {dynamics}"
-        label += f", {workers} workers" if workers > 1 else ""
+        label += f", {workers} processes" if workers > 1 else ""
         row = (
             f"{label:<36}{t.per_second:>12.0f}"
             f"{t.per_second / reference:>8.2f}x{t.per_second / single.tally.per_second:>9.2f}x"

@@ -34,6 +34,7 @@ from __future__ import annotations
 import contextlib
 import multiprocessing as mp
 import os
+import time
 import traceback
 from collections.abc import Iterator, Sequence
 from multiprocessing.connection import Connection
@@ -123,6 +124,21 @@ def _single_threaded_environment() -> Iterator[None]:
                 os.environ[name] = value
 
 
+#: How long a worker polls for the next command (s) before it blocks, and how long this
+#: process polls for a worker's reply: a blocked process is woken ~0.1 ms after the message
+#: arrives here, a polling one at once. A worker's core is idle while it waits, and this
+#: process waits only for the workers' last rows, so the polling costs no work.
+_WORKER_SPIN_S = 0.002
+_PARENT_SPIN_S = 0.05
+
+
+def _await(connection: Connection, seconds: float) -> None:
+    """Poll ``connection`` until a message is there or ``seconds`` have passed."""
+    deadline = time.perf_counter() + seconds
+    while not connection.poll() and time.perf_counter() < deadline:
+        pass
+
+
 def serve(env: FBGUreteroscopeVectorEnv, command: str, payload: Any) -> Any:
     """What a shard's vector env ``env`` returns for ``(command, payload)``: ``"step"``
     (actions), ``"reset"`` ((seeds, options)), ``"call"`` ((indices, name, args, kwargs)),
@@ -160,6 +176,7 @@ def _worker(connection: Connection, num_envs: int, kwargs: dict[str, Any], cpu: 
         return
     while True:
         try:
+            _await(connection, _WORKER_SPIN_S)
             command, payload = connection.recv()
         except EOFError:  # the parent went away
             break
@@ -414,6 +431,7 @@ class ShardedVectorEnv(VectorEnv):
         replies, errors = [], []
         for w in workers:
             try:
+                _await(self._connections[w], _PARENT_SPIN_S)
                 status, payload = self._connections[w].recv()
             except EOFError:
                 status, payload = "error", "the worker process exited"
