@@ -10,7 +10,7 @@ sensed by a helically wrapped single-core FBG fiber.
 
 ``gym.make_vec("FBGUreteroscope-v0", num_envs=N, vectorization_mode="vector_entry_point")``
 makes the native batched env (:mod:`fbg_env.envs.ureteroscope_vector`; ``num_workers=W`` spreads
-it over W processes, :mod:`fbg_env.envs.sharded_vector`).
+it over W processes, this one and W - 1 workers, :mod:`fbg_env.envs.sharded_vector`).
 
 ``gym.make("fbg_env:FBGUreteroscope-v0")`` works without the import (Gymnasium imports the module
 named before the colon), which is what subprocess workers need.

@@ -162,8 +162,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--env-workers",
         type=positive_int,
         default=d.env_workers,
-        help="worker processes of the native env, each stepping its share of the scopes "
-        "(default 1: all in this process; see benchmarks/bench_vector_env.py before raising it)",
+        help="processes stepping the native env's scopes, this one and W-1 workers, each its "
+        "share (default 1: all in this process; 2 on 2 cores: see benchmarks/bench_vector_env.py)",
     )
     seeds = p.add_mutually_exclusive_group()
     seeds.add_argument("--seed", type=int, default=d.seed, help="training seed (one run)")

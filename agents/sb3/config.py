@@ -47,9 +47,9 @@ class AgentTrainConfig:
         n_envs: parallel envs.
         vec_env: how they are vectorised (:data:`VEC_ENVS`): ``"native"`` (the batched env,
             default), ``"subproc"`` (``SubprocVecEnv`` when ``n_envs > 1``) or ``"dummy"``.
-        env_workers: worker processes of the native env (``num_workers`` of
-            :class:`~fbg_env.envs.sharded_vector.ShardedVectorEnv`; 1: all scopes in this
-            process).
+        env_workers: processes stepping the native env's scopes (``num_workers`` of
+            :class:`~fbg_env.envs.sharded_vector.ShardedVectorEnv`: this one and
+            ``env_workers - 1`` worker processes; 1: all scopes in this process).
         seed: seed of the envs (``seed + i`` for env i), of the eval env (``seed + 10_000``) and of
             the algorithm.
         net_arch: hidden layer sizes of the policy and value/Q networks.

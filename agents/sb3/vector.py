@@ -213,7 +213,8 @@ def make_native_vec_env(
     """``gym.make_vec(env_id, num_envs, vectorization_mode="vector_entry_point")`` in
     ``SAME_STEP`` mode, adapted to SB3 and seeded (sub-env ``i``: ``seed + i`` at the first
     reset; None: the sub-envs draw their own seeds); ``num_workers`` > 1 spreads the scopes over
-    that many worker processes (:mod:`fbg_env.envs.sharded_vector`)."""
+    that many processes, this one and ``num_workers - 1`` workers
+    (:mod:`fbg_env.envs.sharded_vector`)."""
     vector = gym.make_vec(
         env_id,
         num_envs=num_envs,

@@ -256,9 +256,6 @@ class ShardedVectorEnv(VectorEnv):
         self._closed_workers = False
         self._connections: dict[int, Connection] = {}
         self._processes: list[mp.process.BaseProcess] = []
-        # Shard 0 first: bad arguments raise here, as the in-process env's, before any worker.
-        start, stop = self._bounds[0]
-        self._local = FBGUreteroscopeVectorEnv(num_envs=stop - start, **kwargs)
         context = mp.get_context(start_method)
         with _single_threaded_environment():
             for w in range(1, self.num_workers):
@@ -272,11 +269,19 @@ class ShardedVectorEnv(VectorEnv):
                 child.close()
                 self._connections[w] = parent
                 self._processes.append(process)
+        # Shard 0 is built here while the workers build theirs; bad arguments raise its error,
+        # the in-process env's, and the workers are stopped.
+        try:
+            start, stop = self._bounds[0]
+            self._local = FBGUreteroscopeVectorEnv(num_envs=stop - start, **kwargs)
+        except BaseException:
+            self._closed_workers = True
+            self._terminate(wait_s=0.0)
+            raise
         try:
             self._receive(list(self._connections))
         except BaseException:
-            self._local.close()
-            self._terminate()
+            self.close()
             raise
         local = self._local
         self.metadata = local.metadata
@@ -443,9 +448,10 @@ class ShardedVectorEnv(VectorEnv):
             raise RuntimeError("a sharded vector env worker failed: " + "\n".join(errors))
         return replies
 
-    def _terminate(self) -> None:
+    def _terminate(self, wait_s: float = 5.0) -> None:
+        """Join the worker processes (``wait_s`` s each), terminating those still alive."""
         for process in self._processes:
-            process.join(timeout=5)
+            process.join(timeout=wait_s)
             if process.is_alive():
                 process.terminate()
                 process.join(timeout=5)

@@ -488,7 +488,8 @@ def make_vector_env(num_envs: int = 1, num_workers: int = 1, **kwargs: Any) -> g
     """The ``vector_entry_point`` of FBGUreteroscope-v0 (``gym.make_vec`` passes ``num_envs``,
     the spec's ``max_episode_steps`` and the keyword arguments): the in-process
     :class:`FBGUreteroscopeVectorEnv`, or with ``num_workers`` > 1 the
-    :class:`~fbg_env.envs.sharded_vector.ShardedVectorEnv` of that many worker processes."""
+    :class:`~fbg_env.envs.sharded_vector.ShardedVectorEnv` of that many shards (this process and
+    ``num_workers - 1`` worker processes)."""
     if isinstance(num_workers, bool) or not isinstance(num_workers, Integral):
         raise TypeError(f"num_workers must be an int, got {type(num_workers).__name__}")
     if num_workers == 1:

@@ -151,6 +151,11 @@ def test_sharded_env_steps_as_the_in_process_env(mode: str) -> None:
         sharded.call_at([2], "__dict__")
     with pytest.raises(RuntimeError, match=r"(?s)worker 1 \(sub-envs 2-2\).*no_such_method"):
         sharded.call_at([2], "no_such_method")
+    # Shard 0 raising while the worker serves the same call: the worker's reply is still read,
+    # so the next request gets its own replies, not the stale one.
+    with pytest.raises(RuntimeError, match="no_such_method"):
+        sharded.call_at([0, 2], "no_such_method")
+    assert sharded.get_attr("estimator_name") == ("conv1d",) * 3
     with pytest.raises(ValueError, match="actions must have shape"):
         sharded.step(np.zeros((2, 3)))
     local.close()
