@@ -2,8 +2,8 @@
 
 ``gym.make_vec("FBGUreteroscope-v0", num_envs=16, vectorization_mode="vector_entry_point",
 num_workers=2)`` makes a :class:`ShardedVectorEnv`. Sub-envs ``0 .. N-1`` are split into
-``num_workers`` contiguous shards (sizes differing by at most one). Shard 0 is stepped in this
-process, by an in-process :class:`~fbg_env.envs.ureteroscope_vector.FBGUreteroscopeVectorEnv`
+``num_workers`` contiguous shards (about equal; shard 0 one larger, :func:`shard_bounds`). Shard 0
+is stepped in this process, by an in-process :class:`~fbg_env.envs.ureteroscope_vector.FBGUreteroscopeVectorEnv`
 of its scopes; each other shard by one worker process holding such an env of its own (its
 batched physics, one estimator call per step for the shard). A step sends each worker its rows
 of the actions, steps shard 0 here while the workers step theirs, and joins the shards'
@@ -63,17 +63,27 @@ _THREAD_VARIABLES = (
 )
 
 
+#: The last shard's size from which shard 0 takes one of its sub-envs (:func:`shard_bounds`).
+LOCAL_SHARD_EXTRA_FROM = 4
+
+
 def shard_bounds(num_envs: int, num_workers: int) -> list[tuple[int, int]]:
-    """Contiguous ``[start, stop)`` sub-env ranges of ``num_workers`` shards of ``num_envs``
-    (sizes differing by at most one, the larger first)."""
+    """Contiguous ``[start, stop)`` sub-env ranges of ``num_workers`` shards of ``num_envs``:
+    sizes differing by at most one, the larger first, except that shard 0 (stepped in this
+    process) takes one sub-env from the last shard when that one holds at least
+    :data:`LOCAL_SHARD_EXTRA_FROM` (a worker's step also pickles its result and waits to be
+    woken; with 9/7 instead of 8/8 scopes N=16 ran 1.12x as fast, alternated in one process)."""
     if num_workers < 1 or num_workers > num_envs:
         raise ValueError(f"num_workers must be in [1, num_envs={num_envs}], got {num_workers}")
     size, extra = divmod(num_envs, num_workers)
+    sizes = [size + (1 if w < extra else 0) for w in range(num_workers)]
+    if num_workers > 1 and sizes[-1] >= LOCAL_SHARD_EXTRA_FROM:
+        sizes[0] += 1
+        sizes[-1] -= 1
     bounds, start = [], 0
-    for w in range(num_workers):
-        stop = start + size + (1 if w < extra else 0)
-        bounds.append((start, stop))
-        start = stop
+    for n in sizes:
+        bounds.append((start, start + n))
+        start += n
     return bounds
 
 

@@ -43,6 +43,10 @@ def _same(x, y) -> bool:
 def test_shard_bounds_split_evenly_and_check_their_arguments() -> None:
     assert shard_bounds(5, 2) == [(0, 3), (3, 5)]
     assert shard_bounds(4, 4) == [(0, 1), (1, 2), (2, 3), (3, 4)]
+    # Shard 0, stepped in this process, takes one from a last shard of >= 4 (it pickles nothing).
+    assert shard_bounds(16, 2) == [(0, 9), (9, 16)]
+    assert shard_bounds(7, 2) == [(0, 4), (4, 7)]
+    assert shard_bounds(12, 3) == [(0, 5), (5, 9), (9, 12)]
     with pytest.raises(ValueError, match="num_workers must be in"):
         shard_bounds(2, 3)
 
