@@ -2,9 +2,10 @@
 
 ``gym.make_vec("FBGUreteroscope-v0", num_envs=16, vectorization_mode="vector_entry_point",
 num_workers=2)`` makes a :class:`ShardedVectorEnv`. Sub-envs ``0 .. N-1`` are split into
-``num_workers`` contiguous shards (about equal; shard 0 one larger, :func:`shard_bounds`). Shard 0
-is stepped in this process, by an in-process :class:`~fbg_env.envs.ureteroscope_vector.FBGUreteroscopeVectorEnv`
-of its scopes; each other shard by one worker process holding such an env of its own (its
+``num_workers`` contiguous shards (about equal; shard 0 one larger, :func:`shard_bounds`).
+Shard 0 is stepped in this process, by an in-process
+:class:`~fbg_env.envs.ureteroscope_vector.FBGUreteroscopeVectorEnv` of its scopes; each other
+shard by one worker process holding such an env of its own (its
 batched physics, one estimator call per step for the shard). A step sends each worker its rows
 of the actions, steps shard 0 here while the workers step theirs, and joins the shards'
 observations, rewards, flags and ``info`` dicts into those of one vector env of N. With
