@@ -3,6 +3,8 @@ sub-env access as the in-process vector env of the same N."""
 
 from __future__ import annotations
 
+import multiprocessing
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -180,6 +182,9 @@ def test_bad_sharded_arguments_raise_clearly() -> None:
         ShardedVectorEnv(num_envs=2, num_workers=2, start_method="teleport")
     with pytest.raises(ValueError, match="worker_cpus"):
         ShardedVectorEnv(num_envs=2, num_workers=2, worker_cpus=[10_000])
-    # Shard 0 is built here first: its error is the in-process env's, before any worker starts.
+    # Shard 0 is built here while the worker builds its own: its error is the in-process env's,
+    # and the worker is stopped.
+    before = set(multiprocessing.active_children())
     with pytest.raises(ValueError, match="target_group"):
         ShardedVectorEnv(num_envs=2, num_workers=2, target_group="kidney-stone")
+    assert set(multiprocessing.active_children()) <= before
