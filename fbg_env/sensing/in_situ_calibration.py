@@ -48,7 +48,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from fbg_env.sensing.calibration import Calibration
-from fbg_env.sensing.fiber_layout import FiberLayout
 from fbg_env.sensing.strain_model import HelixStrainModel
 from fbg_env.sim.ground_truth import CurvatureProfile
 
@@ -112,18 +111,14 @@ class CalibrationFixture:
         return np.vstack([np.zeros((1, 2)), bends])
 
 
-def constant_profile(layout: FiberLayout, curvature_vector_per_m: np.ndarray) -> CurvatureProfile:
-    """The tube bent uniformly by ``curvature_vector_per_m`` (2,) 1/m: no twist, no stretch."""
-    arcs = np.array([0.0, float(layout.tube_length_mm)])
-    vector = np.asarray(curvature_vector_per_m, dtype=np.float64).reshape(1, 2)
-    return CurvatureProfile(arcs, np.repeat(vector, 2, axis=0), np.zeros(2), np.zeros(2))
-
-
 def bend_operator(model: HelixStrainModel, calibration: Calibration) -> np.ndarray:
     """(M, 2) (P_s, Q_s) of a device, µε per 1/m: minus its noise-free strains under a unit
     constant curvature along x and along y."""
     return -np.stack(
-        [model.strains(constant_profile(model.layout, unit), calibration) for unit in np.eye(2)],
+        [
+            model.strains(CurvatureProfile.uniform(model.layout.tube_length_mm, unit), calibration)
+            for unit in np.eye(2)
+        ],
         axis=1,
     )
 
@@ -280,7 +275,7 @@ def calibrate_in_situ(
     vectors = fixture.curvature_vectors()
     readings = np.empty((vectors.shape[0], sensor.num_samples))
     for k, vector in enumerate(vectors):
-        profile = constant_profile(sensor.layout, vector)
+        profile = CurvatureProfile.uniform(sensor.layout.tube_length_mm, vector)
         samples = [
             sensor.measure(profile, fixture.reading_interval_s, rng) for _ in range(fixture.repeats)
         ]

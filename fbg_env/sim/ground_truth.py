@@ -105,6 +105,18 @@ class CurvatureProfile:
     ) -> CurvatureProfile:
         """A tube of ``length_mm`` with the same strain state everywhere (a helix or an arc)."""
         c = curvature_per_m * np.array([np.cos(bend_direction_rad), np.sin(bend_direction_rad)])
+        return cls.uniform(length_mm, c, twist_rate_rad_per_m, axial_strain)
+
+    @classmethod
+    def uniform(
+        cls,
+        length_mm: float,
+        curvature_vector_per_m: np.ndarray,
+        twist_rate_rad_per_m: float = 0.0,
+        axial_strain: float = 0.0,
+    ) -> CurvatureProfile:
+        """:meth:`constant` given the curvature vector (2,) 1/m (material frame) itself."""
+        c = np.asarray(curvature_vector_per_m, dtype=np.float64).reshape(2)
         return cls(
             arc_mm=np.array([0.0, float(length_mm)]),
             curvature_vector_per_m=np.stack([c, c]),

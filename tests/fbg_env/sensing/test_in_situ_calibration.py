@@ -13,7 +13,6 @@ from fbg_env.sensing.in_situ_calibration import (
     InSituCalibration,
     bend_operator,
     calibrate_in_situ,
-    constant_profile,
 )
 from fbg_env.sensing.sensor import FBGSensor
 from fbg_env.sensing.sensor_noise import SensorNoiseConfig
@@ -46,7 +45,7 @@ def test_noise_free_fit_is_the_device_and_corrects_a_constant_bend_exactly() -> 
     )
     nominal = bend_operator(sensor.model, sensor.nominal_calibration)
     assert np.abs(fit.bend_operator - nominal).max() > 0.1 * np.abs(nominal).max()  # a real device
-    bend = constant_profile(sensor.layout, np.array([-20.0, 35.0]))
+    bend = CurvatureProfile.uniform(sensor.layout.tube_length_mm, np.array([-20.0, 35.0]))
     measured = sensor.ideal(bend)
     wanted = sensor.model.strains(bend, sensor.nominal_calibration)
     assert np.abs(measured - wanted).mean() > 20.0  # µε: the device reads it differently
@@ -95,8 +94,8 @@ def test_a_three_grating_window_is_ill_posed() -> None:
 def test_batches_and_dead_gratings() -> None:
     sensor = _device(SensorNoiseConfig.off())
     fit = calibrate_in_situ(sensor, np.random.default_rng(0), DEVICE_ONLY)
-    rows = np.stack([sensor.ideal(_varying_profile()), sensor.ideal(constant_profile(
-        sensor.layout, np.array([10.0, 0.0])))])  # fmt: skip
+    rows = np.stack([sensor.ideal(_varying_profile()), sensor.ideal(CurvatureProfile.uniform(
+        sensor.layout.tube_length_mm, np.array([10.0, 0.0])))])  # fmt: skip
     batch = fit.correct(rows)
     for i in range(2):
         np.testing.assert_allclose(batch[i], fit.correct(rows[i]), rtol=0, atol=1e-9)

@@ -248,14 +248,14 @@ def test_in_situ_routine_at_reset_makes_the_device_read_as_the_nominal_one() -> 
     """``FBGSensor(in_situ=...)``: every reset fits the new device, and measure returns what the
     nominal device would read (exactly, for a constant bend without noise); ``ideal`` stays the
     device's own strains. Without the option nothing changes."""
-    from fbg_env.sensing.in_situ_calibration import CalibrationFixture, constant_profile
+    from fbg_env.sensing.in_situ_calibration import CalibrationFixture
 
     plain = FBGSensor(noise=SensorNoiseConfig.off(), randomize_calibration=True)
     sensor = FBGSensor(
         noise=SensorNoiseConfig.off(), randomize_calibration=True, in_situ=CalibrationFixture()
     )
     assert sensor.in_situ_calibration is None
-    bend = constant_profile(sensor.layout, np.array([25.0, -40.0]))
+    bend = CurvatureProfile.uniform(sensor.layout.tube_length_mm, np.array([25.0, -40.0]))
     wanted = sensor.model.strains(bend, sensor.nominal_calibration)
     fits = []
     for seed in (0, 1):
