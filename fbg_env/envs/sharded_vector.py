@@ -170,7 +170,13 @@ def serve(env: FBGUreteroscopeVectorEnv, command: str, payload: Any) -> Any:
     raise ValueError(f"unknown command {command!r}")
 
 
-def _worker(connection: Connection, num_envs: int, kwargs: dict[str, Any], cpu: int | None) -> None:
+def _worker(
+    connection: Connection,
+    num_envs: int,
+    kwargs: dict[str, Any],
+    cpu: int | None,
+    spin_s: float = _WORKER_SPIN_S,
+) -> None:
     """A worker's loop: build the shard's vector env, then serve ``(command, payload)``
     (:func:`serve`, and ``"close"``)."""
     try:
@@ -187,7 +193,7 @@ def _worker(connection: Connection, num_envs: int, kwargs: dict[str, Any], cpu: 
         return
     while True:
         try:
-            _await(connection, _WORKER_SPIN_S)
+            _await(connection, spin_s)
             command, payload = connection.recv()
         except EOFError:  # the parent went away
             break
@@ -274,7 +280,9 @@ class ShardedVectorEnv(VectorEnv):
                 parent, child = context.Pipe()
                 cpu = None if cpus is None else cpus[(w - 1) % len(cpus)]
                 process = context.Process(
-                    target=_worker, args=(child, stop - start, kwargs, cpu), daemon=True
+                    target=_worker,
+                    args=(child, stop - start, kwargs, cpu, _WORKER_SPIN_S),
+                    daemon=True,
                 )
                 process.start()
                 child.close()

@@ -324,6 +324,9 @@ class BatchedPhysics:
             )
             self._position[rows] = positions
             self._rotation[rows] = rotations
+            # The records hold views of this call's arrays: frozen once here, not view by view.
+            positions.setflags(write=False)
+            rotations.setflags(write=False)
             poses = {
                 i: self.sims[i].hold_base_pose(state, positions[k], rotations[k])
                 for k, (i, state) in enumerate(zip(batch, states, strict=True))
@@ -339,22 +342,23 @@ class BatchedPhysics:
                 self._has_sheath, self._sheath, self._sheath_size, self._laws, self._field_of,
                 first.contact_merge_gap_mm,
             )  # fmt: skip
-            values, index_rows, counts = out[10:]
+            readouts, (values, index_rows, counts, contacts_finite) = out[:10], out[10:]
             # What each record derives from its rows, for all scopes at once (element by
             # element, and the quaternions by the same arithmetic compiled).
-            curvature = out[5][rows]
+            curvature = readouts[5][rows]
             directions = np.arctan2(curvature[:, :, 1], curvature[:, :, 0])
             quaternions = matrices_to_quaternions(rotations)
-            # contacts_are_finite: the force and point columns of the rows each scope fills
-            # (the rest are zeros).
-            contacts_finite = np.isfinite(values[rows][:, :, [0, 2, 3, 4]]).all(axis=(1, 2))
+            for array in (*readouts, directions, quaternions):
+                array.setflags(write=False)
             for k, i in enumerate(batch):
                 n = int(counts[i])
                 names = self._field_plans[i].names
                 contacts = contacts_from_rows(names, values[i, :n], index_rows[i, :n])
-                readout = tuple(array[i] for array in out[:10])
-                derived = (directions[k], quaternions[k], bool(contacts_finite[k]))
-                truths[i] = self.sims[i].truth_of_readout(readout, contacts, *poses[i], derived)
+                readout = [array[i] for array in readouts]
+                derived = (directions[k], quaternions[k], bool(contacts_finite[i]))
+                truths[i] = self.sims[i].truth_of_readout(
+                    readout, contacts, *poses[i], derived, frozen=True
+                )
         for i in indices:
             if i not in truths:
                 truths[i] = self.sims[i].ground_truth()

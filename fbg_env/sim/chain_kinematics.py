@@ -126,13 +126,15 @@ class ChainKinematics:
         )
 
     def profile_of_knots(
-        self, curvature_per_m: np.ndarray, twist_rad_per_m: np.ndarray
+        self, curvature_per_m: np.ndarray, twist_rad_per_m: np.ndarray, frozen: bool = False
     ) -> CurvatureProfile:
         """The profile of knot values a producer has made valid: finite, contiguous float64
         curvature (2N, 2) 1/m and twist (2N,) rad/m, each piece's value twice (the arrays are
-        frozen, not copied; :meth:`profile_of` checks and builds them)."""
+        frozen, not copied; :meth:`profile_of` checks and builds them). ``frozen``: the two
+        arrays are read-only already (:meth:`CurvatureProfile.trusted
+        <fbg_env.sim.ground_truth.CurvatureProfile.trusted>`)."""
         return CurvatureProfile.trusted(
-            self._knots, curvature_per_m, twist_rad_per_m, self._zero_axial
+            self._knots, curvature_per_m, twist_rad_per_m, self._zero_axial, frozen=frozen
         )
 
     @property

@@ -80,18 +80,23 @@ class CurvatureProfile:
         curvature_vector_per_m: np.ndarray,
         twist_rate_rad_per_m: np.ndarray,
         axial_strain: np.ndarray,
+        frozen: bool = False,
     ) -> CurvatureProfile:
         """A profile from float64 arrays a producer has already made valid (the simulator's, every
-        step), without the checks of the constructor; the arrays are frozen, not copied."""
+        step), without the checks of the constructor; the arrays are frozen, not copied.
+        ``frozen``: the producer has made every array read-only already (a batched producer
+        freezes the arrays they are views of), so they are not touched."""
         profile = object.__new__(cls)
-        for name, value in (
-            ("arc_mm", arc_mm),
-            ("curvature_vector_per_m", curvature_vector_per_m),
-            ("twist_rate_rad_per_m", twist_rate_rad_per_m),
-            ("axial_strain", axial_strain),
-        ):
-            value.setflags(write=False)
-            object.__setattr__(profile, name, value)
+        fields = {
+            "arc_mm": arc_mm,
+            "curvature_vector_per_m": curvature_vector_per_m,
+            "twist_rate_rad_per_m": twist_rate_rad_per_m,
+            "axial_strain": axial_strain,
+        }
+        if not frozen:
+            for value in fields.values():
+                value.setflags(write=False)
+        profile.__dict__.update(fields)  # what the frozen __setattr__ would store
         return profile
 
     @classmethod
@@ -248,17 +253,22 @@ class GroundTruth:
                 object.__setattr__(self, name, frozen)
 
     @classmethod
-    def trusted(cls, known_finite: bool | None = None, **fields) -> GroundTruth:
+    def trusted(
+        cls, known_finite: bool | None = None, frozen: bool = False, **fields
+    ) -> GroundTruth:
         """A record from float64 arrays its producer made (the simulator's, every step): frozen
         in place, not copied. ``known_finite``: whether every value is finite, when the
-        producer has checked it (what :meth:`is_finite` then returns)."""
+        producer has checked it (what :meth:`is_finite` then returns). ``frozen``: the producer
+        has made every array read-only already (a batched producer freezes the arrays they are
+        views of), so they are not touched."""
         truth = object.__new__(cls)
         fields.pop("_known_finite", None)  # a record rebuilt from another's vars() checks anew
         if known_finite is not None:
             truth.__dict__["_known_finite"] = bool(known_finite)
-        for value in fields.values():
-            if isinstance(value, np.ndarray):
-                value.setflags(write=False)
+        if not frozen:
+            for value in fields.values():
+                if isinstance(value, np.ndarray):
+                    value.setflags(write=False)
         truth.__dict__.update(fields)  # what the frozen __setattr__ would store, field by field
         return truth
 

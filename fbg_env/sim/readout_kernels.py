@@ -219,7 +219,9 @@ def batched_readout(
 
     Returns :func:`scope_readout`'s values stacked (B, ...) per scope, then the contacts: value
     rows (B, E, 11) and index rows (B, E, 2) of which the first ``counts`` (B,) hold each
-    scope's contacts, largest first.
+    scope's contacts, largest first, and whether each scope's contact forces and points (the
+    value columns 0 and 2-4 of its rows) are all finite (B,)
+    (:func:`~fbg_env.sim.ground_truth.contacts_are_finite` of its contacts).
     """
     count = q.shape[0]
     points_per_scope, nodes = arc_mm.shape[0], node_average.shape[0]
@@ -237,6 +239,7 @@ def batched_readout(
     values = np.zeros((count, num_elements, CONTACT_VALUES))
     indices = np.zeros((count, num_elements, 2), dtype=np.int64)
     counts = np.zeros(count, dtype=np.int64)
+    contacts_finite = np.ones(count, dtype=np.bool_)
     for k in range(active.shape[0]):
         b = active[k]
         out = scope_readout(
@@ -256,7 +259,11 @@ def batched_readout(
         counts[b] = n
         values[b, :n] = rows
         indices[b, :n] = index_rows
+        for r in range(n):
+            for column in (0, 2, 3, 4):
+                if not np.isfinite(rows[r, column]):
+                    contacts_finite[b] = False
     return (
         points, world, strains, knot_curvature, knot_twist, curvature, magnitude, twist,
-        orientation, finite, values, indices, counts,
+        orientation, finite, values, indices, counts, contacts_finite,
     )  # fmt: skip

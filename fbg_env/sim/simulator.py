@@ -130,7 +130,8 @@ class ScopeSimulator:
             raise ValueError(f"mass_matrix_every must be >= 1, got {mass_matrix_every}")
         self.mass_matrix_every = int(mass_matrix_every)
         arcs = default_node_arcs(self.config) if node_arc_mm is None else node_arc_mm
-        self.node_arc_mm = np.asarray(arcs, dtype=np.float64)
+        # A copy, read-only (every ground-truth record holds it): the caller's array is untouched.
+        self.node_arc_mm = np.array(arcs, dtype=np.float64)
         if (
             self.node_arc_mm.ndim != 1
             or np.any(self.node_arc_mm < 0)
@@ -139,6 +140,10 @@ class ScopeSimulator:
             raise ValueError(
                 f"node_arc_mm must be a 1-D array within [0, {self.config.tube_length_mm}] mm"
             )
+        self.node_arc_mm.setflags(write=False)
+        # The records' axial strain (the chain's centreline does not stretch), shared read-only.
+        self._zero_node_axial = np.zeros(len(self.node_arc_mm))
+        self._zero_node_axial.setflags(write=False)
         self.kinematics = ChainKinematics(self.config)
         # Node values are averages over each node's cell (halfway to its neighbours, the first
         # from the base, the last to the tip): integrating them cell by cell keeps the tube's
@@ -637,6 +642,7 @@ class ScopeSimulator:
         base_position: np.ndarray,
         base_rotation: np.ndarray,
         derived: tuple[np.ndarray, np.ndarray, bool] | None = None,
+        frozen: bool = False,
     ) -> GroundTruth:
         """The :class:`GroundTruth` of a :func:`~fbg_env.sim.readout_kernels.scope_readout`
         result (its arrays are frozen in place), ``contacts`` and the base pose it was read at
@@ -644,7 +650,9 @@ class ScopeSimulator:
         finite). ``derived``: the record's values computed from those, when a batched caller
         computed them for many scopes at once: the bend directions (M,) rad (``arctan2`` of
         the curvature components), the base quaternion (4,) (``matrix_to_quaternion``) and
-        whether every contact is finite (``contacts_are_finite``)."""
+        whether every contact is finite (``contacts_are_finite``). ``frozen``: every array of
+        ``readout``, ``base_position``, ``base_rotation`` and ``derived`` is read-only already (a
+        batched caller froze the arrays they view), so the record does not freeze them again."""
         points, world, strains, knot_curvature, knot_twist, curvature, magnitude = readout[:7]
         twist, tip_orientation, finite = readout[7:]
         if not finite and not np.isfinite(strains).all():
@@ -661,6 +669,7 @@ class ScopeSimulator:
         # curvature.
         return GroundTruth.trusted(
             known_finite=bool(finite),
+            frozen=frozen,
             node_arc_mm=self.node_arc_mm,
             node_positions_base_mm=points[:-1],
             node_positions_world_mm=world[:-1],
@@ -668,14 +677,14 @@ class ScopeSimulator:
             curvature_per_m=magnitude,
             bend_direction_rad=direction,
             twist_rate_rad_per_m=twist,
-            axial_strain=np.zeros(len(twist)),
+            axial_strain=self._zero_node_axial,
             tip_position_world_mm=world[-1],
             tip_position_base_mm=points[-1],
             tip_orientation_world=tip_orientation,
             base_position_world_mm=base_position,
             base_orientation_world=quaternion,
             contacts=contacts,
-            profile=self.kinematics.profile_of_knots(knot_curvature, knot_twist),
+            profile=self.kinematics.profile_of_knots(knot_curvature, knot_twist, frozen=frozen),
             time_s=self.time_s,
         )
 

@@ -250,3 +250,16 @@ def test_random_actuation_inside_the_kidney_stays_sane() -> None:
 @pytest.mark.expensive
 def test_10000_random_actuation_steps_inside_the_kidney_stay_sane() -> None:
     _random_actuation_in_the_kidney(10_000, seed=2024)
+
+
+def test_node_arcs_are_copied_not_frozen_in_the_callers_array() -> None:
+    arcs = np.linspace(10.0, 110.0, 12)
+    sim = ScopeSimulator(node_arc_mm=arcs)
+    try:
+        truth = sim.ground_truth()
+        assert arcs.flags.writeable  # the caller's array is not frozen by the records
+        arcs[0] = 50.0  # nor does writing it move the simulator's nodes
+        assert truth.node_arc_mm[0] == 10.0 and sim.node_arc_mm[0] == 10.0
+        assert not truth.node_arc_mm.flags.writeable and not truth.axial_strain.flags.writeable
+    finally:
+        sim.close()

@@ -140,6 +140,11 @@ def test_batched_readout_is_each_simulators_ground_truth() -> None:
                 for name, value in vars(alone).items():
                     if isinstance(value, np.ndarray):
                         assert same(getattr(truth, name), value), name
+                        # the batched record's arrays are views of the call's frozen arrays
+                        assert not getattr(truth, name).flags.writeable, name
+                for name, value in vars(truth.profile).items():
+                    assert same(value, getattr(alone.profile, name)), name
+                    assert not value.flags.writeable, name
                 _assert_same_contacts(truth.contacts, alone.contacts)
                 assert truth.is_finite()
                 touched += len(truth.contacts)
