@@ -13,6 +13,7 @@ from estimators.interface import (
     gaussian_force_distribution,
 )
 from fbg_env.sim.ground_truth import GroundTruth
+from fbg_env.utils.validation import checked_bool
 
 
 class OracleEstimator(Estimator):
@@ -32,9 +33,7 @@ class OracleEstimator(Estimator):
 
     def __init__(self, num_nodes: int, all_contacts: bool = False) -> None:
         super().__init__(num_nodes)
-        if not isinstance(all_contacts, bool):
-            raise TypeError(f"all_contacts must be a bool, got {type(all_contacts).__name__}")
-        self.all_contacts = all_contacts
+        self.all_contacts = checked_bool(all_contacts, "all_contacts")
 
     def estimate(
         self, strains_ue: np.ndarray, truth: Sequence[GroundTruth] | None = None

@@ -66,6 +66,7 @@ from fbg_env.sensing.fiber_layout import FiberLayout
 from fbg_env.sensing.sensor_noise import SensorNoiseConfig
 from fbg_env.sim.scenes import KidneyScene
 from fbg_env.sim.scope_config import ScopeConfig
+from fbg_env.utils.validation import checked_bool
 
 
 def _assemble(
@@ -148,9 +149,7 @@ def _check_device_spread(transfer_std_rel: float | None, angle_std_rad: float | 
 
 
 def _check_in_situ(in_situ_calibration: bool) -> bool:
-    if not isinstance(in_situ_calibration, (bool, np.bool_)):
-        raise ValueError(f"in_situ_calibration must be a bool, got {in_situ_calibration!r}")
-    return bool(in_situ_calibration)
+    return checked_bool(in_situ_calibration, "in_situ_calibration")
 
 
 def _check_device_seed(device_seed: int | None) -> int | None:

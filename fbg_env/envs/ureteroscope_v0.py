@@ -24,6 +24,7 @@ from fbg_env.sim.ground_truth import GroundTruth
 from fbg_env.sim.scenes import KidneyScene
 from fbg_env.sim.scope_config import ScopeConfig
 from fbg_env.sim.simulator import ActuatorState, ScopeSimulator
+from fbg_env.utils.validation import checked_bool
 
 #: Target sets an episode's target can be drawn from: all calyces, one calyx group, or the
 #: calyces the scope can reach kinematically (:mod:`fbg_env.anatomy.reachability`).
@@ -242,12 +243,11 @@ class FBGUreteroscopeEnv(gym.Env):
             dynamics=dynamics,
         )
         self.estimator_name, self.estimator = self._resolve_estimator(estimator)
+        in_situ_calibration = checked_bool(
+            in_situ_calibration, "in_situ_calibration", allow_none=True
+        )
         if in_situ_calibration is None:
             in_situ_calibration = bool(getattr(self.estimator, "in_situ_strains", False))
-        elif not isinstance(in_situ_calibration, (bool, np.bool_)):
-            raise TypeError(
-                f"in_situ_calibration must be a bool or None, got {in_situ_calibration!r}"
-            )
         if in_situ_calibration:
             self.sensor.in_situ = CalibrationFixture()
         kind = "raw" if self.estimator is None else "estimate"

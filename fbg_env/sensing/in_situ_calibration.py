@@ -50,6 +50,7 @@ import numpy as np
 from fbg_env.sensing.calibration import Calibration
 from fbg_env.sensing.strain_model import HelixStrainModel
 from fbg_env.sim.ground_truth import CurvatureProfile
+from fbg_env.utils.validation import checked_bool
 
 
 @dataclass(frozen=True)
@@ -93,11 +94,7 @@ class CalibrationFixture:
                 )
         if self.window % 2 == 0:
             raise ValueError(f"CalibrationFixture.window must be odd, got {self.window}")
-        if not isinstance(self.compensate_temperature, (bool, np.bool_)):
-            raise ValueError(
-                "CalibrationFixture.compensate_temperature must be a bool, got "
-                f"{self.compensate_temperature!r}"
-            )
+        checked_bool(self.compensate_temperature, "CalibrationFixture.compensate_temperature")
         if not (math.isfinite(self.reading_interval_s) and self.reading_interval_s >= 0.0):
             raise ValueError(
                 "CalibrationFixture.reading_interval_s must be >= 0 (s), got "

@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from fbg_env.utils.validation import checked_bool
+
 _NON_NEGATIVE = (
     "white_noise_ue",
     "curvature_noise_ue_per_inv_m",
@@ -70,11 +72,8 @@ class SensorNoiseConfig:
 
     def __post_init__(self) -> None:
         for name in ("enabled", "temperature_enabled"):
-            if not isinstance(getattr(self, name), (bool, np.bool_)):
-                raise ValueError(
-                    f"SensorNoiseConfig.{name} must be a bool, got {getattr(self, name)!r}"
-                )
-            object.__setattr__(self, name, bool(getattr(self, name)))
+            flag = checked_bool(getattr(self, name), f"SensorNoiseConfig.{name}")
+            object.__setattr__(self, name, flag)
         for name in (*_NON_NEGATIVE, *_POSITIVE, "dropout_probability"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
