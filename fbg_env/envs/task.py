@@ -80,20 +80,34 @@ class ReachTargetTask:
 
     def __init__(self, config: TaskConfig | None = None) -> None:
         self.config = config if config is not None else TaskConfig()
-        self._previous_distance_mm = 0.0
-        self.target_mm = np.zeros(3)
+        # Both set by reset(): no target, no episode before it.
+        self._previous_distance_mm: float | None = None
+        self.target_mm: np.ndarray | None = None
 
     def reset(self, truth: GroundTruth, target_world_mm: np.ndarray) -> float:
-        """Start an episode toward ``target_world_mm``; returns the initial distance (mm)."""
-        self.target_mm = np.asarray(target_world_mm, dtype=np.float64)
+        """Start an episode toward ``target_world_mm`` (a finite (3,) world point, mm; a
+        ValueError otherwise); returns the initial distance (mm)."""
+        try:
+            target = np.array(target_world_mm, dtype=np.float64)
+        except (TypeError, ValueError):
+            target = None
+        if target is None or target.shape != (3,) or not np.isfinite(target).all():
+            raise ValueError(
+                f"target_world_mm must be a finite (3,) point in mm, got {target_world_mm!r}"
+            )
+        self.target_mm = target
         self._previous_distance_mm = self.distance_mm(truth)
         return self._previous_distance_mm
 
     def distance_mm(self, truth: GroundTruth) -> float:
-        """Distance from the true tip to the target, mm."""
+        """Distance from the true tip to the target, mm (RuntimeError before :meth:`reset`)."""
+        if self.target_mm is None:
+            raise RuntimeError("ReachTargetTask: call reset(truth, target_world_mm) first")
         return point_distance_mm(truth.tip_position_world_mm, self.target_mm)
 
     def evaluate(self, truth: GroundTruth) -> TaskStep:
+        """The reward, cost and success of the step that reached ``truth`` (RuntimeError
+        before :meth:`reset`)."""
         c = self.config
         distance = self.distance_mm(truth)
         force = truth.max_contact_force_n

@@ -628,3 +628,32 @@ def scripted_with(force: float, location: float) -> ScriptedBase:
     base = ScriptedBase()
     base.push(np.ones((M, 2)), force, location)
     return base
+
+
+def test_a_contact_that_loses_its_location_keeps_the_filtered_one() -> None:
+    base = ScriptedBase()
+    filt = KalmanSmoothedEstimator(base, stats())
+    c = np.ones((M, 2))
+    held = run(filt, base, [(c, 0.3, 70.0)] * 10)[-1].force_location_mm[0]
+    # Still in contact, but the base gives no location: predicted, not pulled toward 0.
+    out = run(filt, base, [(c, 0.3, np.nan)] * 5)
+    for est in out:
+        assert est.force_location_mm[0] == pytest.approx(held, abs=0.5)
+
+
+def test_a_nan_residual_variance_reads_as_one() -> None:
+    """A channel whose validation residual is unknown (NaN) gets a measurement variance of 1."""
+    rng = np.random.default_rng(9)
+    _, inputs = noisy_constant(rng, 12)
+    outs = []
+    for force_var in (np.nan, 1.0):
+        base = ScriptedBase()
+        residuals = ResidualStats(np.full((M, 2), SIGMA_C**2), force_var, SIGMA_L**2, 100)
+        outs.append(run(KalmanSmoothedEstimator(base, residuals), base, inputs))
+    for a, b in zip(*outs, strict=True):
+        assert a.force_n.tobytes() == b.force_n.tobytes()
+    # and 1 is not what a small variance gives (the test can tell them apart)
+    base = ScriptedBase()
+    small = ResidualStats(np.full((M, 2), SIGMA_C**2), SIGMA_F**2, SIGMA_L**2, 100)
+    other = run(KalmanSmoothedEstimator(base, small), base, inputs)
+    assert other[-1].force_n[0] != outs[1][-1].force_n[0]

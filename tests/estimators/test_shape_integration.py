@@ -355,3 +355,23 @@ def test_integrator_node_layouts_at_their_limits() -> None:
     for arcs in (np.zeros(0), np.ones((2, 2))):
         with pytest.raises(ValueError, match=r"node_arc_mm must have shape \(M,\), got"):
             ShapeIntegrator(arcs, 120.0)
+
+
+def test_inputs_of_any_real_dtype_integrate_as_float64() -> None:
+    """Curvature, direction and twist are cast to float64 first: float16 (which the compiled
+    kernel does not take), float32 and integer node values give the bits their float64 values
+    give."""
+    rng = np.random.default_rng(5)
+    arcs = np.linspace(5.0, 115.0, 12)
+    kappa = rng.uniform(0.0, 60.0, (3, 12)).astype(np.float16)
+    phi = rng.uniform(-3.0, 3.0, (3, 12)).astype(np.float32)
+    tau = rng.uniform(-20.0, 20.0, (3, 12)).astype(np.float16)
+    nodes, tip = integrate_shape(kappa, phi, tau, arcs, 120.0)
+    as_ints = integrate_shape(np.rint(kappa).astype(np.int64), phi, tau, arcs, 120.0)
+    as_floats = integrate_shape(np.rint(kappa).astype(np.float64), phi, tau, arcs, 120.0)
+    assert as_ints[0].tobytes() == as_floats[0].tobytes()
+    ref_nodes, ref_tip = integrate_shape(
+        kappa.astype(np.float64), phi.astype(np.float64), tau.astype(np.float64), arcs, 120.0
+    )
+    assert nodes.dtype == tip.dtype == np.float64
+    assert nodes.tobytes() == ref_nodes.tobytes() and tip.tobytes() == ref_tip.tobytes()

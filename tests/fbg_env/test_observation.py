@@ -382,3 +382,115 @@ def test_force_profile_bins_are_checked() -> None:
     )
     with pytest.raises(ValueError, match="'raw' observation has no force profile"):
         make_observation("raw", M, SCOPE, ObservationScales(force_profile_bins=2))
+
+
+# ------------------------------------------------ the batched encoders (the native vector env's)
+def _random_estimate(rng: np.random.Generator, batch: int) -> SimpleNamespace:
+    """Estimates over and beyond every block's bounds (clipping), NaN forces included."""
+    nodes = rng.normal(0.0, 40.0, (batch, M, 3))
+    force = rng.uniform(-0.5, 3.0, batch)
+    force[0] = np.nan  # reads as no force
+    return SimpleNamespace(
+        node_positions_mm=nodes,
+        tip_mm=nodes[:, -1] + rng.normal(0.0, 3.0, (batch, 3)),
+        curvature_per_m=rng.uniform(0.0, 400.0, (batch, M)),
+        bend_direction_rad=rng.uniform(-math.pi, math.pi, (batch, M)),
+        force_n=force,
+        force_location_mm=rng.uniform(-10.0, 150.0, batch),
+        contact=rng.random(batch) < 0.5,
+        force_distribution_n=rng.uniform(0.0, 2.5, (batch, M)),
+    )
+
+
+@pytest.mark.parametrize("insertion", [(0.0, 60.0), (10.0, 70.0)])
+def test_actuator_rows_are_each_rows_actuator_block_bit_for_bit(insertion) -> None:
+    rng = np.random.default_rng(11)
+    scope = ScopeConfig(insertion_range_mm=insertion)
+    builder = make_observation("estimate", M, scope)
+    low, high = scope.insertion_range_mm
+    states = np.column_stack(
+        [
+            rng.uniform(low - 5.0, high + 5.0, 9),
+            rng.uniform(-4.0, 4.0, 9),
+            rng.uniform(-scope.max_bend_rad, scope.max_bend_rad, 9),
+        ]
+    )
+    states[0] = [low, 0.0, 0.0]
+    states[1] = [high, np.pi, scope.max_bend_rad]
+    states[2] = [0.75 * low + 0.25 * high, -np.pi, -scope.max_bend_rad]
+    rows = builder.actuator_rows(states)
+    assert rows.shape == (9, 3) and rows.dtype == np.float64
+    for state, row in zip(states, rows, strict=True):
+        assert row.tobytes() == builder.actuator_block(*state).tobytes()
+    np.testing.assert_array_equal(rows[0], [-1.0, 0.0, 0.0])
+    np.testing.assert_array_equal(rows[1], [1.0, 1.0, 1.0])
+    np.testing.assert_allclose(rows[2], [-0.5, -1.0, -1.0], rtol=1e-12)
+
+
+def test_raw_rows_are_each_rows_encoding_bit_for_bit() -> None:
+    rng = np.random.default_rng(12)
+    builder = make_observation("raw", M, SCOPE)
+    scales = builder.scales
+    strains = rng.normal(0.0, 1.5 * scales.strain_scale_ue, (6, M))
+    strains[2, 3] = np.nan  # a dead grating reads 0
+    targets = rng.normal(0.0, 1.5 * scales.target_scale_mm, (6, 3))
+    actuators = rng.uniform(-1.2, 1.2, (6, 3))
+    batch = builder.encode_rows(strains, None, targets, actuators, np.arange(6))
+    assert batch.shape == (6, builder.size) and batch.dtype == np.float32
+    for i in range(6):
+        one = builder.encode(strains[i], None, targets[i], actuators[i])
+        assert batch[i].tobytes() == one.tobytes()
+    sl = builder.slices()
+    assert batch[2, sl["strains"]][3] == 0.0
+    inside = np.abs(strains[1] / scales.strain_scale_ue) < 1.0
+    np.testing.assert_allclose(
+        batch[1, sl["strains"]][inside], (strains[1] / scales.strain_scale_ue)[inside], rtol=1e-6
+    )
+    assert np.all(np.abs(batch) <= 1.0)  # everything beyond the bounds is clipped
+    assert np.any(np.abs(batch) == 1.0)
+
+
+@pytest.mark.parametrize("bins", [0, 4])
+def test_estimate_rows_are_each_rows_encoding_bit_for_bit(bins: int) -> None:
+    rng = np.random.default_rng(13 + bins)
+    builder = make_observation("estimate", M, SCOPE, ObservationScales(force_profile_bins=bins))
+    est = _random_estimate(rng, 5)
+    rows = np.array([4, 0, 2, 2, 1, 3])  # out of order, one row twice
+    targets = rng.normal(0.0, 60.0, (6, 3))
+    actuators = rng.uniform(-1.0, 1.0, (6, 3))
+    batch = builder.encode_rows(None, est, targets, actuators, rows)
+    assert batch.shape == (6, builder.size) and batch.dtype == np.float32
+    for i, row in enumerate(rows):
+        one = builder.encode(None, est, targets[i], actuators[i], int(row))
+        assert batch[i].tobytes() == one.tobytes(), i
+    sl = builder.slices()
+    for name in set(sl) - {"target_relative", "actuators"}:  # the estimate's own blocks
+        assert batch[2, sl[name]].tobytes() == batch[3, sl[name]].tobytes(), name
+    assert batch[1, sl["force"]][0] == 0.0  # row 0's NaN force
+    assert np.all(batch >= builder.space.low) and np.all(batch <= builder.space.high)
+    with pytest.raises(TypeError, match="needs an Estimate"):
+        builder.encode_rows(None, None, targets, actuators, rows)
+
+
+def test_float32_inputs_encode_as_their_float64_values() -> None:
+    """The encoders compute in float64 whatever the dtype of the strains, targets and actuator
+    blocks (the env's are float64, a user's may be float32): the same bits as those inputs cast
+    to float64 first."""
+    rng = np.random.default_rng(14)
+    raw = make_observation("raw", M, SCOPE)
+    strains = rng.normal(0.0, 800.0, (4, M)).astype(np.float32)
+    targets = rng.normal(0.0, 60.0, (4, 3)).astype(np.float32)
+    actuators = rng.uniform(-1.0, 1.0, (4, 3)).astype(np.float32)
+    cast = [a.astype(np.float64) for a in (strains, targets, actuators)]
+    rows = raw.encode_rows(strains, None, targets, actuators, np.arange(4))
+    assert rows.tobytes() == raw.encode_rows(cast[0], None, *cast[1:], np.arange(4)).tobytes()
+    one = raw.encode(strains[1], None, targets[1], actuators[1])
+    assert one.tobytes() == raw.encode(cast[0][1], None, cast[1][1], cast[2][1]).tobytes()
+    builder = make_observation("estimate", M, SCOPE, ObservationScales(force_profile_bins=4))
+    est = _random_estimate(rng, 4)  # an Estimate's arrays are float64; the targets are not
+    rows = [3, 1]
+    got = builder.encode_rows(None, est, targets[:2], actuators[:2], rows)
+    want = builder.encode_rows(None, est, cast[1][:2], cast[2][:2], rows)
+    assert got.tobytes() == want.tobytes()
+    one = builder.encode(None, est, targets[0], actuators[0], 3)
+    assert one.tobytes() == builder.encode(None, est, cast[1][0], cast[2][0], 3).tobytes()

@@ -211,3 +211,28 @@ def test_task_config_from_a_mapping_names_unknown_fields() -> None:
     message = str(error.value)
     assert "unknown field(s) ['nope']" in message
     assert "'force_limit_n'" in message and "'force_penalty_per_n'" in message
+
+
+def test_a_task_without_a_target_refuses_to_score() -> None:
+    task = ReachTargetTask()
+    assert task.target_mm is None
+    with pytest.raises(RuntimeError, match="call reset"):
+        task.evaluate(truth([0.0, 0.0, 0.0]))
+    with pytest.raises(RuntimeError, match="call reset"):
+        task.distance_mm(truth([0.0, 0.0, 0.0]))
+
+
+@pytest.mark.parametrize("target", [[1.0, 2.0], [[1.0, 2.0, 3.0]], [0.0, np.nan, 0.0], "abc"])
+def test_reset_names_a_bad_target(target) -> None:
+    with pytest.raises(ValueError, match=r"target_world_mm must be a finite \(3,\) point"):
+        ReachTargetTask().reset(truth([0.0, 0.0, 0.0]), target)
+
+
+def test_the_target_is_the_tasks_own_copy() -> None:
+    target = TARGET.copy()
+    task = ReachTargetTask()
+    task.reset(truth([0.0, 0.0, 0.0]), target)
+    target[0] = 0.0  # the caller's array changes later; the episode's target does not
+    assert task.distance_mm(truth([0.0, 0.0, 0.0])) == 50.0
+    first = task.evaluate(truth([6.0, 8.0, 0.0]))  # 40 mm away: 10 mm of progress
+    assert first.reward_terms["progress"] == pytest.approx(1.0)
