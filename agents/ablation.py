@@ -77,6 +77,7 @@ from fbg_env.utils.execution import (
     map_unordered,
 )
 from fbg_env.utils.paths import PathArg, as_path
+from fbg_env.utils.validation import checked_int
 
 
 @dataclass(frozen=True)
@@ -315,8 +316,7 @@ def run_ablation(
         raise ValueError(f"anatomies must be >= 1, got {anatomies}")
     if max_steps is not None and max_steps < 1:
         raise ValueError(f"max_steps must be >= 1, got {max_steps}")
-    if isinstance(anatomy_seed, bool) or not isinstance(anatomy_seed, int) or anatomy_seed < 0:
-        raise ValueError(f"anatomy_seed must be an int >= 0, got {anatomy_seed!r}")
+    checked_int(anatomy_seed, "anatomy_seed", minimum=0)
     check_target_group(target_group)
     estimators = _check_estimators(estimators)
     pinned = [(str(path), estimator) for path, estimator in pinned]

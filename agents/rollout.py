@@ -13,7 +13,6 @@ import os
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from numbers import Integral
 from typing import Any
 
 import gymnasium as gym
@@ -23,6 +22,7 @@ import fbg_env  # noqa: F401  (registers the id for gym.make in this process)
 from estimators.registry import available_estimators
 from fbg_env.envs.ureteroscope_v0 import FBGUreteroscopeEnv
 from fbg_env.estimation.registry import RAW
+from fbg_env.utils.validation import checked_int
 
 #: The id every agent makes; the ``fbg_env:`` prefix makes subprocess workers import the package.
 ENV_ID = "fbg_env:FBGUreteroscope-v0"
@@ -206,10 +206,8 @@ def run_episode(
     """
     if act is None and label is None:
         raise ValueError("run_episode needs act or label")
-    if isinstance(seed, bool) or not isinstance(seed, Integral):
-        raise TypeError(f"seed must be an int, got {type(seed).__name__}")
-    if max_steps is not None and (isinstance(max_steps, bool) or not max_steps >= 0):
-        raise ValueError(f"max_steps must be >= 0 or None, got {max_steps!r}")
+    checked_int(seed, "seed")
+    max_steps = checked_int(max_steps, "max_steps", minimum=0, allow_none=True)
     base = base_env(env) if track_estimates else None
     episode = Episode(seed=int(seed), options=dict(options or {}))
     obs, _ = env.reset(seed=int(seed), options=episode.options or None)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from numbers import Integral, Real
+from numbers import Real
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +25,7 @@ from estimators.pretrained_files import checkpoint_path, residuals_path
 from estimators.residual_stats import ResidualStats
 from fbg_env.estimation import registry as env_registry
 from fbg_env.sensing.fiber_layout import FiberLayout
+from fbg_env.utils.validation import checked_int
 
 #: The entry point the environment's registry resolves this package's names through.
 ENTRY_POINT = "estimators.registry:make_estimator"
@@ -221,8 +222,7 @@ def make_estimator(name: str, num_nodes: int = 40, dt_s: float = 0.05, **kwargs:
     """
     if not isinstance(name, str):
         raise TypeError(f"estimator names are strings, got {type(name).__name__}")
-    if isinstance(num_nodes, bool) or not isinstance(num_nodes, Integral):
-        raise TypeError(f"num_nodes must be an int, got {type(num_nodes).__name__}")
+    checked_int(num_nodes, "num_nodes")  # its range: the estimator's (Estimator.__init__)
     if isinstance(dt_s, bool) or not isinstance(dt_s, Real) or not dt_s > 0:
         raise ValueError(f"dt_s must be a number > 0, got {dt_s!r}")
     base_name = name.removesuffix(KALMAN_SUFFIX)

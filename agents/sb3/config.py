@@ -15,6 +15,7 @@ from estimators.registry import RECOMMENDED_ESTIMATOR
 from fbg_env.envs.ureteroscope_v0 import check_target_group
 from fbg_env.estimation.registry import RAW
 from fbg_env.sim.scope import DYNAMICS
+from fbg_env.utils.validation import checked_int
 
 ALGOS: tuple[str, ...] = ("ppo", "sac")
 #: How the training envs are vectorised: the native batched env (one process, the scopes
@@ -212,9 +213,7 @@ class AgentTrainConfig:
             raise ValueError(f"bc_log_std must be finite, got {self.bc_log_std}")
 
         check_target_group(self.target_group)
-        bins = self.force_profile_bins
-        if isinstance(bins, bool) or not isinstance(bins, int) or bins < 0:
-            raise ValueError(f"force_profile_bins must be an int >= 0, got {bins!r}")
+        bins = checked_int(self.force_profile_bins, "force_profile_bins", minimum=0)
         if bins and self.estimator == RAW:
             raise ValueError(f"force_profile_bins needs an estimator: {RAW!r} carries no force")
         if not self.net_arch or any(int(n) < 1 for n in self.net_arch):

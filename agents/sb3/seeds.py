@@ -30,6 +30,7 @@ from agents.sb3.training import train_agent
 from fbg_env.utils.atomic_files import atomic_write
 from fbg_env.utils.execution import TaskFailures, check_backend, describe_error, map_unordered
 from fbg_env.utils.paths import PathArg, as_path
+from fbg_env.utils.validation import checked_int
 
 #: Where seed ``s`` of a multi-seed run goes, relative to its ``out_dir``.
 SEED_DIR = "seed{seed}"
@@ -104,8 +105,7 @@ def train_seeds(
         raise ValueError("seeds must name at least one seed")
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"seeds must be distinct, got {seeds}")
-    if isinstance(final_eval, bool) or not isinstance(final_eval, int) or final_eval < 0:
-        raise ValueError(f"final_eval must be an int >= 0, got {final_eval!r}")
+    checked_int(final_eval, "final_eval", minimum=0)
     check_backend(backend, ray_address)
     out = as_path(out_dir, "out_dir")
     in_process = backend == "local" and workers == 1

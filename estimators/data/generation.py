@@ -66,7 +66,7 @@ from fbg_env.sensing.fiber_layout import FiberLayout
 from fbg_env.sensing.sensor_noise import SensorNoiseConfig
 from fbg_env.sim.scenes import KidneyScene
 from fbg_env.sim.scope_config import ScopeConfig
-from fbg_env.utils.validation import checked_bool
+from fbg_env.utils.validation import checked_bool, checked_int
 
 
 def _assemble(
@@ -153,11 +153,7 @@ def _check_in_situ(in_situ_calibration: bool) -> bool:
 
 
 def _check_device_seed(device_seed: int | None) -> int | None:
-    if device_seed is None:
-        return None
-    if isinstance(device_seed, bool) or not isinstance(device_seed, int) or device_seed < 0:
-        raise ValueError(f"device_seed must be an int >= 0 or None, got {device_seed!r}")
-    return int(device_seed)
+    return checked_int(device_seed, "device_seed", minimum=0, allow_none=True)
 
 
 def _settings(
@@ -453,8 +449,7 @@ def generate_kidney(
     """
     if motion not in MOTIONS:
         raise ValueError(f"motion must be one of {MOTIONS}, got {motion!r}")
-    if isinstance(num_waypoints, bool) or not isinstance(num_waypoints, int) or num_waypoints < 1:
-        raise ValueError(f"num_waypoints must be an int >= 1, got {num_waypoints!r}")
+    checked_int(num_waypoints, "num_waypoints", minimum=1)
     if not 1 <= num_anatomies:
         raise ValueError(f"num_anatomies must be >= 1, got {num_anatomies}")
     sweep = motion == "sweep"

@@ -22,6 +22,7 @@ from fbg_env.utils.execution import (
     describe_error,
     map_unordered,
 )
+from fbg_env.utils.validation import checked_int
 
 # ---------------------------------------------------------------------- workers
 # The generator of this process, reused by every chunk with the same settings (a worker process,
@@ -81,10 +82,8 @@ def generate_rows(
     :func:`~fbg_env.utils.execution.map_unordered`. ``mp_context`` is the local pool's start
     method. Raises :class:`~fbg_env.utils.execution.TaskFailures` naming every failed chunk.
     """
-    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
-        raise ValueError(f"the number of {unit}s must be an int >= 1, got {count!r}")
-    if workers is not None and int(workers) < 1:
-        raise ValueError(f"workers must be >= 1 (or None for all cores), got {workers}")
+    checked_int(count, f"the number of {unit}s", minimum=1)
+    workers = checked_int(workers, "workers (None: every core)", minimum=1, allow_none=True)
     check_backend(backend, ray_address)
     if workers is None and not (backend == "ray" and ray_address is not None):
         workers = default_workers()

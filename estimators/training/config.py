@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from estimators.networks import HEADS, KINDS, resolve_hyperparameters
+from fbg_env.utils.validation import checked_int
 
 #: What the force-distribution target holds: ``"dominant"``, the paper's Gaussian of the largest
 #: contact alone; ``"contacts"``, the upper envelope of one such Gaussian per recorded contact
@@ -87,12 +88,11 @@ class TrainConfig:
         object.__setattr__(
             self, "hyperparameters", resolve_hyperparameters(self.kind, self.hyperparameters)
         )
-        for name in ("batch_size", "max_epochs", "patience", "num_threads"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"TrainConfig.{name} must be an int >= 1, got {value!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"TrainConfig.seed must be an int >= 0, got {self.seed!r}")
+        for name, low in (
+            ("batch_size", 1), ("max_epochs", 1), ("patience", 1), ("num_threads", 1), ("seed", 0)
+        ):  # fmt: skip
+            value = checked_int(getattr(self, name), f"TrainConfig.{name}", minimum=low)
+            object.__setattr__(self, name, value)
         for name in ("lr", "sigma_nodes"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"TrainConfig.{name} must be > 0, got {getattr(self, name)}")

@@ -35,7 +35,7 @@ import math
 import warnings
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, fields
-from numbers import Integral, Real
+from numbers import Real
 from typing import ClassVar
 
 import numba
@@ -44,6 +44,7 @@ from gymnasium import spaces
 
 from fbg_env.estimation.interface import Estimate
 from fbg_env.sim.scope_config import ScopeConfig
+from fbg_env.utils.validation import checked_int
 
 
 @dataclass(frozen=True)
@@ -69,14 +70,8 @@ class ObservationScales:
     force_profile_bins: int = 0
 
     def __post_init__(self) -> None:
-        bins = self.curvature_bins
-        if isinstance(bins, bool) or not isinstance(bins, Integral) or bins < 1:
-            raise ValueError(f"ObservationScales.curvature_bins must be an int >= 1, got {bins!r}")
-        profile = self.force_profile_bins
-        if isinstance(profile, bool) or not isinstance(profile, Integral) or profile < 0:
-            raise ValueError(
-                f"ObservationScales.force_profile_bins must be an int >= 0, got {profile!r}"
-            )
+        checked_int(self.curvature_bins, "ObservationScales.curvature_bins", minimum=1)
+        checked_int(self.force_profile_bins, "ObservationScales.force_profile_bins", minimum=0)
         scales = [f.name for f in fields(self) if not f.name.endswith("_bins")]
         bad = [n for n in scales if not _positive_number(getattr(self, n))]
         if bad:
@@ -140,8 +135,7 @@ class ObservationType(ABC):
     def __init__(
         self, num_nodes: int, scope: ScopeConfig, scales: ObservationScales | None = None
     ) -> None:
-        if isinstance(num_nodes, bool) or not isinstance(num_nodes, Integral) or num_nodes < 1:
-            raise ValueError(f"num_nodes must be an int >= 1, got {num_nodes!r}")
+        num_nodes = checked_int(num_nodes, "num_nodes", minimum=1)
         if not isinstance(scope, ScopeConfig):
             raise TypeError(f"scope must be a ScopeConfig, got {type(scope).__name__}")
         if scales is not None and not isinstance(scales, ObservationScales):

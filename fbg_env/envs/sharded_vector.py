@@ -39,7 +39,6 @@ import time
 import traceback
 from collections.abc import Iterator, Sequence
 from multiprocessing.connection import Connection
-from numbers import Integral
 from typing import Any, ClassVar
 
 import numpy as np
@@ -54,6 +53,7 @@ from fbg_env.envs.ureteroscope_vector import (
     sub_env_seeds,
 )
 from fbg_env.estimation.interface import Estimator
+from fbg_env.utils.validation import checked_int
 
 #: Thread-count variables set to 1 in a worker's environment when it starts.
 _THREAD_VARIABLES = (
@@ -239,12 +239,9 @@ class ShardedVectorEnv(VectorEnv):
         worker_cpus: Sequence[int] | None = None,
         **env_kwargs: Any,
     ) -> None:
-        for name, value in (("num_envs", num_envs), ("num_workers", num_workers)):
-            if isinstance(value, bool) or not isinstance(value, Integral):
-                raise TypeError(f"{name} must be an int, got {type(value).__name__}")
-        if num_envs < 1:
-            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        self._bounds = shard_bounds(int(num_envs), int(num_workers))
+        num_envs = checked_int(num_envs, "num_envs", minimum=1)
+        num_workers = checked_int(num_workers, "num_workers")  # its range: shard_bounds
+        self._bounds = shard_bounds(num_envs, num_workers)
         if isinstance(estimator, Estimator):
             raise ValueError(
                 f"a sharded vector env needs the estimator's registry name, got an instance "

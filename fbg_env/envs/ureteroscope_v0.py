@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from numbers import Integral
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -24,7 +23,7 @@ from fbg_env.sim.ground_truth import GroundTruth
 from fbg_env.sim.scenes import KidneyScene
 from fbg_env.sim.scope_config import ScopeConfig
 from fbg_env.sim.simulator import ActuatorState, ScopeSimulator
-from fbg_env.utils.validation import checked_bool
+from fbg_env.utils.validation import checked_bool, checked_int
 
 #: Target sets an episode's target can be drawn from: all calyces, one calyx group, or the
 #: calyces the scope can reach kinematically (:mod:`fbg_env.anatomy.reachability`).
@@ -192,10 +191,7 @@ class FBGUreteroscopeEnv(gym.Env):
             raise TypeError(
                 f"estimator must be a registry name or an Estimator, got {type(estimator).__name__}"
             )
-        if isinstance(num_anatomies, bool) or not isinstance(num_anatomies, Integral):
-            raise TypeError(f"num_anatomies must be an int, got {type(num_anatomies).__name__}")
-        if num_anatomies < 1:
-            raise ValueError(f"num_anatomies must be >= 1, got {num_anatomies}")
+        num_anatomies = checked_int(num_anatomies, "num_anatomies", minimum=1)
         if not control_period_s > 0:
             raise ValueError(f"control_period_s must be > 0, got {control_period_s}")
         scales = ObservationScales(force_profile_bins=force_profile_bins)  # checks P

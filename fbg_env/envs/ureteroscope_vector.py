@@ -60,6 +60,7 @@ from fbg_env.estimation.interface import Estimate, Estimator
 from fbg_env.sensing.sensor_batch import SensorBatch
 from fbg_env.sim.batched import BatchedPhysics
 from fbg_env.sim.ground_truth import GroundTruth
+from fbg_env.utils.validation import checked_int
 
 #: The single env's episode step limit (the registered ``max_episode_steps``).
 DEFAULT_MAX_EPISODE_STEPS = 400
@@ -93,10 +94,7 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         dynamics: str = "compiled",
         **env_kwargs: Any,
     ) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, Integral):
-            raise TypeError(f"num_envs must be an int, got {type(num_envs).__name__}")
-        if num_envs < 1:
-            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        num_envs = checked_int(num_envs, "num_envs", minimum=1)
         if max_episode_steps is not None and (
             isinstance(max_episode_steps, bool)
             or not isinstance(max_episode_steps, Integral)
@@ -490,9 +488,7 @@ def make_vector_env(num_envs: int = 1, num_workers: int = 1, **kwargs: Any) -> g
     :class:`FBGUreteroscopeVectorEnv`, or with ``num_workers`` > 1 the
     :class:`~fbg_env.envs.sharded_vector.ShardedVectorEnv` of that many shards (this process and
     ``num_workers - 1`` worker processes)."""
-    if isinstance(num_workers, bool) or not isinstance(num_workers, Integral):
-        raise TypeError(f"num_workers must be an int, got {type(num_workers).__name__}")
-    if num_workers == 1:
+    if checked_int(num_workers, "num_workers") == 1:
         return FBGUreteroscopeVectorEnv(num_envs=num_envs, **kwargs)
     from fbg_env.envs.sharded_vector import ShardedVectorEnv
 

@@ -11,11 +11,11 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
-from numbers import Integral
 
 import numpy as np
 
 from fbg_env.sim.ground_truth import GroundTruth
+from fbg_env.utils.validation import checked_int
 
 #: Force (N) above which an estimate reports contact.
 CONTACT_THRESHOLD_N = 0.02
@@ -86,11 +86,7 @@ class Estimator(ABC):
     in_situ_strains: bool = False
 
     def __init__(self, num_nodes: int) -> None:
-        if isinstance(num_nodes, bool) or not isinstance(num_nodes, Integral):
-            raise TypeError(f"num_nodes must be an int, got {type(num_nodes).__name__}")
-        if num_nodes < 3:
-            raise ValueError(f"num_nodes must be >= 3, got {num_nodes}")
-        self.num_nodes = int(num_nodes)
+        self.num_nodes = checked_int(num_nodes, "num_nodes", minimum=3)
 
     @abstractmethod
     def estimate(

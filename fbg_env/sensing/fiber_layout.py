@@ -23,12 +23,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 from functools import cached_property
-from numbers import Integral, Real
+from numbers import Real
 from typing import Any
 
 import numpy as np
 
 from fbg_env.sim.scope_config import ScopeConfig
+from fbg_env.utils.validation import checked_int
 
 _FLOAT_FIELDS = (
     "sample_spacing_mm",
@@ -94,12 +95,8 @@ class FiberLayout:
     min_fiber_bend_radius_mm: float = 6.0
 
     def __post_init__(self) -> None:
-        n = self.num_samples
-        if isinstance(n, bool) or not isinstance(n, Integral):
-            raise ValueError(f"FiberLayout.num_samples must be an int, got {n!r}")
-        if n < 3:
-            raise ValueError(f"FiberLayout.num_samples must be >= 3, got {n}")
-        object.__setattr__(self, "num_samples", int(n))
+        n = checked_int(self.num_samples, "FiberLayout.num_samples", minimum=3)
+        object.__setattr__(self, "num_samples", n)
         for name in _FLOAT_FIELDS:
             object.__setattr__(self, name, _as_float(name, getattr(self, name)))
         for name in _POSITIVE_FIELDS:
@@ -214,9 +211,7 @@ class FiberLayout:
 
     @staticmethod
     def _check_num_points(num_points: int) -> int:
-        if isinstance(num_points, bool) or not isinstance(num_points, Integral) or num_points < 1:
-            raise ValueError(f"gauge num_points must be an int >= 1, got {num_points!r}")
-        return int(num_points)
+        return checked_int(num_points, "gauge num_points", minimum=1)
 
     def gauge_offsets_mm(self, num_points: int = 5) -> np.ndarray:
         """(P,) offsets of the gauge quadrature points from the sample centre, along the fiber, mm.

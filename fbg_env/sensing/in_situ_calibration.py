@@ -50,7 +50,7 @@ import numpy as np
 from fbg_env.sensing.calibration import Calibration
 from fbg_env.sensing.strain_model import HelixStrainModel
 from fbg_env.sim.ground_truth import CurvatureProfile
-from fbg_env.utils.validation import checked_bool
+from fbg_env.utils.validation import checked_bool, checked_int
 
 
 @dataclass(frozen=True)
@@ -87,11 +87,8 @@ class CalibrationFixture:
                 f"CalibrationFixture.curvature_per_m must be > 0 (1/m), got {self.curvature_per_m}"
             )
         for name, low in (("directions", 2), ("repeats", 1), ("window", 3)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ValueError(
-                    f"CalibrationFixture.{name} must be an int >= {low}, got {value!r}"
-                )
+            value = checked_int(getattr(self, name), f"CalibrationFixture.{name}", minimum=low)
+            object.__setattr__(self, name, value)
         if self.window % 2 == 0:
             raise ValueError(f"CalibrationFixture.window must be odd, got {self.window}")
         checked_bool(self.compensate_temperature, "CalibrationFixture.compensate_temperature")

@@ -31,6 +31,8 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Any, TypeVar
 
+from fbg_env.utils.validation import checked_int
+
 #: The execution backends of :func:`map_unordered` (and of the CLIs' ``--backend``).
 BACKENDS: tuple[str, ...] = ("local", "ray")
 #: How to get the Ray backend.
@@ -157,12 +159,8 @@ def map_unordered(
         ``KeyboardInterrupt``) cancels the tasks not yet finished.
     """
     check_backend(backend, ray_address)
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)):
-        raise ValueError(f"workers must be an int >= 1 or None, got {workers!r}")
-    if workers is not None and workers < 1:
-        raise ValueError(f"workers must be >= 1 (or None), got {workers}")
-    if isinstance(cpus_per_task, bool) or not isinstance(cpus_per_task, int) or cpus_per_task < 1:
-        raise ValueError(f"cpus_per_task must be an int >= 1, got {cpus_per_task!r}")
+    workers = checked_int(workers, "workers", minimum=1, allow_none=True)
+    cpus_per_task = checked_int(cpus_per_task, "cpus_per_task", minimum=1)
     items = list(items)
     if not items:
         return

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from numbers import Integral
+
 import numpy as np
 
 
@@ -22,4 +24,28 @@ def checked_bool(value: object, name: str, *, allow_none: bool = False) -> bool 
     return bool(value)
 
 
-__all__ = ["BoolArgumentError", "checked_bool"]
+class IntArgumentError(TypeError, ValueError):
+    """A count, size or seed that is not an int in its range. A TypeError and a ValueError
+    (callers caught either before this check was shared)."""
+
+
+def checked_int(
+    value: object, name: str, *, minimum: int | None = None, allow_none: bool = False
+) -> int | None:
+    """``value`` as a Python int: an ``int`` or numpy integer (not a bool), at least ``minimum``
+    when one is given (and None where ``allow_none``: returned as None). Anything else raises
+    :class:`IntArgumentError` naming ``name``, the expected range and what was given."""
+    if value is None and allow_none:
+        return None
+    if (
+        isinstance(value, (bool, np.bool_))
+        or not isinstance(value, Integral)
+        or (minimum is not None and value < minimum)
+    ):
+        expected = "an int" if minimum is None else f"an int >= {minimum}"
+        expected += " or None" if allow_none else ""
+        raise IntArgumentError(f"{name} must be {expected}, got {value!r}")
+    return int(value)
+
+
+__all__ = ["BoolArgumentError", "IntArgumentError", "checked_bool", "checked_int"]

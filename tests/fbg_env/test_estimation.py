@@ -70,5 +70,5 @@ def test_estimators_check_their_node_count() -> None:
         oracle.estimate(np.zeros(12), truth=None)
     with pytest.raises(TypeError, match="num_nodes must be an int"):
         type(oracle)(12.0)
-    with pytest.raises(ValueError, match="num_nodes must be >= 3"):
+    with pytest.raises(ValueError, match="num_nodes must be an int >= 3"):
         type(oracle)(2)

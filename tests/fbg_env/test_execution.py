@@ -40,7 +40,7 @@ def test_bad_backend_arguments_name_what_was_expected() -> None:
         check_backend("local", "10.0.0.5:6379")
     with pytest.raises(ValueError, match="<host>:<port>"):
         check_backend("ray", " ")
-    with pytest.raises(ValueError, match="workers must be >= 1"):
+    with pytest.raises(ValueError, match="workers must be an int >= 1 or None"):
         list(map_unordered(math.sqrt, [1.0], workers=0))
     with pytest.raises(ValueError, match="cpus_per_task"):
         list(map_unordered(math.sqrt, [1.0], cpus_per_task=0))

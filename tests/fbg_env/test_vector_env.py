@@ -217,7 +217,7 @@ def test_disabled_autoreset_needs_an_explicit_reset() -> None:
 
 
 def test_bad_arguments_and_actions_raise_clearly() -> None:
-    with pytest.raises(ValueError, match="num_envs must be >= 1"):
+    with pytest.raises(ValueError, match="num_envs must be an int >= 1"):
         FBGUreteroscopeVectorEnv(num_envs=0)
     with pytest.raises(TypeError, match="num_envs must be an int"):
         FBGUreteroscopeVectorEnv(num_envs=2.0)
