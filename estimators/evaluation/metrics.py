@@ -21,7 +21,7 @@ force (the model-based one) get NaN force metrics, shown as "NA" by :func:`forma
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import numpy as np
@@ -85,6 +85,37 @@ def sample_errors(
     }
 
 
+def estimates_over(
+    estimator: Estimator,
+    dataset: Any,
+    batch_size: int = 1024,
+    temporal: bool = False,
+    caller: str = "estimates_over",
+) -> Iterator[tuple[slice, Estimate]]:
+    """``estimator``'s estimates of every row of ``dataset`` as ``(rows, estimate)``: batches
+    of ``batch_size`` rows in order, or, ``temporal`` (stateful estimators, ``+kalman``), one
+    row at a time through each sequence in time order after ``estimator.reset()``. ValueError
+    (naming ``caller``) for an empty data set or a batch size below 1."""
+    n = len(dataset)
+    if n == 0:
+        raise ValueError(f"{caller}: the data set is empty")
+    if batch_size < 1:
+        raise ValueError(f"{caller}: batch_size must be >= 1, got {batch_size}")
+    estimator.reset()
+    if temporal:
+        order = np.lexsort((dataset.time_index, dataset.sequence_id))
+        previous = None
+        for row in order:
+            if dataset.sequence_id[row] != previous:
+                estimator.reset()
+                previous = dataset.sequence_id[row]
+            yield slice(row, row + 1), estimator.estimate(dataset.strains_ue[row : row + 1])
+    else:
+        for start in range(0, n, batch_size):
+            rows = slice(start, min(start + batch_size, n))
+            yield rows, estimator.estimate(dataset.strains_ue[rows])
+
+
 def evaluate(
     estimator: Estimator, dataset: Any, batch_size: int = 1024, temporal: bool = False
 ) -> dict[str, Any]:
@@ -108,29 +139,11 @@ def evaluate(
         force), ``"num_samples"`` and ``"num_contact"``.
     """
     n = len(dataset)
-    if n == 0:
-        raise ValueError("evaluate: the data set is empty")
-    if batch_size < 1:
-        raise ValueError(f"evaluate: batch_size must be >= 1, got {batch_size}")
     parts: list[dict[str, np.ndarray]] = []
     has_force = True
-    estimator.reset()
-    if temporal:
-        order = np.lexsort((dataset.time_index, dataset.sequence_id))
-        previous = None
-        for row in order:
-            if dataset.sequence_id[row] != previous:
-                estimator.reset()
-                previous = dataset.sequence_id[row]
-            estimate = estimator.estimate(dataset.strains_ue[row : row + 1])
-            has_force &= estimate.has_force
-            parts.append(sample_errors(estimate, dataset, slice(row, row + 1)))
-    else:
-        for start in range(0, n, batch_size):
-            rows = slice(start, min(start + batch_size, n))
-            estimate = estimator.estimate(dataset.strains_ue[rows])
-            has_force &= estimate.has_force
-            parts.append(sample_errors(estimate, dataset, rows))
+    for rows, estimate in estimates_over(estimator, dataset, batch_size, temporal, "evaluate"):
+        has_force &= estimate.has_force
+        parts.append(sample_errors(estimate, dataset, rows))
     errors = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
     contact = errors["contact"]
     strong = contact & (errors["true_force_n"] >= STRONG_CONTACT_N)
