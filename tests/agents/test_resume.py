@@ -184,6 +184,14 @@ def test_resuming_another_algorithm_or_network_is_refused(tmp_path: Path) -> Non
         train_agent(config(64, net_arch=[4]), tmp_path, progress=False)
 
 
+def test_resuming_another_observation_layout_is_refused(tmp_path: Path) -> None:
+    """A force profile changes the observation's size: its checkpoint cannot go on without it."""
+    train_agent(config(32, force_profile_bins=4), tmp_path, progress=False)
+    (tmp_path / "model.zip").unlink()
+    with pytest.raises(ValueError, match=r"force_profile_bins=4, not 0: pass resume=False"):
+        train_agent(config(64), tmp_path, progress=False)
+
+
 def test_latest_checkpoint_picks_the_most_steps(tmp_path: Path) -> None:
     assert latest_checkpoint(tmp_path) is None
     folder = tmp_path / "checkpoints"
