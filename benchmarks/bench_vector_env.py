@@ -285,6 +285,15 @@ def main() -> None:
                 args.num_envs, args.estimator, p, workers=args.workers, reference=single.env
             )
     vector_steps = max(1, args.steps // args.num_envs)
+    if args.blocks * vector_steps < 100:
+        # The sub-envs start and end their episodes together, so a vector step's cost moves with
+        # the episodes' phase (5.4 ms where half the sub-envs touch a wall, 6.8 ms where all do,
+        # for N=16 here): a short run reads the phase it hits (README, Performance).
+        print(
+            f"note: {args.blocks * vector_steps} counted vector steps a row; runs of fewer than "
+            "100 read the episodes' phase more than the env (the README uses --blocks 6 "
+            "--steps 400)"
+        )
     for load in vector.values():  # warm up (compiled kernels, caches, the workers)
         load.run(30)
         load.run(5, timed=True)
