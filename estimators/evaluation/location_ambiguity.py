@@ -32,7 +32,7 @@ import numpy as np
 
 from estimators.evaluation.metrics import estimates_over, located_mm
 from estimators.interface import Estimator
-from estimators.registry import KALMAN_SUFFIX, make_estimator
+from estimators.registry import make_estimator
 
 #: Bands of the second contact's force over the first's (their lower edges; the last runs to 1).
 RATIO_BANDS = (0.0, 0.25, 0.5, 0.75, 0.9)
@@ -68,6 +68,7 @@ class AmbiguityReport:
     share_over_20mm: float
     rows_over_20mm: float
     two_contact_rows: int
+    min_separation_mm: float
     bands: tuple[AmbiguityBand, ...]
     resolved_from: float
     resolved_mean_error_mm: float
@@ -135,6 +136,7 @@ def location_ambiguity(
         share_over_20mm=share(far),
         rows_over_20mm=float(far.mean()),
         two_contact_rows=int(two.sum()),
+        min_separation_mm=float(min_separation_mm),
         bands=tuple(bands),
         resolved_from=float(resolved_from),
         resolved_mean_error_mm=float(resolved.mean()),
@@ -143,12 +145,11 @@ def location_ambiguity(
 
 def estimated_locations(estimator: Estimator, dataset: Any, batch_size: int = 1024) -> np.ndarray:
     """The (N,) contact location (mm) the paper's metric scores for every row of ``dataset``
-    (:func:`~estimators.evaluation.metrics.located_mm`; a ``+kalman`` estimator through each
-    sequence in time order)."""
-    temporal = estimator.name.endswith(KALMAN_SUFFIX)
+    (:func:`~estimators.evaluation.metrics.located_mm`; a stateful estimator, ``+kalman``,
+    through each sequence in time order)."""
     out = np.empty(len(dataset))
     for rows, estimate in estimates_over(
-        estimator, dataset, batch_size, temporal, "estimated_locations"
+        estimator, dataset, batch_size, estimator.stateful, "estimated_locations"
     ):
         out[rows] = located_mm(estimate, dataset.node_arc_mm)
     return out
@@ -173,7 +174,8 @@ def format_report(report: AmbiguityReport, title: str) -> str:
         )
     lines += [
         "",
-        f"{report.two_contact_rows} rows have two contacts more than {MIN_SEPARATION_MM:g} mm "
+        f"{report.two_contact_rows} rows have two contacts more than "
+        f"{report.min_separation_mm:g} mm "
         f"apart. Had every estimate at the second contact of a pair of at least "
         f"{report.resolved_from:.2f} found the first as well, the mean would be "
         f"{report.resolved_mean_error_mm:.2f} mm.",

@@ -89,7 +89,7 @@ def evaluate_all(
     results = {}
     for name in names:
         estimator = named_estimator(name, dataset.strains_ue.shape[1], checkpoints)
-        results[name] = evaluate(estimator, dataset, temporal=name.endswith(KALMAN_SUFFIX))
+        results[name] = evaluate(estimator, dataset, temporal=estimator.stateful)
     return results
 
 

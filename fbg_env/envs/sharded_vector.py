@@ -170,13 +170,7 @@ def serve(env: FBGUreteroscopeVectorEnv, command: str, payload: Any) -> Any:
     raise ValueError(f"unknown command {command!r}")
 
 
-def _worker(
-    connection: Connection,
-    num_envs: int,
-    kwargs: dict[str, Any],
-    cpu: int | None,
-    spin_s: float = _WORKER_SPIN_S,
-) -> None:
+def _worker(connection: Connection, num_envs: int, kwargs: dict[str, Any], cpu: int | None) -> None:
     """A worker's loop: build the shard's vector env, then serve ``(command, payload)``
     (:func:`serve`, and ``"close"``)."""
     try:
@@ -193,7 +187,7 @@ def _worker(
         return
     while True:
         try:
-            _await(connection, spin_s)
+            _await(connection, _WORKER_SPIN_S)
             command, payload = connection.recv()
         except EOFError:  # the parent went away
             break
@@ -277,9 +271,7 @@ class ShardedVectorEnv(VectorEnv):
                 parent, child = context.Pipe()
                 cpu = None if cpus is None else cpus[(w - 1) % len(cpus)]
                 process = context.Process(
-                    target=_worker,
-                    args=(child, stop - start, kwargs, cpu, _WORKER_SPIN_S),
-                    daemon=True,
+                    target=_worker, args=(child, stop - start, kwargs, cpu), daemon=True
                 )
                 process.start()
                 child.close()
