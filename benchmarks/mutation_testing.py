@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-COPIED = ("fbg_env", "estimators", "agents", "tests", "pyproject.toml")
+COPIED = ("fbg_env", "estimators", "agents", "examples", "tests", "pyproject.toml")
 
 
 @dataclass(frozen=True)
@@ -58,6 +58,15 @@ TARGETS: dict[str, Target] = {
         "fbg_env/sensing/strain_model.py", ("tests/fbg_env/sensing/test_strain_model.py",)
     ),
     "checkpoints": Target("estimators/checkpoints.py", ("tests/estimators/test_checkpoints.py",)),
+    # The paper's metrics behind every accuracy table.
+    "metrics": Target("estimators/evaluation/metrics.py", ("tests/estimators/test_evaluation.py",)),
+    # The cost constraint of the RL recipes (dual ascent on the Lagrange multiplier).
+    "constrained": Target(
+        "agents/constrained.py",
+        ("tests/agents/test_agent_training.py", "tests/agents/test_sb3_vector.py"),
+    ),
+    # The tissue law's parameters and closed forms (the compiled contact reads its rows).
+    "tissue": Target("fbg_env/sim/tissue.py", ("tests/fbg_env/test_contact.py",)),
     # Only the resume logic of agents/sb3/training.py (the rest needs real training runs).
     "resume": Target(
         "agents/sb3/training.py",
@@ -92,6 +101,7 @@ def prepare(workdir: Path, target: Target) -> None:
         "[mutmut]\n"
         "source_paths =\n    fbg_env/\n    estimators/\n    agents/\n"
         f"only_mutate = {target.source}\n"
+        "also_copy =\n    examples/\n"  # tests run the example scripts
         f"pytest_add_cli_args_test_selection =\n{tests}\n"
         "pytest_add_cli_args =\n    -p\n    no:cacheprovider\n    -q\n"
     )

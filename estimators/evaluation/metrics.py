@@ -163,15 +163,11 @@ def evaluate(
     if not has_force:
         for key in (
             "force_magnitude_error_mN",
+            "force_magnitude_error_contact_mN",
             "force_location_error_mm",
             "force_location_error_strong_mm",
         ):
             result[key] = {"mean": math.nan, "std": math.nan, "count": result[key]["count"]}
-        result["force_magnitude_error_contact_mN"] = {
-            "mean": math.nan,
-            "std": math.nan,
-            "count": int(contact.sum()),
-        }
     return result
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import math
 from pathlib import Path
 
 import gymnasium as gym
@@ -149,6 +150,62 @@ def test_lagrangian_lambda_shrinks_under_budget_and_stays_non_negative() -> None
     assert fixed.lagrange_lambda == 2.0
     with pytest.raises(ValueError, match="lambda_lr"):
         LagrangianCostWrapper(_CostlyEnv(0.0), lambda_lr=-1.0)
+
+
+def test_dual_ascent_defaults_and_its_running_average() -> None:
+    """The documented defaults (no budget, lambda 1, step 0.05, clipped at 100); the running
+    cost rate starts at the first episode's and then moves by ``1 - running_decay`` of the
+    difference, in the wrapper too."""
+    from agents.constrained import DualAscent
+
+    dual = DualAscent()
+    assert (dual.cost_limit, dual.lagrange_lambda, dual.lambda_lr, dual.lambda_max) == (
+        0.0, 1.0, 0.05, 100.0,
+    )  # fmt: skip
+    assert dual.update(0.5) == pytest.approx(1.0 + 0.05 * 0.5)
+    assert dual.cost_rate_running == 0.5
+    dual.update(0.1)
+    assert dual.cost_rate_running == pytest.approx(0.9 * 0.5 + 0.1 * 0.1)
+    assert DualAscent(lambda_init=500.0).lagrange_lambda == 100.0
+    assert DualAscent(lambda_init=3.0, lambda_lr=100.0, lambda_max=4.0).update(1.0) == 4.0
+    wrapper = LagrangianCostWrapper(_CostlyEnv(1.0), running_decay=0.5)
+    settings = (wrapper.dual.cost_limit, wrapper.lagrange_lambda, wrapper.dual.lambda_lr)
+    assert (*settings, wrapper.dual.lambda_max) == (0.0, 1.0, 0.05, 100.0)  # DualAscent's
+    for cost in (1.0, 0.0):
+        wrapper.env.cost = cost
+        wrapper.reset()
+        for _ in range(5):
+            *_, info = wrapper.step(np.zeros(1))
+    assert info["cost_rate_running"] == pytest.approx(0.5)  # 0.5 * 1.0 + 0.5 * 0.0
+    assert wrapper.lagrange_lambda == pytest.approx(1.0 + 0.05 * 1.0)
+
+
+def test_dual_ascent_names_each_bad_setting() -> None:
+    from agents.constrained import DualAscent
+
+    for name, value in (("cost_limit", -0.1), ("lambda_init", -1.0), ("lambda_lr", np.nan)):
+        with pytest.raises(ValueError, match=rf"^{name} must be finite and >= 0, got"):
+            DualAscent(**{name: value})
+    for value in (0.0, math.inf, -1.0):
+        with pytest.raises(ValueError, match=r"^lambda_max must be finite and > 0, got"):
+            DualAscent(lambda_max=value)
+    assert DualAscent(lambda_max=0.5).lambda_max == 0.5
+    for value in (1.0, 1.5, -0.1):
+        with pytest.raises(ValueError, match=r"^running_decay must be in \[0, 1\), got"):
+            DualAscent(running_decay=value)
+    assert DualAscent(running_decay=0.0).running_decay == 0.0
+    with pytest.raises(ValueError, match=r"^cost_rate must be finite, got nan$"):
+        DualAscent().update(math.nan)
+
+    class NoCost(_CostlyEnv):
+        def step(self, action):
+            obs, reward, terminated, truncated, _ = super().step(action)
+            return obs, reward, terminated, truncated, {}
+
+    env = LagrangianCostWrapper(NoCost(0.0), cost_key="violation")
+    env.reset()
+    with pytest.raises(KeyError, match="needs info\\['violation'\\] from the env"):
+        env.step(np.zeros(1))
 
 
 def test_cost_penalty_run_records_lambda(tmp_path: Path) -> None:

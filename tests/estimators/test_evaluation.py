@@ -379,3 +379,171 @@ def test_errors_by_force_example_scores_the_nearest_contact_and_bins_by_the_seco
     np.testing.assert_array_equal(np.sum([rows for _, rows in bins], axis=0), contact.astype(int))
     single = dict(bins)["one contact"]
     np.testing.assert_array_equal(single, contact & ~second)
+
+
+# ---------------------------------------------------------------------- what mutants showed
+class RecordingEstimator(LookupEstimator):
+    """A :class:`LookupEstimator` that records the rows of every call and its resets."""
+
+    def __init__(self, data, **kwargs) -> None:
+        super().__init__(data, **kwargs)
+        self.calls: list[list[int]] = []
+
+    def estimate(self, strains_ue, truth: Sequence | None = None) -> Estimate:
+        rows = [self.rows[np.asarray(r, np.float32).tobytes()] for r in np.atleast_2d(strains_ue)]
+        self.calls.append(rows)
+        return super().estimate(strains_ue, truth)
+
+
+def _nan_summary(count: int) -> dict:
+    return {"mean": "nan", "std": "nan", "count": count}
+
+
+def _readable(summary: dict) -> dict:
+    """A summary with NaN spelled "nan", so that dicts compare with ``==``."""
+    return {k: "nan" if isinstance(v, float) and np.isnan(v) else v for k, v in summary.items()}
+
+
+def test_defaults_batch_1024_rows_in_order_and_temporal_mode_is_opt_in() -> None:
+    """``evaluate`` and ``estimates_over`` call the estimator on batches of 1024 rows in row
+    order by default; batches of one are allowed, and a batch size below one names its caller
+    and what it expected."""
+    from estimators.evaluation.metrics import estimates_over
+
+    data = make_dataset(1100, seed=3)
+    estimator = RecordingEstimator(data)
+    evaluate(estimator, data)
+    assert [len(rows) for rows in estimator.calls] == [1024, 76]
+    assert [row for rows in estimator.calls for row in rows] == list(range(1100))
+    estimator.calls.clear()
+    assert [rows for rows, _ in estimates_over(estimator, data)] == [
+        slice(0, 1024),
+        slice(1024, 1100),
+    ]
+    small = data.subset(np.arange(1100) < 3)
+    one = RecordingEstimator(small)
+    assert evaluate(one, small, batch_size=1)["num_samples"] == 3
+    assert one.calls == [[0], [1], [2]]
+    with pytest.raises(ValueError, match=r"^estimates_over: batch_size must be >= 1, got 0$"):
+        list(estimates_over(one, small, batch_size=0))
+    with pytest.raises(ValueError, match=r"^evaluate: batch_size must be >= 1, got 0$"):
+        evaluate(one, small, batch_size=0)
+    empty = small.subset(np.zeros(3, dtype=bool))
+    with pytest.raises(ValueError, match=r"^evaluate: the data set is empty$"):
+        evaluate(one, empty)
+    with pytest.raises(ValueError, match=r"^estimates_over: the data set is empty$"):
+        list(estimates_over(one, empty))
+
+
+def test_temporal_mode_feeds_each_sequence_in_time_order_after_one_reset(data) -> None:
+    """Sequences of several rows, stored out of time order: each is fed row by row in time
+    order, and the estimator is reset once per sequence (not per row), plus once at the
+    start."""
+    sequence = np.arange(len(data)) // 5  # 10 sequences of 5 rows
+    time_index = np.tile([3, 0, 4, 1, 2], 10)
+    sequences = dataclasses.replace(data, sequence_id=sequence, time_index=time_index)
+    estimator = RecordingEstimator(sequences)
+    evaluate(estimator, sequences, temporal=True)
+    assert estimator.resets == 1 + 10
+    fed = [rows[0] for rows in estimator.calls]
+    assert all(len(rows) == 1 for rows in estimator.calls)
+    order = [int(np.flatnonzero(time_index[:5] == t)[0]) for t in range(5)]  # time 0, 1, ...
+    expected = [5 * s + k for s in range(10) for k in order]
+    assert fed == expected
+
+
+def test_force_error_over_contacts_and_the_strong_contact_boundary(data) -> None:
+    """``force_magnitude_error_contact_mN`` averages the true-contact rows only, and a contact
+    of exactly ``STRONG_CONTACT_N`` counts as strong."""
+    from estimators.evaluation.metrics import STRONG_CONTACT_N
+
+    class Offsets(LookupEstimator):
+        def estimate(self, strains_ue, truth=None) -> Estimate:
+            e = super().estimate(strains_ue, truth)
+            rows = [self.rows[np.asarray(r, np.float32).tobytes()] for r in strains_ue]
+            force = e.force_n + np.where(self.data.contact[rows], 0.010, 0.030)
+            return dataclasses.replace(e, force_n=force)
+
+    result = evaluate(Offsets(data), data)
+    contact = data.contact
+    assert result["force_magnitude_error_contact_mN"]["mean"] == pytest.approx(10.0)
+    assert result["force_magnitude_error_contact_mN"]["count"] == contact.sum()
+    everywhere = (10.0 * contact.sum() + 30.0 * (~contact).sum()) / len(data)
+    assert result["force_magnitude_error_mN"]["mean"] == pytest.approx(everywhere)
+    force = np.array(data.force_n)
+    first = int(np.flatnonzero(contact & (force < STRONG_CONTACT_N))[0])
+    force[first] = STRONG_CONTACT_N
+    boundary = dataclasses.replace(data, force_n=force, contact_forces_n=None, contact_arcs_mm=None)
+    strong = contact & (force >= STRONG_CONTACT_N)
+    counted = evaluate(LookupEstimator(boundary), boundary)["force_location_error_strong_mm"]
+    assert counted["count"] == strong.sum() == (contact & (data.force_n >= 0.1)).sum() + 1
+
+
+def test_summaries_without_values_are_nan_with_their_count_and_no_warning(data) -> None:
+    """No true contact: the location summaries are NaN with count 0, computed without numpy's
+    empty-slice warnings; without force every force summary is NaN with its count; a single
+    row has its value as mean and 0 as std."""
+    import warnings
+
+    no_contact = data.subset(~data.contact)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        result = evaluate(LookupEstimator(no_contact, force_offset=0.002), no_contact)
+    assert _readable(result["force_location_error_mm"]) == _nan_summary(0)
+    assert _readable(result["force_location_error_strong_mm"]) == _nan_summary(0)
+    assert _readable(result["force_magnitude_error_contact_mN"]) == _nan_summary(0)
+    assert result["force_magnitude_error_mN"]["mean"] == pytest.approx(2.0)
+    blind = evaluate(LookupEstimator(data, with_force=False), data)
+    n, c = len(data), int(data.contact.sum())
+    assert _readable(blind["force_magnitude_error_mN"]) == _nan_summary(n)
+    assert _readable(blind["force_magnitude_error_contact_mN"]) == _nan_summary(c)
+    assert _readable(blind["force_location_error_mm"]) == _nan_summary(c)
+    single = data.subset(np.arange(len(data)) == 0)
+    tip = evaluate(LookupEstimator(single, (0.0, 3.0, 4.0)), single)["tip_position_error_mm"]
+    assert tip == {"mean": pytest.approx(5.0), "std": 0.0, "count": 1}
+
+
+def test_errors_are_per_sample_and_located_per_row(data) -> None:
+    """Each sample's shape and tip errors are its own (a different offset per row), and a row
+    whose force distribution is not finite keeps its reported location while the others in the
+    same batch are scored at their distribution's peak."""
+    from estimators.evaluation.metrics import located_mm, sample_errors
+
+    rows = np.arange(6)
+    estimate = LookupEstimator(data).estimate(data.strains_ue[rows])
+    offsets = np.arange(1.0, 7.0)[:, None] * np.array([0.6, 0.8, 0.0])
+    estimate = dataclasses.replace(
+        estimate,
+        tip_mm=estimate.tip_mm + offsets,
+        node_positions_mm=estimate.node_positions_mm + offsets[:, None, :],
+    )
+    errors = sample_errors(estimate, data, rows)
+    np.testing.assert_allclose(errors["shape_error_mm"], np.arange(1.0, 7.0))
+    np.testing.assert_allclose(errors["tip_position_error_mm"], np.arange(1.0, 7.0))
+    arcs = np.asarray(data.node_arc_mm)
+    distribution = np.zeros((6, data.num_nodes))
+    distribution[:, 12] = 0.05
+    distribution[0, 3] = np.nan
+    missed = dataclasses.replace(
+        estimate,
+        force_distribution_n=distribution,
+        contact=np.zeros(6, dtype=bool),
+        force_location_mm=np.full(6, 7.0),
+    )
+    np.testing.assert_array_equal(located_mm(missed, arcs), [7.0, *[arcs[12]] * 5])
+
+
+def test_cells_and_tables_format_two_digits_and_na() -> None:
+    from estimators.evaluation.metrics import format_cell
+
+    assert format_cell({"mean": 1.234, "std": 0.5}) == "1.23 ± 0.50"
+    assert format_cell({"mean": 1.234, "std": 0.5}, digits=3) == "1.234 ± 0.500"
+    for missing in (None, 3.0, {"mean": 1.0}, {"std": 1.0}, {"mean": 1.0, "std": np.nan}):
+        assert format_cell(missing) == "NA", missing
+    assert format_cell({"mean": np.inf, "std": 1.0}) == "NA"
+    summary = {"mean": 2.0, "std": 0.25}
+    row = {key: summary for key in ("tip_position_error_mm", "force_location_error_strong_mm")}
+    lines = format_table({"x": row}, digits=1, strong_contacts=True).splitlines()
+    assert lines[1] == "|---|---|---|---|---|---|"
+    assert lines[2] == "| x | 2.0 ± 0.2 | NA | NA | NA | 2.0 ± 0.2 |"
+    assert format_table({"x": row}).splitlines()[1] == "|---|---|---|---|---|"

@@ -50,7 +50,11 @@ class PlaneScene(Scene):
 
 
 # ----------------------------------------------------------------------------- the law itself
-@pytest.mark.parametrize("law", [WALL_LAW, SHEATH_LAW, PROBE_LAW])
+#: A law whose cubic coefficient is not 1 (WALL_LAW's stiffening depth is 1 mm, where 1 / c = c).
+_STIFFENING_2MM = ContactLaw(stiffness=0.02, stiffening_depth_mm=2.0)
+
+
+@pytest.mark.parametrize("law", [WALL_LAW, SHEATH_LAW, PROBE_LAW, _STIFFENING_2MM])
 def test_law_follows_its_formula_and_inverts(law: ContactLaw) -> None:
     depth = np.array([-1.0, 0.0, 0.1, 0.5, 1.0, 2.0, 3.0])
     cubic = 0.0 if math.isinf(law.stiffening_depth_mm) else 1.0 / law.stiffening_depth_mm**2
@@ -61,6 +65,9 @@ def test_law_follows_its_formula_and_inverts(law: ContactLaw) -> None:
     np.testing.assert_allclose(law.load_stiffness(depth)[inside], slope[inside], rtol=1e-5)
     for load in (1e-3, 0.05, 0.3):
         assert law.load(law.depth_for_load(load)) == pytest.approx(load, rel=1e-9)
+    assert law.depth_for_load(0.0) == 0.0
+    # Out of contact (at or short of the wall) the law has no stiffness.
+    np.testing.assert_array_equal(law.load_stiffness(np.array([-1.0, 0.0])), [0.0, 0.0])
 
 
 def test_wall_law_gives_way_by_millimetres_at_tenths_of_a_newton() -> None:
@@ -78,6 +85,8 @@ def test_law_rejects_bad_parameters() -> None:
         ContactLaw(stiffness=1.0, friction=-0.1)
     with pytest.raises(ValueError, match="expected a number"):
         ContactLaw(stiffness="soft")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"^ContactLaw.stiffness: must be finite$"):
+        ContactLaw(stiffness=math.inf)
     with pytest.raises(ValueError, match="load"):
         WALL_LAW.depth_for_load(-1.0)
 
