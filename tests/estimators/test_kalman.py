@@ -657,3 +657,33 @@ def test_a_nan_residual_variance_reads_as_one() -> None:
     small = ResidualStats(np.full((M, 2), SIGMA_C**2), SIGMA_F**2, SIGMA_L**2, 100)
     other = run(KalmanSmoothedEstimator(base, small), base, inputs)
     assert other[-1].force_n[0] != outs[1][-1].force_n[0]
+
+
+def test_each_backend_runs_its_own_filter_and_the_base_decides_the_strains(monkeypatch) -> None:
+    """``backend="filterpy"`` runs filterpy's predict per scalar filter and the default numpy
+    core does not call it; a smoothed estimator reads the strains its base reads (an in-situ
+    network's corrected strains: the env turns the routine on from ``in_situ_strains``)."""
+    import estimators.kalman as kalman
+    from estimators.registry import make_estimator
+
+    calls = []
+    original = kalman.filterpy_predict
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(kalman, "filterpy_predict", counting)
+    rng = np.random.default_rng(7)
+    _, inputs = noisy_constant(rng, 3)
+    for backend, expected in (("numpy", False), ("filterpy", True)):
+        calls.clear()
+        base = ScriptedBase()
+        filt = KalmanSmoothedEstimator(
+            base, stats(), ProcessNoise(50.0, 3.0, 20.0), backend=backend
+        )
+        assert filt.backend == backend
+        run(filt, base, inputs)
+        assert bool(calls) is expected, backend
+    assert make_estimator("conv1d_kidney_in_situ+kalman").in_situ_strains is True
+    assert make_estimator("conv1d+kalman").in_situ_strains is False

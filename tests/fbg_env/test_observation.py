@@ -494,3 +494,19 @@ def test_float32_inputs_encode_as_their_float64_values() -> None:
     assert got.tobytes() == want.tobytes()
     one = builder.encode(None, est, targets[0], actuators[0], 3)
     assert one.tobytes() == builder.encode(None, est, cast[1][0], cast[2][0], 3).tobytes()
+
+
+def test_errors_name_what_was_expected() -> None:
+    """Each error names the setting or the input it is about, from its first word."""
+    builder = make_observation("estimate", M, SCOPE)
+    needs = r"^an 'estimate' observation needs an Estimate, got None$"
+    with pytest.raises(TypeError, match=needs):
+        builder.encode(None, None, TARGET_BASE, ACTUATORS)
+    with pytest.raises(TypeError, match=needs):
+        builder.encode_rows(None, None, TARGET_BASE[None], ACTUATORS[None], np.zeros(1, int))
+    with pytest.raises(ValueError, match=r"^ObservationScales\.curvature_bins must be an int"):
+        ObservationScales(curvature_bins=0)
+    with pytest.raises(ValueError, match=r"^ObservationScales\.force_profile_bins must be an int"):
+        ObservationScales(force_profile_bins=-1)
+    with pytest.raises(ValueError, match=r"^the 'raw' observation has no force profile \("):
+        make_observation("raw", M, SCOPE, ObservationScales(force_profile_bins=2))

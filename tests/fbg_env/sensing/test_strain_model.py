@@ -447,3 +447,19 @@ def test_operator_cache_tells_apart_grids_of_the_same_shape(
         arc = np.linspace(shift, 120.0 - 7.0 + shift, 12)
         fresh = HelixStrainModel(layout).strains_batch(arc, curv, zeros, zeros, nominal)
         np.testing.assert_array_equal(cached.strains_batch(arc, curv, zeros, zeros, nominal), fresh)
+
+
+def test_batch_operators_follow_a_grid_changed_in_place_then_frozen(layout: FiberLayout) -> None:
+    """The operators are cached by identity only for a grid that was read-only when they were
+    built: a writeable grid changed in place and frozen afterwards gets new ones."""
+    rng = np.random.default_rng(5)
+    model = HelixStrainModel(layout)
+    device = Calibration.sample(layout, rng)
+    grid = np.linspace(0.0, 120.0, 7)
+    curv, twist, axial = rng.normal(0, 50, (1, 7, 2)), np.zeros((1, 7)), np.zeros((1, 7))
+    model.strains_batch(grid, curv, twist, axial, device)
+    grid[:] = np.linspace(10.0, 110.0, 7)
+    grid.setflags(write=False)
+    batch = model.strains_batch(grid, curv, twist, axial, device)
+    single = model.strains(CurvatureProfile(grid, curv[0], twist[0], axial[0]), device)
+    np.testing.assert_allclose(batch[0], single, rtol=0, atol=1e-9)
