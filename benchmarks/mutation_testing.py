@@ -67,6 +67,11 @@ TARGETS: dict[str, Target] = {
     ),
     # The tissue law's parameters and closed forms (the compiled contact reads its rows).
     "tissue": Target("fbg_env/sim/tissue.py", ("tests/fbg_env/test_contact.py",)),
+    "sensor_noise": Target(
+        "fbg_env/sensing/sensor_noise.py", ("tests/fbg_env/sensing/test_sensor_noise.py",)
+    ),
+    # The ablation's baseline controller.
+    "scripted": Target("agents/scripted.py", ("tests/agents/test_scripted.py",)),
     # Only the resume logic of agents/sb3/training.py (the rest needs real training runs).
     "resume": Target(
         "agents/sb3/training.py",

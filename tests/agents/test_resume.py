@@ -147,7 +147,11 @@ def test_resume_continues_training_and_keeps_one_curve(tmp_path: Path, stand_in)
 
 
 def test_a_finished_run_returns_without_training(tmp_path: Path, stand_in) -> None:
+    import torch
+
+    torch.set_num_threads(2)
     path = train_agent(config(32), tmp_path, progress=False)
+    assert torch.get_num_threads() == 1  # a run is single-threaded (README)
     before = (path.stat().st_mtime_ns, path.read_bytes())
     assert train_agent(config(32), tmp_path, progress=False) == path
     assert (path.stat().st_mtime_ns, path.read_bytes()) == before

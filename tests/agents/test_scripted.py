@@ -118,3 +118,121 @@ def test_config_validation() -> None:
         ControllerConfig(force_limit_n=0.0)
     with pytest.raises(ValueError, match="ramp_floor"):
         ControllerConfig(ramp_floor=2.0)
+
+
+# ---------------------------------------------------------------- the law, term by term
+from agents.scripted import _PEAK_BEND_RAD  # noqa: E402
+
+
+def _reach(t: float) -> float:
+    return SCOPE.bending_length_mm * (1.0 - math.cos(t)) / t
+
+
+def test_arc_model_is_the_constant_curvature_closed_form() -> None:
+    c = ForceAwareController(_observer())
+    length = SCOPE.bending_length_mm
+    for t in (0.3, 1.0, 2.0, 3.5):
+        lateral, axial = c._arc_tip(t, 80.0)
+        assert lateral == pytest.approx(_reach(t), rel=1e-12)
+        assert axial == pytest.approx(80.0 + length * math.sin(t) / t, rel=1e-12)
+    assert c._arc_tip(0.0, 80.0) == (0.0, 80.0 + length)
+    # the reach peaks at _PEAK_BEND_RAD (t sin t = 1 - cos t)
+    peak = _PEAK_BEND_RAD
+    assert peak * math.sin(peak) == pytest.approx(1.0 - math.cos(peak), abs=1e-12)
+    assert _reach(peak) > max(_reach(peak - 1e-3), _reach(peak + 1e-3))
+
+
+def test_reach_is_solved_on_both_branches_and_clamped_beyond_them() -> None:
+    c = ForceAwareController(_observer())
+    top = SCOPE.max_bend_rad
+    for lateral in (12.0, 20.0, 28.0):
+        forward = c._solve_reach(lateral, 1e-6, _PEAK_BEND_RAD)
+        back = c._solve_reach(lateral, _PEAK_BEND_RAD, top)
+        assert forward < _PEAK_BEND_RAD < back
+        assert _reach(forward) == pytest.approx(lateral, abs=1e-9)
+        assert _reach(back) == pytest.approx(lateral, abs=1e-9)
+    # 5 mm is below the retroflexed branch's least reach (at the bend limit): its nearer end
+    assert _reach(top) > 5.0
+    assert c._solve_reach(5.0, _PEAK_BEND_RAD, top) == top
+    assert c._solve_reach(100.0, 1e-6, _PEAK_BEND_RAD) == _PEAK_BEND_RAD
+
+
+def test_inverse_prefers_the_branch_that_inserts_more_when_it_fits() -> None:
+    c = ForceAwareController(_observer())
+    length = SCOPE.bending_length_mm
+    forward = c._solve_reach(20.0, 1e-6, _PEAK_BEND_RAD)
+    back = c._solve_reach(20.0, _PEAK_BEND_RAD, SCOPE.max_bend_rad)
+    need = {t: 50.0 - length * math.sin(t) / t for t in (forward, back)}
+    assert need[back] > need[forward] > 0.0
+    for remaining, expected in ((100.0, back), (need[back] - 0.1, forward), (0.0, forward)):
+        bend, insert = c._inverse(20.0, 50.0, remaining)
+        assert bend == pytest.approx(expected, abs=1e-12) and insert == pytest.approx(
+            need[expected]
+        )
+    bend, insert = c._inverse(35.0, 30.0, 100.0)  # beyond the arc's reach: its peak
+    assert bend == _PEAK_BEND_RAD
+    assert insert == pytest.approx(30.0 - length * math.sin(_PEAK_BEND_RAD) / _PEAK_BEND_RAD)
+
+
+def test_back_off_blends_linearly_into_a_full_retreat() -> None:
+    """Below ``backoff_start`` the steering command, at or above ``backoff_full`` exactly the
+    retreat (insertion ``-retreat_speed``, the bend relaxed toward straight), in between the
+    linear blend; a flagged contact without force counts as ``contact_force_fraction``."""
+    builder = _observer()
+    config = ControllerConfig(force_limit_n=0.5, retreat_speed=0.5)
+    kwargs = {"target_rel_mm": (25.0, 0.0, 10.0), "bend_rad": 0.3, "insertion_mm": 30.0}
+
+    def act(force: float, contact: float = 1.0, c: ControllerConfig = config) -> np.ndarray:
+        return ForceAwareController(builder, c)(
+            _obs(builder, force_n=force, contact=contact, **kwargs)
+        )
+
+    steer = act(0.0, contact=0.0)
+    assert np.array_equal(act(0.29), steer)  # 0.58 of the limit: below the start
+    np.testing.assert_array_equal(act(0.46), np.float32([-0.5, 0.0, -1.0]))
+    half = 0.5 * steer.astype(np.float64) + 0.5 * np.array([-0.5, 0.0, -1.0])
+    np.testing.assert_allclose(act(0.375), half, atol=1e-4)  # 0.75: halfway (force quantised)
+    straight = {**kwargs, "bend_rad": 0.0}
+    c = ForceAwareController(builder, config)
+    np.testing.assert_array_equal(c(_obs(builder, force_n=0.5, **straight))[[0, 2]], [-0.5, 0.0])
+    flagged = ControllerConfig(force_limit_n=0.5, contact_force_fraction=0.95, retreat_speed=0.5)
+    np.testing.assert_array_equal(act(0.0, 1.0, flagged), np.float32([-0.5, 0.0, -1.0]))
+    assert np.array_equal(act(0.0, 0.0, flagged), steer)  # no flag: nothing assumed
+
+
+def test_roll_puts_the_target_on_the_nearer_bending_side_and_keeps_it_once_bent() -> None:
+    builder = _observer()
+    gain = ControllerConfig().roll_gain_per_rad
+
+    def target(azimuth: float, lateral: float = 15.0) -> tuple[float, float, float]:
+        return (lateral * math.cos(azimuth), lateral * math.sin(azimuth), 30.0)
+
+    def roll(c: ForceAwareController, azimuth: float, bend: float, **kw) -> float:
+        return float(c(_obs(builder, target_rel_mm=target(azimuth, **kw), bend_rad=bend))[1])
+
+    fresh = ForceAwareController(builder)
+    assert roll(fresh, 0.2, 0.0) == pytest.approx(gain * 0.2, abs=2e-3)  # +x side
+    fresh.reset()
+    assert roll(fresh, math.pi - 0.2, 0.0) == pytest.approx(-gain * 0.2, abs=2e-3)  # -x side
+    fresh.reset()
+    assert roll(fresh, 1.0, 0.0, lateral=0.5) == 0.0  # on the axis: no roll
+    held = ForceAwareController(builder)
+    roll(held, 0.2, 1.0)  # bent past side_lock_bend_rad toward +x
+    assert roll(held, math.pi - 0.2, 1.0) == 1.0  # keeps +x: rolls the long way, saturated
+    held.reset()
+    assert roll(held, math.pi - 0.2, 1.0) == pytest.approx(-gain * 0.2, abs=2e-3)
+    # at the end of the roll range the short way is blocked: it rolls the other way round
+    blocked = ForceAwareController(builder)
+    obs = _obs(builder, target_rel_mm=target(0.3), bend_rad=0.0, roll_rad=SCOPE.roll_range_rad[1])
+    assert blocked(obs)[1] == -1.0
+
+
+def test_a_large_roll_error_holds_the_bend_and_the_insertion() -> None:
+    builder = _observer()
+    c = ForceAwareController(builder)
+    act = c(_obs(builder, target_rel_mm=(5.0, 15.0, 30.0), bend_rad=0.2, insertion_mm=10.0))
+    assert act[0] <= 0.0 and act[2] == 0.0  # roll error 1.25 rad > roll_hold_rad
+    aligned = ForceAwareController(builder)(
+        _obs(builder, target_rel_mm=(15.8, 0.0, 30.0), bend_rad=0.2, insertion_mm=10.0)
+    )
+    assert aligned[0] > 0.0 and aligned[2] > 0.0

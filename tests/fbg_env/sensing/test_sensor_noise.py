@@ -128,3 +128,41 @@ def test_temperature_offset_and_drift_statistics() -> None:
     assert drift.temperature_c == 0.75 and drift.step(0.0, rng) == 0.75
     with pytest.raises(ValueError, match="expected a finite"):
         drift.restore(float("nan"))
+
+
+def test_limits_of_the_settings_are_accepted() -> None:
+    """Sensitivities below 1 pm are positive, a dead fiber (dropout 1) and noiseless
+    temperature (zero stds) are allowed; ``off()`` switches every source off, temperature
+    included."""
+    config = SensorNoiseConfig(
+        temperature_sensitivity_pm_per_c=0.5, strain_sensitivity_pm_per_ue=0.8
+    )
+    assert config.apparent_strain_ue_per_c == pytest.approx(0.625)
+    assert SensorNoiseConfig(dropout_probability=1.0).dropout_probability == 1.0
+    off = SensorNoiseConfig.off()
+    assert (off.enabled, off.temperature_enabled, off.temperature_active) == (False, False, False)
+    still = TemperatureDrift(0.0, 0.0)
+    assert (
+        still.reset(np.random.default_rng(0)) == 0.0
+        and still.step(1.0, np.random.default_rng(1)) == 0.0
+    )
+    for name in ("offset_std_c", "drift_std_c_per_sqrt_s"):
+        with pytest.raises(ValueError, match=rf"^TemperatureDrift\.{name} must be finite and >= 0"):
+            TemperatureDrift(**{"offset_std_c": 1.0, "drift_std_c_per_sqrt_s": 0.1, name: -1.0})
+
+
+def test_the_walk_adds_scaled_draws_of_the_generator_and_none_at_dt_zero() -> None:
+    """A new walk starts at 0 °C; each step of dt > 0 adds drift * sqrt(dt) times the
+    generator's next normal draw; a step of dt = 0 draws nothing (the stream is untouched)."""
+    drift = TemperatureDrift(offset_std_c=1.0, drift_std_c_per_sqrt_s=0.3)
+    assert drift.temperature_c == 0.0
+    rng = np.random.default_rng(9)
+    mirror = np.random.default_rng(9)
+    expected = 1.0 * mirror.standard_normal()
+    assert drift.reset(rng) == expected
+    for dt in (0.05, 0.2):
+        expected += 0.3 * math.sqrt(dt) * mirror.standard_normal()
+        assert drift.step(dt, rng) == pytest.approx(expected, rel=1e-15)
+    state = rng.bit_generator.state
+    assert drift.step(0.0, rng) == pytest.approx(expected, rel=1e-15)
+    assert rng.bit_generator.state == state
