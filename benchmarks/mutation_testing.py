@@ -17,7 +17,7 @@ Usage (from the repository root, with ``pip install -e .[mutation]``)::
     python benchmarks/mutation_testing.py task kalman       # some of them
     python benchmarks/mutation_testing.py --show-survivors  # print each survivor's diff
 
-On 2 cores the whole run took 9 minutes here.
+On 2 cores the whole run took 16 minutes here.
 """
 
 from __future__ import annotations
