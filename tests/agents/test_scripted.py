@@ -236,3 +236,76 @@ def test_a_large_roll_error_holds_the_bend_and_the_insertion() -> None:
         _obs(builder, target_rel_mm=(15.8, 0.0, 30.0), bend_rad=0.2, insertion_mm=10.0)
     )
     assert aligned[0] > 0.0 and aligned[2] > 0.0
+
+
+def test_bend_command_is_the_arc_bend_ramped_by_insertion_progress() -> None:
+    """Steps 2-3 of the law with small gains (no saturation), the target on the +x side (no
+    roll): the bend rate is ``gain * (bend_goal * ramp - bend)`` and the insertion rate
+    ``gain * insert_mm``, where (bend_goal, insert_mm) is the arc inverse of the target with the
+    arc model's tip error fed back, and ``ramp = floor + (1 - floor) * progress ** exponent``
+    with the progress of the insertion from ``low + ramp_start_mm`` to where the goal needs it."""
+    builder = _observer()
+    config = ControllerConfig(
+        bend_gain_per_rad=0.01, insertion_gain_per_mm=0.001, ramp_floor=0.2, ramp_exponent=2.0,
+        ramp_start_mm=5.0, insertion_margin_mm=2.0, model_feedback=0.5,
+    )  # fmt: skip
+    low, high = SCOPE.insertion_range_mm
+    arc_start = SCOPE.tube_length_mm - SCOPE.bending_length_mm
+    checked = 0
+    for insertion, bend, tip in (
+        (0.0, 0.1, (1.0, 0.0, 119.0)),  # before the ramp starts: the floor
+        (12.0, 0.4, (6.0, 0.0, 117.0)),
+        (30.0, 1.2, (20.0, 0.0, 110.0)),
+        (50.0, -0.2, (-2.0, 0.0, 119.5)),  # bent away from the target's side
+    ):
+        c = ForceAwareController(builder, config)
+        tip = np.asarray(tip)
+        obs = _obs(builder, tip_mm=tip, target_rel_mm=(18.0, 0.0, 25.0) - tip + [0, 0, 120.0],
+                   insertion_mm=insertion, bend_rad=bend)  # fmt: skip
+        seen = builder.decode(obs.astype(np.float64))
+        target, est = seen.target_base_mm, seen.tip_mm
+        lateral = math.hypot(target[0], target[1])
+        model_lat, model_ax = c._arc_tip(abs(seen.bend_rad), arc_start)
+        model_lat = -model_lat if seen.bend_rad < 0 else model_lat
+        goal_lat = max(0.0, lateral - 0.5 * (est[0] - model_lat))
+        goal_ax = target[2] - 0.5 * (est[2] - model_ax)
+        remaining = max(0.0, high - seen.insertion_mm - 2.0)
+        bend_goal, insert_mm = c._inverse(goal_lat, goal_ax - arc_start, remaining)
+        total = seen.insertion_mm + insert_mm - (low + 5.0)
+        progress = 1.0 if total <= 1e-6 else (seen.insertion_mm - low - 5.0) / total
+        ramp = 0.2 + 0.8 * min(1.0, max(0.0, progress)) ** 2.0
+        action = c(obs)
+        assert action[2] == pytest.approx(0.01 * (bend_goal * ramp - seen.bend_rad), abs=1e-6)
+        assert action[0] == pytest.approx(0.001 * insert_mm, abs=1e-6)
+        assert abs(action[1]) < 1e-6
+        checked += 0.0 < progress < 1.0
+    assert checked >= 2  # the ramp's middle, not only its ends
+
+
+def test_for_env_takes_the_tasks_force_limit_and_errors_name_what_was_expected() -> None:
+    import gymnasium as gym
+
+    import fbg_env  # noqa: F401  (registers the id)
+    from fbg_env.envs.task import TaskConfig
+
+    env = gym.make(
+        "FBGUreteroscope-v0", estimator="oracle", task_config=TaskConfig(force_limit_n=0.3)
+    )
+    try:
+        c = ForceAwareController.for_env(env)
+        assert c.config.force_limit_n == 0.3 and c.observer is env.unwrapped.observer
+        mine = ControllerConfig(backoff_start=0.5)
+        assert ForceAwareController.for_env(env, mine).config is mine
+    finally:
+        env.close()
+    with pytest.raises(TypeError, match=r"^observer must be an ObservationType, got str$"):
+        ForceAwareController("estimate")  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match=r"^config must be a ControllerConfig, got dict$"):
+        ForceAwareController(_observer(), {})  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"^ControllerConfig\.force_limit_n must be > 0$"):
+        ControllerConfig(force_limit_n=0.0)
+    with pytest.raises(ValueError, match=r"^ControllerConfig: backoff_start must be below"):
+        ControllerConfig(backoff_start=0.7, backoff_full=0.7)
+    for bad in (-1.0, math.inf, "1"):
+        with pytest.raises(ValueError, match=r"^ControllerConfig\.roll_gain_per_rad must be fin"):
+            ControllerConfig(roll_gain_per_rad=bad)  # type: ignore[arg-type]
