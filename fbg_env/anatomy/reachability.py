@@ -30,16 +30,22 @@ most a tolerance (default 2 mm).
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import heapq
 import json
 import math
+import os
 from dataclasses import dataclass
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 
+from fbg_env.anatomy import kidney as kidney_module
 from fbg_env.anatomy.kidney import KidneyAnatomy
 from fbg_env.sim.scope_config import ScopeConfig
+from fbg_env.utils.atomic_files import atomic_write
 from fbg_env.utils.rotations import frame_with_z
 
 #: Default path-intrusion tolerance of :func:`reachable_targets`, mm.
@@ -213,11 +219,16 @@ def reachable_targets(
     success_radius_mm: float = 3.0,
     tolerance_mm: float = DEFAULT_TOLERANCE_MM,
     grid: ReachGrid | None = None,
+    cache_dir: str | os.PathLike[str] | None = None,
 ) -> np.ndarray:
     """Indices into ``anatomy.targets_mm`` whose path intrusion is at most ``tolerance_mm``.
 
-    Results are memoised per process (an environment rebuilt for every episode, as in the
-    ablation, checks each anatomy once)."""
+    The path intrusions are memoised per process (an environment rebuilt for every episode, as
+    in the ablation, checks each anatomy once), and with ``cache_dir`` also stored there (one
+    small JSON record per anatomy, scope, radius and grid, keyed also on this module's and the
+    anatomy module's source), so that other processes read them: a sharded env's workers, the
+    next run. The default anatomy's 9 targets take about 8 s to check here. A damaged record is
+    checked again and rewritten; a folder that cannot be written is not an error."""
     if not (math.isfinite(tolerance_mm) and tolerance_mm >= 0):
         raise ValueError(f"tolerance_mm must be finite and >= 0, got {tolerance_mm!r}")
     paths = _path_intrusions(
@@ -225,12 +236,38 @@ def reachable_targets(
         scope if scope is not None else ScopeConfig(),
         float(success_radius_mm),
         grid if grid is not None else ReachGrid(),
+        None if cache_dir is None else Path(cache_dir),
     )
     return np.asarray([k for k, p in enumerate(paths) if p <= tolerance_mm], dtype=np.int64)
 
 
-@lru_cache(maxsize=64)
 def _path_intrusions(
+    anatomy_json: str,
+    scope: ScopeConfig,
+    success_radius_mm: float,
+    grid: ReachGrid,
+    cache_dir: Path | None,
+) -> tuple[float, ...]:
+    """The path intrusions of every target: the record in ``cache_dir`` if there is a sound
+    one, else :func:`_checked_path_intrusions` (memoised per process), then stored there."""
+    if cache_dir is None:
+        return _checked_path_intrusions(anatomy_json, scope, success_radius_mm, grid)
+    key = json.dumps(
+        [anatomy_json, repr(scope), repr(success_radius_mm), repr(grid), _source_digest()]
+    )
+    record = cache_dir / f"reach_{hashlib.sha256(key.encode()).hexdigest()[:20]}.json"
+    count = len(json.loads(anatomy_json)["targets_mm"])
+    stored = _read_intrusions(record, count)
+    if stored is not None:
+        return stored
+    paths = _checked_path_intrusions(anatomy_json, scope, success_radius_mm, grid)
+    with contextlib.suppress(OSError):  # a read-only cache folder: checked again next time
+        atomic_write(record, lambda stream: json.dump(list(paths), stream), binary=False)
+    return paths
+
+
+@lru_cache(maxsize=64)
+def _checked_path_intrusions(
     anatomy_json: str, scope: ScopeConfig, success_radius_mm: float, grid: ReachGrid
 ) -> tuple[float, ...]:
     anatomy = KidneyAnatomy.from_dict(json.loads(anatomy_json))
@@ -238,3 +275,28 @@ def _path_intrusions(
         target_reachability(anatomy, target, scope, success_radius_mm, grid).path_intrusion_mm
         for target in anatomy.targets_mm
     )
+
+
+@lru_cache(maxsize=1)
+def _source_digest() -> str:
+    """SHA-256 of the code the path intrusions come from (this module and the anatomy's
+    signed distance): an edit to either makes the stored records stale."""
+    digest = hashlib.sha256()
+    for module in (__file__, kidney_module.__file__):
+        digest.update(Path(module).read_bytes())
+    return digest.hexdigest()
+
+
+def _read_intrusions(path: Path, count: int) -> tuple[float, ...] | None:
+    """The ``count`` path intrusions (mm) stored at ``path``, or None if there is no such
+    record or it is damaged (not JSON, another length, not numbers, NaN)."""
+    try:
+        values = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(values, list) or len(values) != count:
+        return None
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+        return None
+    paths = tuple(float(v) for v in values)
+    return None if any(math.isnan(p) for p in paths) else paths

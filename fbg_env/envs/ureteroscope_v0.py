@@ -439,6 +439,7 @@ class FBGUreteroscopeEnv(gym.Env):
                 success_radius_mm=self.task.config.success_radius_mm,
                 tolerance_mm=self.reachable_tolerance_mm,
                 grid=ReachGrid(tip_start_mm=self.scene.tip_start_mm),
+                cache_dir=self.scene.mesh_dir,  # beside the anatomy's meshes and grids
             )
         else:
             indices = np.asarray(anatomy.target_indices(self.target_group), dtype=np.int64)

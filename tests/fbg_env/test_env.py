@@ -211,6 +211,26 @@ def test_reachable_target_group_draws_only_reachable_targets() -> None:
         environment.close()
 
 
+def test_reachability_is_stored_beside_the_anatomys_meshes(monkeypatch) -> None:
+    """The env keeps the reachability records where it keeps the anatomy's meshes and distance
+    grids (``mesh_dir``), so that other processes (a sharded env's workers) read them."""
+    import fbg_env.envs.ureteroscope_v0 as module
+
+    seen: list[dict] = []
+
+    def recording(*args, **kwargs):
+        seen.append(kwargs)
+        return np.arange(1, dtype=np.int64)
+
+    monkeypatch.setattr(module, "reachable_targets", recording)
+    environment = FBGUreteroscopeEnv(target_group="reachable")
+    try:
+        environment.reset(seed=0)
+        assert seen and seen[0]["cache_dir"] == environment.scene.mesh_dir
+    finally:
+        environment.close()
+
+
 def test_no_reachable_target_is_a_clear_error(monkeypatch) -> None:
     """Anatomies where nothing meets the tolerance leave no target to draw: a clear error, not a
     silent fallback (the clinical anatomies always have some, so the check is replaced)."""

@@ -100,3 +100,54 @@ def test_bad_arguments_raise_clear_errors(anatomy) -> None:
         reachable_targets(anatomy, tolerance_mm=-1.0)
     with pytest.raises(ValueError, match="insertion_step_mm"):
         ReachGrid(insertion_step_mm=0.0)
+
+
+def test_path_intrusions_are_stored_read_back_and_rechecked_when_damaged(
+    anatomy, tmp_path, monkeypatch
+) -> None:
+    """With ``cache_dir`` a process that has not checked an anatomy reads the stored record
+    instead of checking again; a damaged record is checked again and rewritten; another grid is
+    another record; without ``cache_dir`` nothing is written."""
+    import json
+
+    import fbg_env.anatomy.reachability as reach
+
+    coarse = ReachGrid(insertion_step_mm=6.0, bend_step_rad=math.radians(15.0))
+    reach._checked_path_intrusions.cache_clear()
+    first = reachable_targets(anatomy, grid=coarse, cache_dir=str(tmp_path))
+    records = list(tmp_path.glob("reach_*.json"))
+    assert len(records) == 1
+    stored = json.loads(records[0].read_text())
+    assert len(stored) == len(anatomy.targets_mm)
+
+    def unreachable(*args, **kwargs):
+        raise AssertionError("checked again instead of read")
+
+    reach._checked_path_intrusions.cache_clear()  # as in a new process
+    with monkeypatch.context() as patch:
+        patch.setattr(reach, "target_reachability", unreachable)
+        np.testing.assert_array_equal(
+            reachable_targets(anatomy, grid=coarse, cache_dir=tmp_path), first
+        )
+        np.testing.assert_array_equal(
+            reachable_targets(anatomy, grid=coarse, tolerance_mm=0.0, cache_dir=tmp_path),
+            [k for k, p in enumerate(stored) if p <= 0.0],
+        )
+    for damage in (
+        "{not json",
+        "[1.0]",
+        json.dumps(["x"] * len(stored)),
+        "[NaN" + ", 1" * (len(stored) - 1) + "]",
+    ):
+        records[0].write_text(damage)
+        reach._checked_path_intrusions.cache_clear()
+        np.testing.assert_array_equal(
+            reachable_targets(anatomy, grid=coarse, cache_dir=tmp_path), first
+        )
+        assert json.loads(records[0].read_text()) == stored
+    other = ReachGrid(insertion_step_mm=7.0, bend_step_rad=math.radians(15.0))
+    reachable_targets(anatomy, grid=other, cache_dir=tmp_path)
+    assert len(list(tmp_path.glob("reach_*.json"))) == 2
+    reach._checked_path_intrusions.cache_clear()
+    reachable_targets(anatomy, grid=coarse)  # no cache_dir: checked, not written
+    assert len(list(tmp_path.glob("reach_*.json"))) == 2
