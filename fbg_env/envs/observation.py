@@ -70,8 +70,9 @@ class ObservationScales:
     force_profile_bins: int = 0
 
     def __post_init__(self) -> None:
-        checked_int(self.curvature_bins, "ObservationScales.curvature_bins", minimum=1)
-        checked_int(self.force_profile_bins, "ObservationScales.force_profile_bins", minimum=0)
+        for name, low in (("curvature_bins", 1), ("force_profile_bins", 0)):
+            value = checked_int(getattr(self, name), f"ObservationScales.{name}", minimum=low)
+            object.__setattr__(self, name, value)
         scales = [f.name for f in fields(self) if not f.name.endswith("_bins")]
         bad = [n for n in scales if not _positive_number(getattr(self, n))]
         if bad:

@@ -95,14 +95,9 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         **env_kwargs: Any,
     ) -> None:
         num_envs = checked_int(num_envs, "num_envs", minimum=1)
-        if max_episode_steps is not None and (
-            isinstance(max_episode_steps, bool)
-            or not isinstance(max_episode_steps, Integral)
-            or max_episode_steps < 1
-        ):
-            raise ValueError(
-                f"max_episode_steps must be an int >= 1 or None, got {max_episode_steps!r}"
-            )
+        max_episode_steps = checked_int(
+            max_episode_steps, "max_episode_steps", minimum=1, allow_none=True
+        )
         try:
             mode = AutoresetMode(autoreset_mode)
         except ValueError as error:
@@ -114,8 +109,8 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
             raise ValueError("the vector env does not render; use the single env to render")
         env_kwargs.pop("render_mode", None)
         env_kwargs["dynamics"] = dynamics
-        self.num_envs = int(num_envs)
-        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
+        self.num_envs = num_envs
+        self.max_episode_steps = max_episode_steps
         self.autoreset_mode = mode
         self.metadata = {**type(self).metadata, "autoreset_mode": mode}
         first = FBGUreteroscopeEnv(estimator=estimator, **env_kwargs)

@@ -91,7 +91,10 @@ class CalibrationFixture:
             object.__setattr__(self, name, value)
         if self.window % 2 == 0:
             raise ValueError(f"CalibrationFixture.window must be odd, got {self.window}")
-        checked_bool(self.compensate_temperature, "CalibrationFixture.compensate_temperature")
+        flag = checked_bool(
+            self.compensate_temperature, "CalibrationFixture.compensate_temperature"
+        )
+        object.__setattr__(self, "compensate_temperature", flag)
         if not (math.isfinite(self.reading_interval_s) and self.reading_interval_s >= 0.0):
             raise ValueError(
                 "CalibrationFixture.reading_interval_s must be >= 0 (s), got "

@@ -54,6 +54,8 @@ def test_numpy_bools_are_stored_as_python_bools() -> None:
     config = SensorNoiseConfig(enabled=np.bool_(True))
     assert config.enabled is True
     assert OracleEstimator(40, all_contacts=np.bool_(True)).all_contacts is True
+    fixture = CalibrationFixture(compensate_temperature=np.bool_(False))
+    assert fixture.compensate_temperature is False
 
 
 def test_checked_int_takes_integers_in_range_and_returns_python_ints() -> None:
@@ -87,6 +89,10 @@ def test_entry_points_store_numpy_integers_as_ints() -> None:
     assert type(config.seed) is int and type(config.batch_size) is int
     assert type(CalibrationFixture(repeats=np.int64(3)).repeats) is int
     assert type(FiberLayout(num_samples=np.int64(12)).num_samples) is int
+    from fbg_env.envs.observation import ObservationScales
+
+    scales = ObservationScales(curvature_bins=np.int64(4), force_profile_bins=np.int32(2))
+    assert type(scales.curvature_bins) is int and type(scales.force_profile_bins) is int
     with pytest.raises(IntArgumentError, match=r"TrainConfig\.seed must be an int >= 0"):
         TrainConfig(seed=-1)
     with pytest.raises(IntArgumentError, match=r"FiberLayout\.num_samples must be an int >= 3"):
