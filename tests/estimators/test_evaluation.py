@@ -38,8 +38,12 @@ class LookupEstimator(Estimator):
     def reset(self) -> None:
         self.resets += 1
 
+    def row_indices(self, strains_ue) -> list[int]:
+        """The data set's row of each strain row."""
+        return [self.rows[np.asarray(r, np.float32).tobytes()] for r in np.atleast_2d(strains_ue)]
+
     def estimate(self, strains_ue, truth: Sequence | None = None) -> Estimate:
-        rows = [self.rows[np.asarray(r, np.float32).tobytes()] for r in np.atleast_2d(strains_ue)]
+        rows = self.row_indices(strains_ue)
         d = self.data
         force = d.force_n[rows] + self.force_offset
         if not self.with_force:
@@ -390,8 +394,7 @@ class RecordingEstimator(LookupEstimator):
         self.calls: list[list[int]] = []
 
     def estimate(self, strains_ue, truth: Sequence | None = None) -> Estimate:
-        rows = [self.rows[np.asarray(r, np.float32).tobytes()] for r in np.atleast_2d(strains_ue)]
-        self.calls.append(rows)
+        self.calls.append(self.row_indices(strains_ue))
         return super().estimate(strains_ue, truth)
 
 
@@ -460,7 +463,7 @@ def test_force_error_over_contacts_and_the_strong_contact_boundary(data) -> None
     class Offsets(LookupEstimator):
         def estimate(self, strains_ue, truth=None) -> Estimate:
             e = super().estimate(strains_ue, truth)
-            rows = [self.rows[np.asarray(r, np.float32).tobytes()] for r in strains_ue]
+            rows = self.row_indices(strains_ue)
             force = e.force_n + np.where(self.data.contact[rows], 0.010, 0.030)
             return dataclasses.replace(e, force_n=force)
 
