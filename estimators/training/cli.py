@@ -10,7 +10,7 @@ from pathlib import Path
 
 from estimators.data import load_datasets
 from estimators.networks import DEFAULT_HYPERPARAMETERS, HEADS, KINDS
-from estimators.training.config import FORCE_TARGETS, TrainConfig
+from estimators.training.config import FORCE_TARGETS, LR_SCHEDULES, TrainConfig
 from estimators.training.loop import train_estimator
 from fbg_env.utils.cli_args import non_negative_int, positive_int
 
@@ -42,6 +42,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=non_negative_int, default=defaults.seed, help="seed")
     parser.add_argument("--batch-size", type=positive_int, default=defaults.batch_size)
     parser.add_argument("--lr", type=float, default=defaults.lr, help="Adam learning rate")
+    parser.add_argument(
+        "--lr-schedule",
+        choices=LR_SCHEDULES,
+        default=defaults.lr_schedule,
+        help="learning rate over training: constant (default: the paper's) or cosine (from "
+        "--lr down to 0 at --epochs; TrainConfig.lr_schedule)",
+    )
     parser.add_argument(
         "--shape-weight",
         type=float,
@@ -110,6 +117,7 @@ def main_train(argv: Sequence[str] | None = None) -> int:
             seed=args.seed,
             batch_size=args.batch_size,
             lr=args.lr,
+            lr_schedule=args.lr_schedule,
             shape_weight=args.shape_weight,
             location_weight=args.location_weight,
             sigma_nodes=args.sigma_nodes,

@@ -17,6 +17,11 @@ from fbg_env.utils.validation import checked_int
 #: (each with its own force), so its peak is still the dominant contact's place and height.
 FORCE_TARGETS = ("dominant", "contacts")
 
+#: How the learning rate moves over training: ``"constant"``, the paper's (Adam at ``lr``
+#: throughout); ``"cosine"``, from ``lr`` down to 0 along half a cosine over the
+#: ``max_epochs`` epochs, set before every batch (no warm-up, no restarts).
+LR_SCHEDULES = ("constant", "cosine")
+
 #: Config fields that may change when resuming (they do not alter the epochs already run).
 RESUMABLE_CHANGES = ("max_epochs", "patience", "num_threads")
 
@@ -29,7 +34,11 @@ class TrainConfig:
         kind: encoder, "fc" | "lstm" | "conv1d".
         head: shape head, "paper" (curvature + direction, sigmoid) | "components" (curvature
             vector, tanh).
-        lr: Adam learning rate.
+        lr: Adam learning rate (the start of the schedule).
+        lr_schedule: one of :data:`LR_SCHEDULES` (default ``"constant"``, the paper's). With
+            ``"cosine"`` the rate reaches 0 at ``max_epochs``, so ``max_epochs`` is part of the
+            schedule: it cannot change on resume, and a ``patience`` below ``max_epochs`` may
+            stop training before the rate is small.
         weight_decay: Adam weight decay.
         batch_size: samples per step.
         max_epochs: upper bound on epochs.
@@ -59,6 +68,7 @@ class TrainConfig:
     kind: str = "conv1d"
     head: str = "paper"
     lr: float = 2e-3
+    lr_schedule: str = "constant"
     weight_decay: float = 1e-5
     batch_size: int = 256
     max_epochs: int = 300
@@ -80,6 +90,10 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.kind must be one of {KINDS}, got {self.kind!r}")
         if self.head not in HEADS:
             raise ValueError(f"TrainConfig.head must be one of {HEADS}, got {self.head!r}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(
+                f"TrainConfig.lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}"
+            )
         if self.force_target not in FORCE_TARGETS:
             raise ValueError(
                 f"TrainConfig.force_target must be one of {FORCE_TARGETS}, got "
@@ -117,6 +131,25 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    def resumable_changes(self) -> tuple[str, ...]:
+        """The fields that may differ from a saved run's when this config resumes it:
+        :data:`RESUMABLE_CHANGES`, less ``max_epochs`` under the cosine schedule (whose rate
+        at every batch depends on it)."""
+        if self.lr_schedule == "cosine":
+            return tuple(name for name in RESUMABLE_CHANGES if name != "max_epochs")
+        return RESUMABLE_CHANGES
+
+    def learning_rate(self, step: int, steps_per_epoch: int) -> float:
+        """The learning rate of batch ``step`` (0-based, counted over all epochs) of a run with
+        ``steps_per_epoch`` batches an epoch: ``lr`` (constant), or
+        ``lr * (1 + cos(pi * step / (max_epochs * steps_per_epoch))) / 2`` (cosine)."""
+        step = checked_int(step, "learning_rate: step", minimum=0)
+        steps_per_epoch = checked_int(steps_per_epoch, "learning_rate: steps_per_epoch", minimum=1)
+        if self.lr_schedule == "constant":
+            return self.lr
+        total = self.max_epochs * steps_per_epoch
+        return self.lr * 0.5 * (1.0 + math.cos(math.pi * min(step, total) / total))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:

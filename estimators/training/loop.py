@@ -14,6 +14,12 @@ paper's) the force-location loss: the KL divergence between the target and predi
 distributions, each normalised to unit sum, over the rows with contact
 (:func:`~estimators.training.targets.location_divergence`).
 
+The paper's learning rate is constant. ``lr_schedule="cosine"`` (not the paper's) anneals it
+from ``lr`` to 0 along half a cosine over the ``max_epochs`` epochs, set before every batch
+(:meth:`TrainConfig.learning_rate`): the kidney networks' validation loss jumps from epoch to
+epoch at the constant rate, and annealed they reach a lower one (README, "Annealing the
+learning rate").
+
 The paper gives no epoch count; here training runs at most ``max_epochs`` and stops early when
 the validation loss has not improved for ``patience`` epochs; the best-validation weights are
 kept.
@@ -50,7 +56,7 @@ from estimators.evaluation.metrics import evaluate
 from estimators.learned import LearnedEstimator
 from estimators.networks import build_network
 from estimators.normalization import Normalization
-from estimators.training.config import RESUMABLE_CHANGES, TrainConfig, TrainResult
+from estimators.training.config import TrainConfig, TrainResult
 from estimators.training.targets import (
     batches,
     dataset_fingerprint,
@@ -70,12 +76,14 @@ def latest_path(out_path: PathArg) -> Path:
 
 
 def _check_resumable(saved: dict[str, Any], config: TrainConfig, fingerprint: str, where: Path):
-    old = saved["config"]
+    # A field the saved run's config lacks is one added since: that run had its default.
+    old = {**TrainConfig().to_dict(), **saved["config"]}
     new = config.to_dict()
+    resumable = config.resumable_changes()
     differing = [
         f"{k}: {old.get(k)!r} -> {new[k]!r}"
         for k in new
-        if k not in RESUMABLE_CHANGES and old.get(k) != new[k]
+        if k not in resumable and old.get(k) != new[k]
     ]
     if differing:
         raise ValueError(
@@ -171,6 +179,7 @@ def train_estimator(
             )
         start_epoch = int(state["epoch"])
         n_train = train_t["inputs"].shape[0]
+        steps_per_epoch = math.ceil(n_train / config.batch_size)
         started = time.perf_counter()
         bar = tqdm(
             total=config.max_epochs,
@@ -185,7 +194,13 @@ def train_estimator(
                 network.train()
                 permutation = torch.randperm(n_train, generator=generator)
                 train_sum = 0.0
-                for batch in batches(train_t, permutation, config.batch_size):
+                for k, batch in enumerate(batches(train_t, permutation, config.batch_size)):
+                    if config.lr_schedule != "constant":
+                        rate = config.learning_rate(
+                            state["epoch"] * steps_per_epoch + k, steps_per_epoch
+                        )
+                        for group in optimizer.param_groups:
+                            group["lr"] = rate
                     inputs = batch["inputs"]
                     if config.dead_grating_probability > 0.0:
                         keep = torch.rand(inputs.shape, generator=generator)

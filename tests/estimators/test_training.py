@@ -314,3 +314,86 @@ def test_a_network_trained_on_in_situ_strains_says_so(data, tmp_path: Path) -> N
     mixed = StrainDataset.concatenate([flagged, data])
     with pytest.raises(ValueError, match="with and without the in-situ"):
         train_estimator(mixed, config, tmp_path / "mixed.pt", progress=False)
+
+
+def test_cosine_schedule_values_and_validation() -> None:
+    cosine = TrainConfig(lr=0.01, lr_schedule="cosine", max_epochs=4)
+    assert cosine.learning_rate(0, 10) == 0.01
+    assert cosine.learning_rate(20, 10) == pytest.approx(0.005, rel=1e-12)  # half-way
+    assert cosine.learning_rate(10, 10) == pytest.approx(0.01 * (1 + np.cos(np.pi / 4)) / 2)
+    assert cosine.learning_rate(40, 10) == 0.0 and cosine.learning_rate(50, 10) == 0.0
+    assert TrainConfig(lr=0.01).learning_rate(39, 10) == 0.01  # constant: the paper's
+    with pytest.raises(ValueError, match="learning_rate: steps_per_epoch must be"):
+        cosine.learning_rate(0, 0)
+    with pytest.raises(ValueError, match="learning_rate: step must be"):
+        cosine.learning_rate(-1, 10)
+    with pytest.raises(ValueError, match=r"TrainConfig\.lr_schedule must be one of"):
+        TrainConfig(lr_schedule="step")
+    # Checkpoints saved before the field existed load with the paper's constant rate.
+    old = {k: v for k, v in TINY.to_dict().items() if k != "lr_schedule"}
+    assert TrainConfig.from_dict(old).lr_schedule == "constant"
+    assert "max_epochs" in TINY.resumable_changes()
+    assert "max_epochs" not in cosine.resumable_changes()
+
+
+def test_cosine_schedule_sets_every_batchs_rate(data, tmp_path: Path, monkeypatch) -> None:
+    """The optimizer steps at the schedule's rate of each batch, over the whole run; the
+    constant schedule leaves Adam's rate alone."""
+    seen: list[float] = []
+    step = torch.optim.Adam.step
+
+    def recording(self, *args, **kwargs):
+        seen.append(self.param_groups[0]["lr"])
+        return step(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", recording)
+    cosine = dataclasses.replace(TINY, lr_schedule="cosine", lr=0.004, max_epochs=3)
+    train_estimator(data, cosine, tmp_path / "cos.pt", progress=False)
+    per_epoch = -(-160 // TINY.batch_size)  # 160 training rows, batches of 32
+    assert len(seen) == 3 * per_epoch
+    assert seen == [cosine.learning_rate(k, per_epoch) for k in range(3 * per_epoch)]
+    assert seen[0] == 0.004 and 0.0 < seen[-1] < 0.004 * 0.02  # the last of 15 batches
+    seen.clear()
+    train_estimator(data, TINY, tmp_path / "const.pt", progress=False)
+    assert set(seen) == {TINY.lr}
+    cos_weights, const_weights = weights(tmp_path / "cos.pt"), weights(tmp_path / "const.pt")
+    assert any(not torch.equal(cos_weights[k], const_weights[k]) for k in cos_weights)
+
+
+def test_cosine_resume_continues_the_schedule(data, tmp_path: Path, monkeypatch) -> None:
+    """A cosine run interrupted after its second epoch resumes bit for bit; changing its epochs
+    (its schedule) on resume is refused, as any other setting is."""
+    import estimators.training.loop as loop
+
+    four = dataclasses.replace(TINY, lr_schedule="cosine", max_epochs=4)
+    train_estimator(data, four, tmp_path / "full.pt", progress=False)
+    save = loop.save_checkpoint
+    calls = []
+
+    def interrupted(*args, **kwargs):
+        save(*args, **kwargs)
+        calls.append(args[0])
+        if len(calls) == 2:  # the latest state after epoch 2
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(loop, "save_checkpoint", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        train_estimator(data, four, tmp_path / "part.pt", progress=False)
+    monkeypatch.setattr(loop, "save_checkpoint", save)
+    assert load_checkpoint(latest_path(tmp_path / "part.pt"))["epoch"] == 2
+    with pytest.raises(ValueError, match=r"max_epochs: 4 -> 6"):
+        train_estimator(data, dataclasses.replace(four, max_epochs=6), tmp_path / "part.pt")
+    resumed = train_estimator(data, four, tmp_path / "part.pt", progress=False)
+    assert resumed.start_epoch == 2 and resumed.epochs_run == 4
+    assert_same_weights(tmp_path / "full.pt", tmp_path / "part.pt")
+
+
+def test_cli_lr_schedule_reaches_the_config(data, tmp_path: Path, capsys) -> None:
+    path = data.save(tmp_path / "d.npz")
+    out = tmp_path / "cos.pt"
+    args = ["--kind", "fc", "--data", str(path), "--out", str(out), "--epochs", "1"]
+    assert main_train([*args, "--lr-schedule", "cosine", "--no-progress", "--threads", "1"]) == 0
+    assert load_checkpoint(out)["config"]["lr_schedule"] == "cosine"
+    with pytest.raises(SystemExit):
+        main_train([*args, "--lr-schedule", "linear"])
+    assert "invalid choice: 'linear'" in capsys.readouterr().err
