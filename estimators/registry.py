@@ -41,6 +41,14 @@ _TRAIN_FLAGS = {
     "conv1d_kidney_location": (
         "--kind conv1d --head components --location-weight 0.01 --data data/kidney_train_mixed.npz"
     ),
+    "conv1d_kidney_cosine": (
+        "--kind conv1d --head components --lr-schedule cosine --epochs 40 --patience 40 "
+        "--data data/kidney_train_mixed.npz"
+    ),
+    "conv1d_kidney_location_cosine": (
+        "--kind conv1d --head components --location-weight 0.01 --lr-schedule cosine "
+        "--epochs 40 --patience 40 --data data/kidney_train_mixed.npz"
+    ),
     "conv1d_augmented": (
         "--kind conv1d --head components --shape-weight 30 --data data/static_wide.npz"
     ),
@@ -69,7 +77,9 @@ _TRAIN_FLAGS = {
 #: (the paper's protocol, for Tables I and II: the paper's three networks and recipe, and beside
 #: them ``paper_conv1d_components``, the curvature-vector head with the shape loss weighted 30x),
 #: ``conv1d_kidney``, trained on kidney data, ``conv1d_kidney_location``, the same with the
-#: scale-free force-location loss (``TrainConfig.location_weight``), and ``conv1d_augmented``,
+#: scale-free force-location loss (``TrainConfig.location_weight``), ``conv1d_kidney_cosine`` and
+#: ``conv1d_kidney_location_cosine``, the two kidney recipes with the learning rate annealed to
+#: 0 along a cosine over their 40 epochs (``TrainConfig.lr_schedule``), and ``conv1d_augmented``,
 #: the ``paper_conv1d_components`` recipe on probe-bench data measured by devices of 2.5x the
 #: calibration spread and 5x the temperature offset. ``paper_conv1d_components_location_k5`` is
 #: ``paper_conv1d_components_location`` with convolutions 5 wide (the paper gives no kernel size;

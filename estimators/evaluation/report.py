@@ -39,6 +39,10 @@ _DISPLAY = {
     "conv1d_components": "Conv1D (kappa cos/sin head)",
     "conv1d_kidney": "Conv1D kidney (components head, kidney data)",
     "conv1d_kidney_location": "Conv1D kidney, location loss (components head, kidney data)",
+    "conv1d_kidney_cosine": "Conv1D kidney, cosine learning rate (components head, kidney data)",
+    "conv1d_kidney_location_cosine": (
+        "Conv1D kidney, location loss, cosine learning rate (components head, kidney data)"
+    ),
     "conv1d_augmented": "Conv1D augmented (components head, shape loss x30, 2.5x device spread)",
     "conv1d_kidney_in_situ": "Conv1D kidney, location loss, in-situ calibrated strains",
     "paper_fc": "FC (one device)",

@@ -162,6 +162,9 @@ def test_each_shipped_checkpoint_was_trained_with_its_registered_flags() -> None
         assert config.get("location_weight", 0.0) == args.location_weight, kind
         assert config.get("force_target", "dominant") == args.force_target, kind
         assert config.get("sigma_nodes", 3.0) == args.sigma_nodes, kind
+        assert config.get("lr_schedule", "constant") == args.lr_schedule, kind
+        if args.lr_schedule == "cosine":  # the epochs are part of its schedule
+            assert config["max_epochs"] == args.epochs, kind
         in_situ = load_checkpoint(registry.checkpoint_path(kind)).get("in_situ_strains", False)
         assert in_situ == ("in_situ" in args.data[0].name), kind
         default = DEFAULT_HYPERPARAMETERS["conv1d"]["kernel_size"]
