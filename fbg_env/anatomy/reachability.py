@@ -35,7 +35,6 @@ import hashlib
 import heapq
 import json
 import math
-import os
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -46,6 +45,7 @@ from fbg_env.anatomy import kidney as kidney_module
 from fbg_env.anatomy.kidney import KidneyAnatomy
 from fbg_env.sim.scope_config import ScopeConfig
 from fbg_env.utils.atomic_files import atomic_write
+from fbg_env.utils.paths import PathArg, as_path
 from fbg_env.utils.rotations import frame_with_z
 
 #: Default path-intrusion tolerance of :func:`reachable_targets`, mm.
@@ -219,7 +219,7 @@ def reachable_targets(
     success_radius_mm: float = 3.0,
     tolerance_mm: float = DEFAULT_TOLERANCE_MM,
     grid: ReachGrid | None = None,
-    cache_dir: str | os.PathLike[str] | None = None,
+    cache_dir: PathArg | None = None,
 ) -> np.ndarray:
     """Indices into ``anatomy.targets_mm`` whose path intrusion is at most ``tolerance_mm``.
 
@@ -236,7 +236,8 @@ def reachable_targets(
         scope if scope is not None else ScopeConfig(),
         float(success_radius_mm),
         grid if grid is not None else ReachGrid(),
-        None if cache_dir is None else Path(cache_dir),
+        None if cache_dir is None else as_path(cache_dir, "cache_dir"),
+        len(anatomy.targets_mm),
     )
     return np.asarray([k for k, p in enumerate(paths) if p <= tolerance_mm], dtype=np.int64)
 
@@ -247,16 +248,17 @@ def _path_intrusions(
     success_radius_mm: float,
     grid: ReachGrid,
     cache_dir: Path | None,
+    count: int,
 ) -> tuple[float, ...]:
-    """The path intrusions of every target: the record in ``cache_dir`` if there is a sound
-    one, else :func:`_checked_path_intrusions` (memoised per process), then stored there."""
+    """The path intrusions of the anatomy's ``count`` targets: the record in ``cache_dir`` if
+    there is a sound one, else :func:`_checked_path_intrusions` (memoised per process), then
+    stored there."""
     if cache_dir is None:
         return _checked_path_intrusions(anatomy_json, scope, success_radius_mm, grid)
     key = json.dumps(
         [anatomy_json, repr(scope), repr(success_radius_mm), repr(grid), _source_digest()]
     )
     record = cache_dir / f"reach_{hashlib.sha256(key.encode()).hexdigest()[:20]}.json"
-    count = len(json.loads(anatomy_json)["targets_mm"])
     stored = _read_intrusions(record, count)
     if stored is not None:
         return stored

@@ -100,6 +100,10 @@ def test_bad_arguments_raise_clear_errors(anatomy) -> None:
         reachable_targets(anatomy, tolerance_mm=-1.0)
     with pytest.raises(ValueError, match="insertion_step_mm"):
         ReachGrid(insertion_step_mm=0.0)
+    with pytest.raises(TypeError, match=r"cache_dir must be a str or os\.PathLike, got int"):
+        reachable_targets(anatomy, cache_dir=3)
+    with pytest.raises(ValueError, match="cache_dir must not be empty"):
+        reachable_targets(anatomy, cache_dir="")
 
 
 def test_path_intrusions_are_stored_read_back_and_rechecked_when_damaged(
