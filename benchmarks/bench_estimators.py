@@ -5,7 +5,8 @@ Conv1D take their compiled path, :mod:`estimators.compiled_network`), the batch-
 (what one step of the native vector env of 16 sub-envs pays, the same path) and the batch-1024
 throughput (what evaluation and data labelling pay; the networks take torch's path). The
 strains are 1024 samples of the shipped static data set when ``--data`` exists, otherwise
-seeded random strains of the right scale. The oracle needs ground truth and is skipped.
+seeded random strains of the right scale, with the data set's actuator states (or seeded
+random ones) for the estimators that read them. The oracle needs ground truth and is skipped.
 
 Run: ``python benchmarks/bench_estimators.py [--data data/static.npz]``. One run on a shared
 machine: read the ratios between estimators, not the absolute numbers.
@@ -23,12 +24,22 @@ from estimators.registry import available_estimators, make_estimator
 from fbg_env.utils.benchmark import median_seconds
 
 
-def strains(data: Path, count: int = 1024) -> np.ndarray:
-    """(count, 40) strains, µε: the data set's first rows, or seeded random ones."""
+def strains(data: Path, count: int = 1024) -> tuple[np.ndarray, np.ndarray]:
+    """(count, 40) strains, µε, and (count, 3) actuator states (insertion mm, roll rad, bend
+    rad): the data set's first rows, or seeded random ones."""
     if data.is_file():
-        values = StrainDataset.load(data).strains_ue
-        return np.resize(values, (count, values.shape[1]))
-    return np.random.default_rng(0).normal(0.0, 800.0, size=(count, 40))
+        dataset = StrainDataset.load(data)
+        values = dataset.strains_ue
+        return np.resize(values, (count, values.shape[1])), np.resize(dataset.actuators, (count, 3))
+    rng = np.random.default_rng(0)
+    actuators = np.column_stack(
+        [
+            rng.uniform(0.0, 60.0, count),
+            rng.uniform(-np.pi, np.pi, count),
+            rng.uniform(-4.0, 4.0, count),
+        ]
+    )
+    return rng.normal(0.0, 800.0, size=(count, 40)), actuators
 
 
 def main() -> None:
@@ -36,7 +47,7 @@ def main() -> None:
     parser.add_argument("--data", type=Path, default=Path("data/static.npz"))
     parser.add_argument("--number", type=int, default=200, help="batch-1 calls per repeat")
     args = parser.parse_args()
-    batch = strains(args.data)
+    batch, actuators = strains(args.data)
     names = [name for name in available_estimators() if not name.startswith("oracle")]
     width = max(len("estimator"), *map(len, names)) + 1
     print(
@@ -45,11 +56,15 @@ def main() -> None:
     )
     for name in names:
         estimator = make_estimator(name)
-        one = median_seconds(lambda e=estimator: e.estimate(batch[:1]), args.number, repeats=5)
+
+        def rows(n: int, e=estimator) -> None:
+            e.estimate_with_actuators(batch[:n], actuators[:n])
+
+        one = median_seconds(lambda: rows(1), args.number, repeats=5)
         estimator.reset()  # a Kalman smoother tracks one batch size per episode
-        vector = median_seconds(lambda e=estimator: e.estimate(batch[:16]), 20, repeats=5)
+        vector = median_seconds(lambda: rows(16), 20, repeats=5)
         estimator.reset()
-        many = median_seconds(lambda e=estimator: e.estimate(batch), 3, repeats=5)
+        many = median_seconds(lambda: rows(batch.shape[0]), 3, repeats=5)
         rate = batch.shape[0] / many
         print(f"{name:{width}s} {1e3 * one:13.3f} {1e3 * vector:14.3f} {rate:23.0f}")
 

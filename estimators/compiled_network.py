@@ -82,7 +82,13 @@ def _pool_relu(y: np.ndarray, bias: np.ndarray) -> np.ndarray:
     return pooled
 
 
-def _conv_features(z: np.ndarray, weights: tuple, biases: tuple, kernel_size: int) -> np.ndarray:
+def _conv_features(
+    z: np.ndarray,
+    weights: tuple,
+    biases: tuple,
+    kernel_size: int,
+    extra_channels: np.ndarray | None = None,
+) -> np.ndarray:
     """Conv1D encoder features (B, F) float32 of z-scores ``z`` (B, M) float32.
 
     Each stage is an im2col product, activations held position-major (B, L, C) and the weights
@@ -91,8 +97,11 @@ def _conv_features(z: np.ndarray, weights: tuple, biases: tuple, kernel_size: in
     sample with that sample's own operands, so each row gets the bits a batch of one gives it
     (the vector env's sub-envs equal single envs); and numpy's bundled BLAS, not the SciPy BLAS
     that numba's ``np.dot`` calls, runs them (twice as fast at these sizes here, the same
-    bits). The features are torch's (C, L) flattening."""
+    bits). The features are torch's (C, L) flattening. ``extra_channels`` (B, L, E) float32:
+    input channels after the strains' (an encoder with ``actuator_inputs``)."""
     x = z[:, :, None]
+    if extra_channels is not None:
+        x = np.concatenate([x, extra_channels], axis=2)
     for w, b in zip(weights, biases, strict=True):
         x = _pool_relu(np.matmul(_im2col(x, kernel_size), w), b)
     return np.ascontiguousarray(np.swapaxes(x, 1, 2)).reshape(x.shape[0], -1)
@@ -211,6 +220,12 @@ class CompiledNetwork:
         contact_threshold_n: float,
     ) -> None:
         encoder = network.encoder
+        self._node_place = None
+        if network.uses_actuators:
+            embedding = encoder.actuator_embedding
+            self._embedding_weight = _flushed_float32(embedding.weight.detach().numpy().T)
+            self._embedding_bias = _flushed_float32(embedding.bias.detach().numpy())
+            self._node_place = np.array(encoder.node_place.numpy(), dtype=np.float32)
         if isinstance(encoder, Conv1DEncoder):
             convs = [encoder.layers[i] for i in range(0, len(encoder.layers), 3)]
             self._encoder = _CONV
@@ -256,21 +271,29 @@ class CompiledNetwork:
         self._node_arc_mm = np.ascontiguousarray(node_arc_mm, dtype=np.float64)
         self._threshold = float(contact_threshold_n)
 
-    def predict(self, strains_ue: np.ndarray) -> dict[str, np.ndarray]:
+    def predict(
+        self, strains_ue: np.ndarray, features: np.ndarray | None = None
+    ) -> dict[str, np.ndarray]:
         """The keys of :meth:`~estimators.learned.LearnedEstimator.predict` for (B, M) float64
-        strains (µε, NaN for dead gratings; the caller has checked shape and infinities)."""
-        raw, dead = self._heads(strains_ue)
+        strains (µε, NaN for dead gratings; the caller has checked shape and infinities) and,
+        for a network that reads them, the (B, 4) actuator ``features``."""
+        raw, dead = self._heads(strains_ue, features)
         return prediction(
             *_unscaled(raw, dead, self._head, self._scales, self._node_arc_mm, self._threshold)
         )
 
-    def estimate(self, strains_ue: np.ndarray, cell_lengths_mm: np.ndarray) -> Estimate:
+    def estimate(
+        self,
+        strains_ue: np.ndarray,
+        cell_lengths_mm: np.ndarray,
+        features: np.ndarray | None = None,
+    ) -> Estimate:
         """The :class:`~estimators.interface.Estimate` of
         :meth:`~estimators.learned.LearnedEstimator.estimate` (the prediction, no twist, the
         shape integrated over the cell halves ``cell_lengths_mm`` (2M,) mm of
-        :class:`~estimators.shape_integration.ShapeIntegrator`); strains as for
-        :meth:`predict`."""
-        raw, dead = self._heads(strains_ue)
+        :class:`~estimators.shape_integration.ShapeIntegrator`); strains and ``features`` as
+        for :meth:`predict`."""
+        raw, dead = self._heads(strains_ue, features)
         return Estimate(
             *_unscaled_and_shape(
                 raw, dead, self._head, self._scales, self._node_arc_mm, self._threshold,
@@ -278,16 +301,32 @@ class CompiledNetwork:
             )
         )  # fmt: skip
 
-    def _heads(self, strains_ue: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The heads' scaled outputs (B, H) float32 of (B, M) strains µε, and the dead mask."""
+    def _heads(
+        self, strains_ue: np.ndarray, actuator_features: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The heads' scaled outputs (B, H) float32 of (B, M) strains µε (and the (B, 4)
+        actuator features of a network that reads them), and the dead mask."""
         z, dead = _z_scores(
             np.ascontiguousarray(strains_ue, dtype=np.float64), self._mean, self._std
         )
         if self._encoder == _FC:
             raw = _fc_heads(z, self._weights, self._biases, self._head_weight, self._head_bias)
-        else:
-            features = _conv_features(z, self._weights, self._biases, self._kernel_size)
-            raw = np.matmul(self._head_weight, features[:, :, None])[:, :, 0] + self._head_bias
+            return raw, dead
+        extra = None
+        if self._node_place is not None:
+            if actuator_features is None:
+                raise ValueError("CompiledNetwork: this network reads the actuator features")
+            a = np.ascontiguousarray(actuator_features, dtype=np.float32)
+            batch, m = z.shape
+            extra = np.empty((batch, m, a.shape[1] + 1), dtype=np.float32)
+            extra[:, :, :-1] = a[:, None, :]
+            extra[:, :, -1] = self._node_place
+        features = _conv_features(z, self._weights, self._biases, self._kernel_size, extra)
+        if extra is not None:
+            # the embedding row by row (stacked products, a row's bits those of a batch of 1)
+            embedded = np.matmul(a[:, None, :], self._embedding_weight)[:, 0] + self._embedding_bias
+            features = np.concatenate([features, np.maximum(embedded, np.float32(0.0))], axis=1)
+        raw = np.matmul(self._head_weight, features[:, :, None])[:, :, 0] + self._head_bias
         return raw, dead
 
 

@@ -131,6 +131,7 @@ class KalmanSmoothedEstimator(Estimator):
             raise ValueError(f"KalmanSmoothedEstimator: base must be an Estimator, got {base!r}")
         super().__init__(base.num_nodes)
         self.in_situ_strains = base.in_situ_strains  # it reads what its base reads
+        self.uses_actuators = base.uses_actuators
         if not isinstance(residuals, ResidualStats):
             raise ValueError(f"residuals must be a ResidualStats, got {residuals!r}")
         if residuals.num_nodes != self.num_nodes:
@@ -260,15 +261,19 @@ class KalmanSmoothedEstimator(Estimator):
 
     # ------------------------------------------------------------------ Estimator API
     def estimate(
-        self, strains_ue: np.ndarray, truth: Sequence[GroundTruth] | None = None
+        self,
+        strains_ue: np.ndarray,
+        truth: Sequence[GroundTruth] | None = None,
+        actuators: np.ndarray | None = None,
     ) -> Estimate:
-        """Smoothed estimate of (B, M) or (M,) strains in µε; ``truth`` goes to the base only."""
+        """Smoothed estimate of (B, M) or (M,) strains in µε; ``truth`` and ``actuators``
+        ((B, 3), for a base that reads them) go to the base only."""
         batch, m = self.check_strains(strains_ue)[0].shape
         if self._x is not None and self._x.shape[0] != batch:
             raise ValueError(
                 f"{self.name}: batch size changed from {self._x.shape[0]} to {batch}; call reset()"
             )
-        est = self.base.estimate(strains_ue, truth)
+        est = self.base.estimate_with_actuators(strains_ue, actuators, truth)
         if self._x is None:
             self._init_state(batch)
         curvature = est.curvature_per_m[..., None] * np.stack(

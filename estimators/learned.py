@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from estimators.actuator_inputs import actuator_features
 from estimators.checkpoints import load_checkpoint
 from estimators.compiled_network import MAX_COMPILED_BATCH, compile_network, prediction
 from estimators.interface import CONTACT_THRESHOLD_N, Estimate, Estimator
@@ -138,6 +139,7 @@ class LearnedEstimator(Estimator):
                 f"layout {layout.num_samples}"
             )
         self.network = network.eval()
+        self.uses_actuators = network.uses_actuators
         for parameter in self.network.parameters():
             parameter.requires_grad_(False)
         self.normalization = normalization
@@ -159,20 +161,38 @@ class LearnedEstimator(Estimator):
         return self
 
     # ------------------------------------------------------------------ stages
-    def forward_scaled(self, z_scores: np.ndarray) -> dict[str, np.ndarray]:
-        """Network outputs (scaled units, float32 numpy) of (B, M) z-scored float32 strains."""
+    def forward_scaled(
+        self, z_scores: np.ndarray, features: np.ndarray | None = None
+    ) -> dict[str, np.ndarray]:
+        """Network outputs (scaled units, float32 numpy) of (B, M) z-scored float32 strains
+        (and, for a network that reads them, the (B, 4) actuator ``features`` of
+        :func:`~estimators.actuator_inputs.actuator_features`)."""
         with torch.inference_mode():
-            out = self.network(torch.from_numpy(np.ascontiguousarray(z_scores, np.float32)))
+            z = torch.from_numpy(np.ascontiguousarray(z_scores, np.float32))
+            a = None if features is None else torch.from_numpy(np.ascontiguousarray(features))
+            out = self.network(z, a)
         return {k: v.numpy() for k, v in out.items()}
 
-    def predict(self, strains_ue: np.ndarray) -> dict[str, np.ndarray]:
+    def _features(self, actuators: np.ndarray | None, batch: int) -> np.ndarray | None:
+        """The actuator features of a network that reads them (None for one that does not;
+        ValueError when they are needed and missing or malformed)."""
+        if not self.uses_actuators:
+            return None
+        return actuator_features(self.checked_actuators(actuators, batch))
+
+    def predict(
+        self, strains_ue: np.ndarray, actuators: np.ndarray | None = None
+    ) -> dict[str, np.ndarray]:
         """Everything but the shape: curvature (B, M) 1/m, direction (B, M) rad, force
-        distribution (B, M) N, force (B,) N, location (B,) mm, contact (B,), dead (B, M)."""
+        distribution (B, M) N, force (B,) N, location (B,) mm, contact (B,), dead (B, M).
+        ``actuators`` (B, 3): insertion mm, roll rad, bend rad, for a network that reads them
+        (``uses_actuators``), ignored otherwise."""
         strains, _ = self.check_strains(strains_ue)
+        features = self._features(actuators, strains.shape[0])
         if self._compiled is not None and strains.shape[0] <= MAX_COMPILED_BATCH:
-            return self._compiled.predict(strains)
+            return self._compiled.predict(strains, features)
         z, dead = self.normalization.strains.transform(strains)
-        out = self.forward_scaled(z)
+        out = self.forward_scaled(z, features)
         norm = self.normalization
         if self.head == "paper":
             kappa = np.maximum(norm.curvature.inverse(out["curvature"]), 0.0)
@@ -189,14 +209,20 @@ class LearnedEstimator(Estimator):
 
     # ------------------------------------------------------------------ Estimator API
     def estimate(
-        self, strains_ue: np.ndarray, truth: Sequence[GroundTruth] | None = None
+        self,
+        strains_ue: np.ndarray,
+        truth: Sequence[GroundTruth] | None = None,
+        actuators: np.ndarray | None = None,
     ) -> Estimate:
-        """Shape and force of (B, M) or (M,) strains in µε; ``truth`` is ignored."""
+        """Shape and force of (B, M) or (M,) strains in µε; ``truth`` is ignored.
+        ``actuators`` (B, 3) (insertion mm, roll rad, bend rad) is needed by a network that
+        reads them (``uses_actuators``: ValueError without it) and ignored by the others."""
         if self._compiled is not None:
             strains = self.checked_strains(strains_ue)
             if strains.shape[0] <= MAX_COMPILED_BATCH:
-                return self._compiled.estimate(strains, self._shape.cell_lengths_mm)
-        p = self.predict(strains_ue)
+                features = self._features(actuators, strains.shape[0])
+                return self._compiled.estimate(strains, self._shape.cell_lengths_mm, features)
+        p = self.predict(strains_ue, actuators)
         kappa, phi = p["curvature_per_m"], p["bend_direction_rad"]
         twist = np.zeros_like(kappa)
         nodes, tip = self._shape(kappa, phi, twist)

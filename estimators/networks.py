@@ -9,7 +9,8 @@ III-A, sizes as published):
   (M * 64 features).
 * :class:`Conv1DEncoder`: 1 -> 64 -> 128 -> 256 channels, each Conv1d (kernel 3, "same" padding;
   the paper gives no kernel size) followed by ReLU and max-pool 2; flattened
-  (256 * floor(floor(floor(M/2)/2)/2) = 1280 features for M = 40).
+  (256 * floor(floor(floor(M/2)/2)/2) = 1280 features for M = 40). Beside the paper's, a
+  Conv1D may also read the actuator state (``actuator_inputs``, :class:`Conv1DEncoder`).
 
 Heads: one linear layer each (paper IV-A: "one fully connected layer"), all on the shared
 features. Outputs are *scaled* values (see :mod:`estimators.normalization`):
@@ -44,6 +45,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from estimators.actuator_inputs import NUM_ACTUATOR_FEATURES
+
 #: Encoder kinds accepted by :func:`build_network`.
 KINDS = ("fc", "lstm", "conv1d")
 #: Shape-head variants accepted by :class:`ShapeForceNet`.
@@ -55,6 +58,11 @@ DEFAULT_HYPERPARAMETERS: dict[str, dict[str, Any]] = {
     "lstm": {"hidden_size": 64, "num_layers": 3},
     "conv1d": {"channels": [64, 128, 256], "kernel_size": 3},
 }
+#: Options beyond the paper's sizes, off by default: a configuration holds one only when it is
+#: on, so the configurations of networks without it read as before.
+OPTIONAL_HYPERPARAMETERS: dict[str, dict[str, Any]] = {"conv1d": {"actuator_inputs": 0}}
+#: Units of the actuator state's embedding in a Conv1D encoder with ``actuator_inputs``.
+ACTUATOR_EMBEDDING = 64
 
 
 class FCEncoder(nn.Module):
@@ -104,6 +112,13 @@ class Conv1DEncoder(nn.Module):
 
     Each stage: Conv1d (kernel ``kernel_size``, same padding), ReLU, MaxPool1d(2) (evaluated as
     pool-then-ReLU, which gives identical values).
+
+    With ``actuator_inputs`` (not the paper's) the encoder also reads the actuator state's
+    :data:`~estimators.actuator_inputs.NUM_ACTUATOR_FEATURES` features
+    (:func:`~estimators.actuator_inputs.actuator_features`): the first convolution sees them as
+    channels constant along the nodes, beside the strains and a channel of the node's place
+    (-1 at the base to 1 at the tip, so a filter can relate a node to the insertion), and a
+    linear layer of :data:`ACTUATOR_EMBEDDING` units with ReLU adds them to the features.
     """
 
     def __init__(
@@ -111,8 +126,11 @@ class Conv1DEncoder(nn.Module):
         num_nodes: int,
         channels: tuple[int, ...] | list[int] = (64, 128, 256),
         kernel_size: int = 3,
+        actuator_inputs: bool = False,
     ) -> None:
         super().__init__()
+        self.actuator_inputs = bool(actuator_inputs)
+        self.num_nodes = int(num_nodes)
         channels = [int(c) for c in channels]
         if not channels or min(channels) < 1 or kernel_size < 1 or kernel_size % 2 == 0:
             raise ValueError(
@@ -121,7 +139,7 @@ class Conv1DEncoder(nn.Module):
             )
         length = int(num_nodes)
         layers: list[nn.Module] = []
-        fan_in = 1
+        fan_in = 1 + (NUM_ACTUATOR_FEATURES + 1 if self.actuator_inputs else 0)
         for fan_out in channels:
             if length < 2:
                 raise ValueError(
@@ -139,15 +157,38 @@ class Conv1DEncoder(nn.Module):
             length //= 2
         self.layers = nn.Sequential(*layers)
         self.output_size = channels[-1] * length
+        if self.actuator_inputs:
+            self.actuator_embedding = nn.Linear(NUM_ACTUATOR_FEATURES, ACTUATOR_EMBEDDING)
+            self.register_buffer(
+                "node_place", torch.linspace(-1.0, 1.0, self.num_nodes), persistent=False
+            )
+            self.output_size += ACTUATOR_EMBEDDING
 
-    def forward(self, strains: torch.Tensor) -> torch.Tensor:
+    def forward(self, strains: torch.Tensor, actuators: torch.Tensor | None = None) -> torch.Tensor:
+        """Features (B, output_size) of z-scored strains (B, M) and, with
+        ``actuator_inputs``, the actuator features (B, 4) of
+        :func:`~estimators.actuator_inputs.actuator_features`."""
         # The functional ops directly (same values as ``self.layers(x)``): module calls cost
         # more than the convolutions themselves at batch 1.
         x = strains.unsqueeze(1)
+        if self.actuator_inputs:
+            if actuators is None:
+                raise ValueError("Conv1DEncoder: built with actuator_inputs, needs actuators")
+            batch = strains.shape[0]
+            x = torch.cat(
+                [
+                    x,
+                    actuators[:, :, None].expand(batch, NUM_ACTUATOR_FEATURES, self.num_nodes),
+                    self.node_place[None, None, :].expand(batch, 1, self.num_nodes),
+                ],
+                dim=1,
+            )
         for index in range(0, len(self.layers), 3):
             conv = self.layers[index]
             x = F.relu(F.max_pool1d(F.conv1d(x, conv.weight, conv.bias, padding=conv.padding), 2))
-        return x.flatten(1)
+        if not self.actuator_inputs:
+            return x.flatten(1)
+        return torch.cat([x.flatten(1), F.relu(self.actuator_embedding(actuators))], dim=1)
 
 
 class ShapeForceNet(nn.Module):
@@ -177,8 +218,19 @@ class ShapeForceNet(nn.Module):
         self.force_distribution_head = nn.Linear(features, self.num_nodes)
         self.force_magnitude_head = nn.Linear(features, 1)
 
-    def forward(self, strains: torch.Tensor) -> dict[str, torch.Tensor]:
-        features = self.encoder(strains)
+    @property
+    def uses_actuators(self) -> bool:
+        """Whether the encoder also reads the actuator features (``actuator_inputs``)."""
+        return bool(getattr(self.encoder, "actuator_inputs", False))
+
+    def forward(
+        self, strains: torch.Tensor, actuators: torch.Tensor | None = None
+    ) -> dict[str, torch.Tensor]:
+        """The scaled outputs of z-scored strains (B, M) (and, for an encoder with
+        ``actuator_inputs``, the actuator features (B, 4))."""
+        features = (
+            self.encoder(strains, actuators) if self.uses_actuators else self.encoder(strains)
+        )
         out: dict[str, torch.Tensor] = {}
 
         def head(layer: nn.Linear) -> torch.Tensor:
@@ -207,10 +259,17 @@ def resolve_hyperparameters(kind: str, overrides: Mapping[str, Any] | None = Non
         k: (list(v) if isinstance(v, (list, tuple)) else v)
         for k, v in DEFAULT_HYPERPARAMETERS[kind].items()
     }
+    optional = OPTIONAL_HYPERPARAMETERS.get(kind, {})
     for key, value in dict(overrides or {}).items():
-        if key not in params:
-            raise ValueError(f"unknown {kind} hyperparameter {key!r}; valid: {sorted(params)}")
+        if key not in params and key not in optional:
+            valid = sorted([*params, *optional])
+            raise ValueError(f"unknown {kind} hyperparameter {key!r}; valid: {valid}")
         params[key] = [int(v) for v in value] if isinstance(value, (list, tuple)) else int(value)
+    for key, default in optional.items():
+        if key in params and params[key] == default:
+            del params[key]  # off: the configuration reads as one without the option
+    if params.get("actuator_inputs", 0) not in (0, 1):
+        raise ValueError(f"conv1d actuator_inputs must be 0 or 1, got {params['actuator_inputs']}")
     if kind == "conv1d" and (params["kernel_size"] < 1 or params["kernel_size"] % 2 == 0):
         raise ValueError(
             f"conv1d kernel_size must be odd and >= 1 ('same' padding), got {params['kernel_size']}"
@@ -234,7 +293,12 @@ def build_network(
     elif kind == "lstm":
         encoder = LSTMEncoder(num_nodes, params["hidden_size"], params["num_layers"])
     else:
-        encoder = Conv1DEncoder(num_nodes, params["channels"], params["kernel_size"])
+        encoder = Conv1DEncoder(
+            num_nodes,
+            params["channels"],
+            params["kernel_size"],
+            actuator_inputs=bool(params.get("actuator_inputs", 0)),
+        )
     return ShapeForceNet(encoder, num_nodes, head)
 
 
@@ -244,9 +308,11 @@ def count_parameters(network: nn.Module) -> int:
 
 
 __all__ = [
+    "ACTUATOR_EMBEDDING",
     "DEFAULT_HYPERPARAMETERS",
     "HEADS",
     "KINDS",
+    "OPTIONAL_HYPERPARAMETERS",
     "Conv1DEncoder",
     "FCEncoder",
     "LSTMEncoder",

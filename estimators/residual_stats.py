@@ -123,6 +123,7 @@ def residual_variances(
     truth_force_n: np.ndarray | None = None,
     truth_location_mm: np.ndarray | None = None,
     batch_size: int = 4096,
+    actuators: np.ndarray | None = None,
 ) -> ResidualStats:
     """Validation residuals of ``estimator`` on N samples, per channel.
 
@@ -138,6 +139,8 @@ def residual_variances(
         truth_force_n: (N,) true contact force magnitude, N (None: force statistics NaN).
         truth_location_mm: (N,) true contact location, mm from the proximal end.
         batch_size: rows per ``estimate`` call.
+        actuators: (N, 3) actuator states (insertion mm, roll rad, bend rad), for an estimator
+            that reads them (``uses_actuators``; ignored by the others).
     """
     strains = np.asarray(strains_ue, dtype=np.float64)
     truth_c = np.asarray(truth_curvature_vector_per_m, dtype=np.float64)
@@ -152,7 +155,13 @@ def residual_variances(
     estimator.reset()
     curvature, force, location = [], [], []
     for start in range(0, n, int(batch_size)):
-        est = estimator.estimate(strains[start : start + int(batch_size)])
+        rows = slice(start, start + int(batch_size))
+        if estimator.uses_actuators:
+            if actuators is None:
+                raise ValueError(f"residual_variances: {estimator.name} needs actuators (N, 3)")
+            est = estimator.estimate_with_actuators(strains[rows], actuators[rows])
+        else:
+            est = estimator.estimate(strains[rows])
         curvature.append(
             est.curvature_per_m[..., None]
             * np.stack([np.cos(est.bend_direction_rad), np.sin(est.bend_direction_rad)], -1)

@@ -58,7 +58,11 @@ def sample_errors(
     argmax always."""
     force, reported, argmax, flagged = [], [], [], []
     for start in range(0, len(dataset), batch_size):
-        p = estimator.predict(dataset.strains_ue[start : start + batch_size])
+        rows = slice(start, start + batch_size)
+        if getattr(estimator, "uses_actuators", False):
+            p = estimator.predict(dataset.strains_ue[rows], dataset.actuators[rows])
+        else:
+            p = estimator.predict(dataset.strains_ue[rows])
         force.append(p["force_n"])
         flagged.append(np.asarray(p["contact"], dtype=bool))
         reported.append(p["force_location_mm"])

@@ -29,7 +29,7 @@ import numpy as np
 
 from estimators.data import StrainDataset
 from estimators.evaluation.location_bound import static_location_bound
-from estimators.evaluation.metrics import located_mm
+from estimators.evaluation.metrics import estimate_rows, located_mm
 from estimators.learned import LearnedEstimator
 from estimators.pretrained_files import held_out_rows
 from estimators.registry import available_estimators, make_estimator
@@ -191,7 +191,7 @@ def main(argv: list[str] | None = None) -> None:
     bound = static_location_bound(dataset, rows)
     errors = {}
     for name, estimator in estimators.items():
-        estimate = estimator.estimate(dataset.strains_ue[bound.rows])
+        estimate = estimate_rows(estimator, dataset, bound.rows)
         errors[name] = np.abs(located_mm(estimate, dataset.node_arc_mm) - bound.true_location_mm)
         title = f"{name} on {args.data} ({bound.rows.size} contacts)"
         print(table(bound, errors[name], title, np.asarray(dataset.node_arc_mm)))

@@ -109,11 +109,20 @@ def estimates_over(
             if dataset.sequence_id[row] != previous:
                 estimator.reset()
                 previous = dataset.sequence_id[row]
-            yield slice(row, row + 1), estimator.estimate(dataset.strains_ue[row : row + 1])
+            rows = slice(row, row + 1)
+            yield rows, estimate_rows(estimator, dataset, rows)
     else:
         for start in range(0, n, batch_size):
             rows = slice(start, min(start + batch_size, n))
-            yield rows, estimator.estimate(dataset.strains_ue[rows])
+            yield rows, estimate_rows(estimator, dataset, rows)
+
+
+def estimate_rows(estimator: Estimator, dataset: Any, rows: slice | np.ndarray) -> Estimate:
+    """``estimator``'s estimate of ``dataset``'s rows ``rows``: of their strains, and of their
+    actuator states too for an estimator that reads them (``uses_actuators``)."""
+    if getattr(estimator, "uses_actuators", False):
+        return estimator.estimate_with_actuators(dataset.strains_ue[rows], dataset.actuators[rows])
+    return estimator.estimate(dataset.strains_ue[rows])
 
 
 def evaluate(
@@ -208,6 +217,8 @@ def format_table(
 __all__ = [
     "METRICS",
     "STRONG_CONTACT_N",
+    "estimate_rows",
+    "estimates_over",
     "evaluate",
     "format_cell",
     "format_table",

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from estimators.data import StrainDataset
-from estimators.evaluation.metrics import METRICS, evaluate, format_table
+from estimators.evaluation.metrics import METRICS, estimate_rows, evaluate, format_table
 from estimators.evaluation.paper_tables import PAPER_TABLES, format_comparison
 from estimators.pretrained_files import held_out
 from estimators.registry import (
@@ -42,6 +42,10 @@ _DISPLAY = {
     "conv1d_kidney_cosine": "Conv1D kidney, cosine learning rate (components head, kidney data)",
     "conv1d_kidney_location_cosine": (
         "Conv1D kidney, location loss, cosine learning rate (components head, kidney data)"
+    ),
+    "conv1d_kidney_actuators": (
+        "Conv1D kidney, location loss, cosine learning rate, actuator inputs (components head, "
+        "kidney data)"
     ),
     "conv1d_augmented": "Conv1D augmented (components head, shape loss x30, 2.5x device spread)",
     "conv1d_kidney_in_situ": "Conv1D kidney, location loss, in-situ calibrated strains",
@@ -144,8 +148,8 @@ def plot_examples(
     touching = np.flatnonzero(dataset.contact)
     rows = np.sort(rng.choice(touching, size=min(count, touching.size), replace=False))
     estimates = {
-        name: named_estimator(name, dataset.strains_ue.shape[1], checkpoints).estimate(
-            dataset.strains_ue[rows]
+        name: estimate_rows(
+            named_estimator(name, dataset.strains_ue.shape[1], checkpoints), dataset, rows
         )
         for name in names
         if not name.endswith(KALMAN_SUFFIX)

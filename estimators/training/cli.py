@@ -85,6 +85,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--kind conv1d only",
     )
     parser.add_argument(
+        "--actuator-inputs",
+        action="store_true",
+        help="the network also reads the actuator state (insertion, roll, bend) beside the "
+        "strains (estimators/actuator_inputs.py); --kind conv1d only",
+    )
+    parser.add_argument(
         "--threads", type=positive_int, default=defaults.num_threads, help="torch CPU threads"
     )
     parser.add_argument("--no-resume", action="store_true", help="ignore a <out>.latest.pt")
@@ -108,6 +114,10 @@ def main_train(argv: Sequence[str] | None = None) -> int:
         if args.kind != "conv1d":
             parser.error(f"--kernel-size is for --kind conv1d, got --kind {args.kind}")
         hyperparameters["kernel_size"] = args.kernel_size
+    if args.actuator_inputs:
+        if args.kind != "conv1d":
+            parser.error(f"--actuator-inputs is for --kind conv1d, got --kind {args.kind}")
+        hyperparameters["actuator_inputs"] = 1
     try:
         config = TrainConfig(
             kind=args.kind,

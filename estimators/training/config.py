@@ -61,7 +61,9 @@ class TrainConfig:
             shaft on the sheath's lip), and the dominant one's label then jumps between them.
         dead_grating_probability: training augmentation, probability that an input grating is
             replaced by its imputed value 0 (0 = off, the paper's recipe).
-        hyperparameters: encoder size overrides (see ``networks.DEFAULT_HYPERPARAMETERS``).
+        hyperparameters: encoder size overrides (see ``networks.DEFAULT_HYPERPARAMETERS``) and
+            options (``networks.OPTIONAL_HYPERPARAMETERS``: ``actuator_inputs`` 1 for a Conv1D
+            that also reads the actuator state).
         num_threads: torch CPU threads during training.
     """
 
@@ -128,6 +130,12 @@ class TrainConfig:
                 "TrainConfig.dead_grating_probability must lie in [0, 1), got "
                 f"{self.dead_grating_probability}"
             )
+
+    @property
+    def actuator_inputs(self) -> bool:
+        """Whether the network also reads the actuator state (the Conv1D hyperparameter
+        ``actuator_inputs``; :mod:`estimators.actuator_inputs`)."""
+        return bool(self.hyperparameters.get("actuator_inputs", 0))
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

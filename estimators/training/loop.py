@@ -141,7 +141,14 @@ def train_estimator(
             )
         normalization = Normalization.fit(train_set)
         train_t, val_t = (
-            make_targets(part, normalization, config.head, config.sigma_nodes, config.force_target)
+            make_targets(
+                part,
+                normalization,
+                config.head,
+                config.sigma_nodes,
+                config.force_target,
+                actuator_inputs=config.actuator_inputs,
+            )
             for part in (train_set, val_set)
         )
 
@@ -205,7 +212,7 @@ def train_estimator(
                     if config.dead_grating_probability > 0.0:
                         keep = torch.rand(inputs.shape, generator=generator)
                         inputs = inputs * (keep >= config.dead_grating_probability)
-                    loss, _ = loss_terms(network(inputs), batch, config)
+                    loss, _ = loss_terms(network(inputs, batch.get("actuators")), batch, config)
                     optimizer.zero_grad(set_to_none=True)
                     loss.backward()
                     optimizer.step()

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from estimators.actuator_inputs import actuator_features
 from estimators.interface import gaussian_force_distribution
 from estimators.networks import ShapeForceNet
 from estimators.normalization import Normalization, wrap_angle
@@ -86,12 +87,15 @@ def make_targets(
     head: str,
     sigma_nodes: float = 3.0,
     force_target: str = "dominant",
+    actuator_inputs: bool = False,
 ) -> dict[str, torch.Tensor]:
     """Scaled inputs and targets (float32 tensors) of a StrainDataset-like object.
 
     Keys: ``"inputs"`` (N, M) z-scores, ``"curvature"``/``"direction"`` (N, M) in [0, 1] or
     ``"components"`` (N, M, 2) in [-1, 1], ``"force_distribution"`` (N, M) in [0, 1] (N / F_max;
-    :func:`force_distribution_target`), ``"force_magnitude"`` (N,) in [0, 1].
+    :func:`force_distribution_target`), ``"force_magnitude"`` (N,) in [0, 1]; with
+    ``actuator_inputs`` also ``"actuators"`` (N, 4), the features of each row's actuator state
+    (:func:`~estimators.actuator_inputs.actuator_features`).
     """
     z, _ = normalization.strains.transform(dataset.strains_ue)
     force = np.asarray(dataset.force_n, dtype=np.float64)
@@ -107,6 +111,8 @@ def make_targets(
         out["direction"] = normalization.direction.transform(wrap_angle(dataset.bend_direction_rad))
     else:
         out["components"] = normalization.components.transform(dataset.curvature_vector_per_m)
+    if actuator_inputs:
+        out["actuators"] = actuator_features(dataset.actuators)
     return {k: torch.from_numpy(np.ascontiguousarray(v, dtype=np.float32)) for k, v in out.items()}
 
 
@@ -172,7 +178,8 @@ def validation_loss(
     sums: dict[str, float] = {}
     with torch.no_grad():
         for batch in batches(tensors, torch.arange(n), 4096):
-            total, terms = loss_terms(network(batch["inputs"]), batch, config)
+            outputs = network(batch["inputs"], batch.get("actuators"))
+            total, terms = loss_terms(outputs, batch, config)
             rows = batch["inputs"].shape[0]
             for key, value in {"loss": total, **terms}.items():
                 sums[key] = sums.get(key, 0.0) + float(value) * rows

@@ -353,10 +353,18 @@ class FBGUreteroscopeEnv(gym.Env):
         return strains
 
     def estimate(self, strains: np.ndarray, truth: list[GroundTruth]) -> Estimate | None:
-        """The estimator's output for (B, M) strains (None for ``"raw"``)."""
+        """The estimator's output for (B, M) strains (None for ``"raw"``); an estimator that
+        reads the actuator state (``uses_actuators``) gets the scope's now."""
         if self.estimator is None:
             return None
-        return self.estimator.estimate(strains, truth=truth)
+        if not self.estimator.uses_actuators:
+            return self.estimator.estimate(strains, truth=truth)
+        return self.estimator.estimate_with_actuators(strains, self._actuator_row(), truth)
+
+    def _actuator_row(self) -> np.ndarray:
+        """The actuator state now as a (1, 3) row: insertion mm, roll rad, bend rad."""
+        a = self.sim.actuators
+        return np.array([[a.insertion_mm, a.roll_rad, a.bend_rad]])
 
     def complete_step(
         self,
@@ -569,5 +577,7 @@ class FBGUreteroscopeEnv(gym.Env):
         model, builder = teacher
         a = self.sim.actuators
         actuators = builder.actuator_block(a.insertion_mm, a.roll_rad, a.bend_rad)
-        estimate = model.estimate(self._strains[None, :], truth=[self._truth])
+        estimate = model.estimate_with_actuators(
+            self._strains[None, :], self._actuator_row(), [self._truth]
+        )
         return builder.from_estimate(estimate, 0, self._target_in_base_frame(), actuators)

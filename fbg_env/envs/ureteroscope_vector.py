@@ -421,8 +421,13 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         estimator, one per sub-env otherwise (``strains``: (len(rows), M) µε)."""
         if not rows:
             return []
-        if self.shared_estimator is not None:
-            batch = self.shared_estimator.estimate(strains, truth=truths)
+        shared = self.shared_estimator
+        if shared is not None:
+            if shared.uses_actuators:
+                actuators = self.physics.actuator_rows(rows)
+                batch = shared.estimate_with_actuators(strains, actuators, truths)
+            else:
+                batch = shared.estimate(strains, truth=truths)
             return [(batch, row) for row in range(len(rows))]
         return [
             (self.envs[i].estimate(s[None, :], [t]), 0)

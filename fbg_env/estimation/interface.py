@@ -84,6 +84,11 @@ class Estimator(ABC):
     #: (:mod:`fbg_env.sensing.in_situ_calibration`): the env then runs it on every device,
     #: unless told otherwise (its ``in_situ_calibration`` argument).
     in_situ_strains: bool = False
+    #: Whether the estimator also reads the actuator state (what the robot's encoders report:
+    #: insertion mm, roll rad, tendon bend rad) beside the strains: the env then calls
+    #: :meth:`estimate_with_actuators` with it, which passes it to :meth:`estimate` as
+    #: ``actuators`` (B, 3).
+    uses_actuators: bool = False
 
     def __init__(self, num_nodes: int) -> None:
         self.num_nodes = checked_int(num_nodes, "num_nodes", minimum=3)
@@ -93,6 +98,42 @@ class Estimator(ABC):
         self, strains_ue: np.ndarray, truth: Sequence[GroundTruth] | None = None
     ) -> Estimate:
         """Estimate shape and force from strains of shape (B, M) or (M,), microstrain."""
+
+    def estimate_with_actuators(
+        self,
+        strains_ue: np.ndarray,
+        actuators: np.ndarray,
+        truth: Sequence[GroundTruth] | None = None,
+    ) -> Estimate:
+        """:meth:`estimate` of strains (B, M) µε, given the actuator state of each row,
+        ``actuators`` (B, 3): insertion mm, roll rad, tendon bend rad. An estimator that reads
+        it (``uses_actuators``) gets it as ``estimate(strains, truth, actuators=...)``; any
+        other is called as ``estimate(strains, truth)``, so estimators written before this
+        method need no change."""
+        if self.uses_actuators:
+            return self.estimate(strains_ue, truth, actuators=actuators)  # type: ignore[call-arg]
+        return self.estimate(strains_ue, truth)
+
+    def checked_actuators(self, actuators: np.ndarray | None, batch: int) -> np.ndarray:
+        """The actuator state of ``batch`` rows as a float64 (batch, 3) array (insertion mm,
+        roll rad, tendon bend rad; a (3,) row for a batch of 1). Raises ValueError when it is
+        missing, of another shape or not finite."""
+        if actuators is None:
+            raise ValueError(
+                f"{self.name}: reads the actuator state; pass actuators (B, 3): insertion mm, "
+                "roll rad, tendon bend rad (Estimator.estimate_with_actuators)"
+            )
+        values = np.asarray(actuators, dtype=np.float64)
+        if values.ndim == 1:
+            values = values[None, :]
+        if values.shape != (batch, 3):
+            raise ValueError(
+                f"{self.name}: actuators must have shape ({batch}, 3) (insertion mm, roll rad, "
+                f"tendon bend rad), got {np.shape(actuators)}"
+            )
+        if not np.isfinite(values).all():
+            raise ValueError(f"{self.name}: actuators must be finite")
+        return values
 
     def reset(self) -> None:  # noqa: B027 - stateless estimators need no reset
         """Clear temporal state (start of an episode)."""

@@ -59,7 +59,7 @@ def test_make_vec_uses_the_vector_entry_point_and_declares_its_autoreset_mode() 
     env.close()
 
 
-@pytest.mark.parametrize("estimator", ["conv1d", "raw"])
+@pytest.mark.parametrize("estimator", ["conv1d", "conv1d_kidney_actuators", "raw"])
 def test_sub_env_i_reproduces_the_single_env_across_autoresets(estimator: str) -> None:
     """NEXT_STEP mode: the same observations, rewards, flags and costs as N single envs seeded
     seed + i driven by the same actions, through several time-limit autoresets, in contact."""
