@@ -21,6 +21,7 @@ import numpy as np
 
 from estimators.data import StrainDataset
 from estimators.registry import available_estimators, make_estimator
+from fbg_env.sim.scope_config import ScopeConfig
 from fbg_env.utils.benchmark import median_seconds
 
 
@@ -32,11 +33,12 @@ def strains(data: Path, count: int = 1024) -> tuple[np.ndarray, np.ndarray]:
         values = dataset.strains_ue
         return np.resize(values, (count, values.shape[1])), np.resize(dataset.actuators, (count, 3))
     rng = np.random.default_rng(0)
+    scope = ScopeConfig()
     actuators = np.column_stack(
         [
-            rng.uniform(0.0, 60.0, count),
+            rng.uniform(*scope.insertion_range_mm, count),
             rng.uniform(-np.pi, np.pi, count),
-            rng.uniform(-4.0, 4.0, count),
+            rng.uniform(-scope.max_bend_rad, scope.max_bend_rad, count),
         ]
     )
     return rng.normal(0.0, 800.0, size=(count, 40)), actuators

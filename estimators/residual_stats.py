@@ -152,16 +152,14 @@ def residual_variances(
     n = strains.shape[0]
     if n < 1:
         raise ValueError("residual_variances: needs at least one sample")
+    if estimator.uses_actuators and actuators is None:
+        raise ValueError(f"residual_variances: {estimator.name} needs actuators (N, 3)")
     estimator.reset()
     curvature, force, location = [], [], []
     for start in range(0, n, int(batch_size)):
         rows = slice(start, start + int(batch_size))
-        if estimator.uses_actuators:
-            if actuators is None:
-                raise ValueError(f"residual_variances: {estimator.name} needs actuators (N, 3)")
-            est = estimator.estimate_with_actuators(strains[rows], actuators[rows])
-        else:
-            est = estimator.estimate(strains[rows])
+        state = None if actuators is None else actuators[rows]
+        est = estimator.estimate_with_actuators(strains[rows], state)
         curvature.append(
             est.curvature_per_m[..., None]
             * np.stack([np.cos(est.bend_direction_rad), np.sin(est.bend_direction_rad)], -1)

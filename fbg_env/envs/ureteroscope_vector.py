@@ -363,8 +363,9 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
             good.append(i)
             truths.append(truth)
         strains = self._measure(good, truths)
-        estimates = self._estimates(good, strains, truths)
-        observations = self._encode(good, estimates, strains)
+        actuators = self.physics.actuator_rows(good)  # the state now: estimator and observation
+        estimates = self._estimates(good, strains, truths, actuators)
+        observations = self._encode(good, estimates, strains, actuators)
         for row, (i, truth) in enumerate(zip(good, truths, strict=True)):
             estimate, index = estimates[row]
             results[i] = self.envs[i].complete_step(
@@ -391,7 +392,11 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         return strains
 
     def _encode(
-        self, rows: list[int], estimates: list[tuple[Estimate | None, int]], strains: np.ndarray
+        self,
+        rows: list[int],
+        estimates: list[tuple[Estimate | None, int]],
+        strains: np.ndarray,
+        actuators: np.ndarray,
     ) -> list[np.ndarray | None]:
         """The observations of the stepped sub-envs ``rows`` in one call of the observation's
         ``encode_rows`` (each row the bits the sub-env's own encoding gives it); None for a
@@ -400,7 +405,6 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
             return []
         if self.shared_estimator is None and self.envs[rows[0]].estimator is not None:
             return [None] * len(rows)
-        actuators = self.physics.actuator_rows(rows)
         positions, rotations = self.physics.base_pose_rows(rows)
         targets = np.stack([self.envs[i].scene.target_mm for i in rows])
         # The single env's rotation.T @ (target - position) for each sub-env: numpy's 3x3
@@ -415,19 +419,19 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         return list(encoded)
 
     def _estimates(
-        self, rows: list[int], strains: np.ndarray, truths: list[GroundTruth]
+        self,
+        rows: list[int],
+        strains: np.ndarray,
+        truths: list[GroundTruth],
+        actuators: np.ndarray,
     ) -> list[tuple[Estimate | None, int]]:
         """Per stepped sub-env, its estimate batch and row in it: one call for all with a shared
-        estimator, one per sub-env otherwise (``strains``: (len(rows), M) µε)."""
+        estimator, one per sub-env otherwise (``strains``: (len(rows), M) µε; ``actuators``:
+        (len(rows), 3), the state now, for a shared estimator that reads it)."""
         if not rows:
             return []
-        shared = self.shared_estimator
-        if shared is not None:
-            if shared.uses_actuators:
-                actuators = self.physics.actuator_rows(rows)
-                batch = shared.estimate_with_actuators(strains, actuators, truths)
-            else:
-                batch = shared.estimate(strains, truth=truths)
+        if self.shared_estimator is not None:
+            batch = self.shared_estimator.estimate_with_actuators(strains, actuators, truths)
             return [(batch, row) for row in range(len(rows))]
         return [
             (self.envs[i].estimate(s[None, :], [t]), 0)

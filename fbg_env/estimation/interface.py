@@ -102,14 +102,14 @@ class Estimator(ABC):
     def estimate_with_actuators(
         self,
         strains_ue: np.ndarray,
-        actuators: np.ndarray,
+        actuators: np.ndarray | None,
         truth: Sequence[GroundTruth] | None = None,
     ) -> Estimate:
         """:meth:`estimate` of strains (B, M) µε, given the actuator state of each row,
         ``actuators`` (B, 3): insertion mm, roll rad, tendon bend rad. An estimator that reads
-        it (``uses_actuators``) gets it as ``estimate(strains, truth, actuators=...)``; any
-        other is called as ``estimate(strains, truth)``, so estimators written before this
-        method need no change."""
+        it (``uses_actuators``) gets it as ``estimate(strains, truth, actuators=...)`` (None
+        there is its clear error); any other is called as ``estimate(strains, truth)`` (None
+        is fine), so estimators written before this method need no change."""
         if self.uses_actuators:
             return self.estimate(strains_ue, truth, actuators=actuators)  # type: ignore[call-arg]
         return self.estimate(strains_ue, truth)
