@@ -56,6 +56,7 @@ from estimators.interface import (
 )
 from estimators.residual_stats import RESIDUALS_FORMAT_VERSION, ResidualStats, residual_variances
 from estimators.shape_integration import ShapeIntegrator
+from fbg_env.envs.task import DEFAULT_CONTROL_PERIOD_S
 from fbg_env.sim.ground_truth import GroundTruth
 
 #: Smallest measurement variance used (a perfect validation residual would give R = 0).
@@ -122,7 +123,7 @@ class KalmanSmoothedEstimator(Estimator):
         base: Estimator,
         residuals: ResidualStats,
         process_noise: ProcessNoise | None = None,
-        dt_s: float = 0.05,
+        dt_s: float = DEFAULT_CONTROL_PERIOD_S,
         node_arc_mm: np.ndarray | None = None,
         tip_arc_mm: float | None = None,
         backend: str = "numpy",
@@ -132,6 +133,7 @@ class KalmanSmoothedEstimator(Estimator):
         super().__init__(base.num_nodes)
         self.in_situ_strains = base.in_situ_strains  # it reads what its base reads
         self.uses_actuators = base.uses_actuators
+        self.uses_actuator_motion = base.uses_actuator_motion
         if not isinstance(residuals, ResidualStats):
             raise ValueError(f"residuals must be a ResidualStats, got {residuals!r}")
         if residuals.num_nodes != self.num_nodes:

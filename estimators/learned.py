@@ -140,6 +140,7 @@ class LearnedEstimator(Estimator):
             )
         self.network = network.eval()
         self.uses_actuators = network.uses_actuators
+        self.uses_actuator_motion = network.uses_actuator_motion
         for parameter in self.network.parameters():
             parameter.requires_grad_(False)
         self.normalization = normalization
@@ -165,7 +166,7 @@ class LearnedEstimator(Estimator):
         self, z_scores: np.ndarray, features: np.ndarray | None = None
     ) -> dict[str, np.ndarray]:
         """Network outputs (scaled units, float32 numpy) of (B, M) z-scored float32 strains
-        (and, for a network that reads them, the (B, 4) actuator ``features`` of
+        (and, for a network that reads them, the (B, 4) or (B, 7) actuator ``features`` of
         :func:`~estimators.actuator_inputs.actuator_features`)."""
         with torch.inference_mode():
             z = torch.from_numpy(np.ascontiguousarray(z_scores, np.float32))
@@ -178,15 +179,17 @@ class LearnedEstimator(Estimator):
         ValueError when they are needed and missing or malformed)."""
         if not self.uses_actuators:
             return None
-        return actuator_features(self.checked_actuators(actuators, batch))
+        rows = self.checked_actuators(actuators, batch)
+        return actuator_features(rows, motion=self.uses_actuator_motion)
 
     def predict(
         self, strains_ue: np.ndarray, actuators: np.ndarray | None = None
     ) -> dict[str, np.ndarray]:
         """Everything but the shape: curvature (B, M) 1/m, direction (B, M) rad, force
         distribution (B, M) N, force (B,) N, location (B,) mm, contact (B,), dead (B, M).
-        ``actuators`` (B, 3): insertion mm, roll rad, bend rad, for a network that reads them
-        (``uses_actuators``), ignored otherwise."""
+        ``actuators`` (B, 6) or (B, 3): insertion mm, roll rad, bend rad (and their changes over
+        the last control step, which a network with ``uses_actuator_motion`` needs), for a
+        network that reads them (``uses_actuators``), ignored otherwise."""
         strains, _ = self.check_strains(strains_ue)
         features = self._features(actuators, strains.shape[0])
         if self._compiled is not None and strains.shape[0] <= MAX_COMPILED_BATCH:
@@ -215,8 +218,8 @@ class LearnedEstimator(Estimator):
         actuators: np.ndarray | None = None,
     ) -> Estimate:
         """Shape and force of (B, M) or (M,) strains in µε; ``truth`` is ignored.
-        ``actuators`` (B, 3) (insertion mm, roll rad, bend rad) is needed by a network that
-        reads them (``uses_actuators``: ValueError without it) and ignored by the others."""
+        ``actuators`` (B, 6) or (B, 3) (as :meth:`predict`) is needed by a network that reads
+        them (``uses_actuators``: ValueError without it) and ignored by the others."""
         if self._compiled is not None:
             strains = self.checked_strains(strains_ue)
             if strains.shape[0] <= MAX_COMPILED_BATCH:

@@ -10,7 +10,8 @@ III-A, sizes as published):
 * :class:`Conv1DEncoder`: 1 -> 64 -> 128 -> 256 channels, each Conv1d (kernel 3, "same" padding;
   the paper gives no kernel size) followed by ReLU and max-pool 2; flattened
   (256 * floor(floor(floor(M/2)/2)/2) = 1280 features for M = 40). Beside the paper's, a
-  Conv1D may also read the actuator state (``actuator_inputs``, :class:`Conv1DEncoder`).
+  Conv1D may also read the actuator state, and its change over the last control step
+  (``actuator_inputs`` 1 and 2, :class:`Conv1DEncoder`).
 
 Heads: one linear layer each (paper IV-A: "one fully connected layer"), all on the shared
 features. Outputs are *scaled* values (see :mod:`estimators.normalization`):
@@ -45,7 +46,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from estimators.actuator_inputs import NUM_ACTUATOR_FEATURES
+from estimators.actuator_inputs import ACTUATOR_INPUT_LEVELS, num_features
 
 #: Encoder kinds accepted by :func:`build_network`.
 KINDS = ("fc", "lstm", "conv1d")
@@ -114,11 +115,12 @@ class Conv1DEncoder(nn.Module):
     pool-then-ReLU, which gives identical values).
 
     With ``actuator_inputs`` (not the paper's) the encoder also reads the actuator state's
-    :data:`~estimators.actuator_inputs.NUM_ACTUATOR_FEATURES` features
-    (:func:`~estimators.actuator_inputs.actuator_features`): the first convolution sees them as
-    channels constant along the nodes, beside the strains and a channel of the node's place
-    (-1 at the base to 1 at the tip, so a filter can relate a node to the insertion), and a
-    linear layer of :data:`ACTUATOR_EMBEDDING` units with ReLU adds them to the features.
+    features (:func:`~estimators.actuator_inputs.actuator_features`; level 1: the state's 4,
+    level 2: also the 3 of its change over the last control step, ``motion=True``): the first
+    convolution sees them as channels constant along the nodes, beside the strains and a
+    channel of the node's place (-1 at the base to 1 at the tip, so a filter can relate a node
+    to the insertion), and a linear layer of :data:`ACTUATOR_EMBEDDING` units with ReLU adds
+    them to the features. ``True`` means level 1.
     """
 
     def __init__(
@@ -126,10 +128,19 @@ class Conv1DEncoder(nn.Module):
         num_nodes: int,
         channels: tuple[int, ...] | list[int] = (64, 128, 256),
         kernel_size: int = 3,
-        actuator_inputs: bool = False,
+        actuator_inputs: int = 0,
     ) -> None:
         super().__init__()
-        self.actuator_inputs = bool(actuator_inputs)
+        level = int(actuator_inputs)
+        if level not in ACTUATOR_INPUT_LEVELS:
+            raise ValueError(
+                f"Conv1DEncoder: actuator_inputs must be one of {ACTUATOR_INPUT_LEVELS}, got "
+                f"{actuator_inputs!r}"
+            )
+        #: 0: strains only; 1: also the actuator state; 2: also its last change.
+        self.actuator_level = level
+        self.actuator_inputs = level > 0
+        self.num_actuator_features = num_features(level)
         self.num_nodes = int(num_nodes)
         channels = [int(c) for c in channels]
         if not channels or min(channels) < 1 or kernel_size < 1 or kernel_size % 2 == 0:
@@ -139,7 +150,7 @@ class Conv1DEncoder(nn.Module):
             )
         length = int(num_nodes)
         layers: list[nn.Module] = []
-        fan_in = 1 + (NUM_ACTUATOR_FEATURES + 1 if self.actuator_inputs else 0)
+        fan_in = 1 + (self.num_actuator_features + 1 if self.actuator_inputs else 0)
         for fan_out in channels:
             if length < 2:
                 raise ValueError(
@@ -158,7 +169,7 @@ class Conv1DEncoder(nn.Module):
         self.layers = nn.Sequential(*layers)
         self.output_size = channels[-1] * length
         if self.actuator_inputs:
-            self.actuator_embedding = nn.Linear(NUM_ACTUATOR_FEATURES, ACTUATOR_EMBEDDING)
+            self.actuator_embedding = nn.Linear(self.num_actuator_features, ACTUATOR_EMBEDDING)
             self.register_buffer(
                 "node_place", torch.linspace(-1.0, 1.0, self.num_nodes), persistent=False
             )
@@ -166,7 +177,7 @@ class Conv1DEncoder(nn.Module):
 
     def forward(self, strains: torch.Tensor, actuators: torch.Tensor | None = None) -> torch.Tensor:
         """Features (B, output_size) of z-scored strains (B, M) and, with
-        ``actuator_inputs``, the actuator features (B, 4) of
+        ``actuator_inputs``, the actuator features (B, 4) or (B, 7) (level 2) of
         :func:`~estimators.actuator_inputs.actuator_features`."""
         # The functional ops directly (same values as ``self.layers(x)``): module calls cost
         # more than the convolutions themselves at batch 1.
@@ -174,11 +185,16 @@ class Conv1DEncoder(nn.Module):
         if self.actuator_inputs:
             if actuators is None:
                 raise ValueError("Conv1DEncoder: built with actuator_inputs, needs actuators")
-            batch = strains.shape[0]
+            batch, count = strains.shape[0], self.num_actuator_features
+            if tuple(actuators.shape) != (batch, count):
+                raise ValueError(
+                    f"Conv1DEncoder: expected actuator features ({batch}, {count}), got "
+                    f"{tuple(actuators.shape)}"
+                )
             x = torch.cat(
                 [
                     x,
-                    actuators[:, :, None].expand(batch, NUM_ACTUATOR_FEATURES, self.num_nodes),
+                    actuators[:, :, None].expand(batch, count, self.num_nodes),
                     self.node_place[None, None, :].expand(batch, 1, self.num_nodes),
                 ],
                 dim=1,
@@ -223,11 +239,17 @@ class ShapeForceNet(nn.Module):
         """Whether the encoder also reads the actuator features (``actuator_inputs``)."""
         return bool(getattr(self.encoder, "actuator_inputs", False))
 
+    @property
+    def uses_actuator_motion(self) -> bool:
+        """Whether those features include the actuators' last change (``actuator_inputs``
+        2)."""
+        return int(getattr(self.encoder, "actuator_level", 0)) == 2
+
     def forward(
         self, strains: torch.Tensor, actuators: torch.Tensor | None = None
     ) -> dict[str, torch.Tensor]:
         """The scaled outputs of z-scored strains (B, M) (and, for an encoder with
-        ``actuator_inputs``, the actuator features (B, 4))."""
+        ``actuator_inputs``, the actuator features (B, 4) or (B, 7))."""
         features = (
             self.encoder(strains, actuators) if self.uses_actuators else self.encoder(strains)
         )
@@ -268,8 +290,11 @@ def resolve_hyperparameters(kind: str, overrides: Mapping[str, Any] | None = Non
     for key, default in optional.items():
         if key in params and params[key] == default:
             del params[key]  # off: the configuration reads as one without the option
-    if params.get("actuator_inputs", 0) not in (0, 1):
-        raise ValueError(f"conv1d actuator_inputs must be 0 or 1, got {params['actuator_inputs']}")
+    if params.get("actuator_inputs", 0) not in ACTUATOR_INPUT_LEVELS:
+        raise ValueError(
+            f"conv1d actuator_inputs must be one of {ACTUATOR_INPUT_LEVELS} (none, the state, "
+            f"the state and its last change), got {params['actuator_inputs']}"
+        )
     if kind == "conv1d" and (params["kernel_size"] < 1 or params["kernel_size"] % 2 == 0):
         raise ValueError(
             f"conv1d kernel_size must be odd and >= 1 ('same' padding), got {params['kernel_size']}"
@@ -297,7 +322,7 @@ def build_network(
             num_nodes,
             params["channels"],
             params["kernel_size"],
-            actuator_inputs=bool(params.get("actuator_inputs", 0)),
+            actuator_inputs=int(params.get("actuator_inputs", 0)),
         )
     return ShapeForceNet(encoder, num_nodes, head)
 

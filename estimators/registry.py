@@ -53,6 +53,10 @@ _TRAIN_FLAGS = {
         "--kind conv1d --head components --location-weight 0.01 --lr-schedule cosine "
         "--epochs 40 --patience 40 --actuator-inputs --data data/kidney_train_mixed.npz"
     ),
+    "conv1d_kidney_motion": (
+        "--kind conv1d --head components --location-weight 0.01 --lr-schedule cosine "
+        "--epochs 40 --patience 40 --actuator-motion --data data/kidney_train_mixed.npz"
+    ),
     "conv1d_augmented": (
         "--kind conv1d --head components --shape-weight 30 --data data/static_wide.npz"
     ),
@@ -85,7 +89,8 @@ _TRAIN_FLAGS = {
 #: ``conv1d_kidney_location_cosine``, the two kidney recipes with the learning rate annealed to
 #: 0 along a cosine over their 40 epochs (``TrainConfig.lr_schedule``),
 #: ``conv1d_kidney_actuators``, ``conv1d_kidney_location_cosine``'s recipe on a Conv1D that also
-#: reads the actuator state (:mod:`estimators.actuator_inputs`), and ``conv1d_augmented``,
+#: reads the actuator state (:mod:`estimators.actuator_inputs`), ``conv1d_kidney_motion``, the
+#: same with the actuators' change over the last control step too, and ``conv1d_augmented``,
 #: the ``paper_conv1d_components`` recipe on probe-bench data measured by devices of 2.5x the
 #: calibration spread and 5x the temperature offset. ``paper_conv1d_components_location_k5`` is
 #: ``paper_conv1d_components_location`` with convolutions 5 wide (the paper gives no kernel size;

@@ -139,8 +139,9 @@ def residual_variances(
         truth_force_n: (N,) true contact force magnitude, N (None: force statistics NaN).
         truth_location_mm: (N,) true contact location, mm from the proximal end.
         batch_size: rows per ``estimate`` call.
-        actuators: (N, 3) actuator states (insertion mm, roll rad, bend rad), for an estimator
-            that reads them (``uses_actuators``; ignored by the others).
+        actuators: (N, 6) actuator rows (insertion mm, roll rad, bend rad and their changes
+            over the last control step; (N, 3) without the changes), for an estimator that
+            reads them (``uses_actuators``; ignored by the others).
     """
     strains = np.asarray(strains_ue, dtype=np.float64)
     truth_c = np.asarray(truth_curvature_vector_per_m, dtype=np.float64)
@@ -153,7 +154,7 @@ def residual_variances(
     if n < 1:
         raise ValueError("residual_variances: needs at least one sample")
     if estimator.uses_actuators and actuators is None:
-        raise ValueError(f"residual_variances: {estimator.name} needs actuators (N, 3)")
+        raise ValueError(f"residual_variances: {estimator.name} needs actuators (N, 6)")
     estimator.reset()
     curvature, force, location = [], [], []
     for start in range(0, n, int(batch_size)):

@@ -71,9 +71,13 @@ ROW_FIELDS: dict[str, tuple[tuple[Any, ...], Any, bool]] = {
     "temperature_c": ((), np.float64, True),
     "contact_forces_n": (("K",), np.float64, True),
     "contact_arcs_mm": (("K",), np.float64, True),
+    "actuator_change": ((3,), np.float64, True),
 }
 #: Row fields a file written before they existed may lack: rebuilt from the dominant contact.
 _OPTIONAL_FIELDS = ("contact_forces_n", "contact_arcs_mm")
+#: A row field a file written before it existed may lack: rebuilt from the rows before each
+#: row where the sequences are whole, unknown (None) where rows were dropped.
+DERIVED_FIELDS = ("actuator_change",)
 _METADATA_KEY = "metadata_json"
 _NODE_ARC_KEY = "node_arc_mm"
 
@@ -120,6 +124,12 @@ class StrainDataset:
             ``force_n`` on a row with contact). None: the dominant contact only (files and
             callers from before the field).
         contact_arcs_mm: (N, K) their arc positions, mm from the proximal end (0 where none).
+        actuator_change: (N, 3) the change of ``actuators`` over the control step that reached
+            the row (mm, rad, rad): the row's state minus the state of the row before it in its
+            sequence (``time_index`` one less), zero on a sequence's first row. None (given or
+            left out): derived so where every row's predecessor is present, else unknown (a
+            subset of every fourth row of a file from before the field); a subset of a data set
+            that knows it keeps it.
     """
 
     strains_ue: np.ndarray
@@ -142,6 +152,7 @@ class StrainDataset:
     metadata: dict = field(default_factory=dict)
     contact_forces_n: np.ndarray | None = None
     contact_arcs_mm: np.ndarray | None = None
+    actuator_change: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         arcs = np.array(self.node_arc_mm, dtype=np.float64)
@@ -153,8 +164,8 @@ class StrainDataset:
         m = arcs.shape[0]
         n = np.shape(self.strains_ue)[0] if np.ndim(self.strains_ue) else -1
         for name, (tail, dtype, finite) in ROW_FIELDS.items():
-            if name in _OPTIONAL_FIELDS and getattr(self, name) is None:
-                continue  # rebuilt from the dominant contact below
+            if name in (*_OPTIONAL_FIELDS, *DERIVED_FIELDS) and getattr(self, name) is None:
+                continue  # rebuilt below
             raw = np.asarray(getattr(self, name))
             sizes = {"M": m, "K": CONTACTS_PER_ROW}
             expected = (n, *(sizes.get(t, t) for t in tail))
@@ -173,6 +184,12 @@ class StrainDataset:
                 raise ValueError(f"StrainDataset.{name}: {bad} non-finite values in ground truth")
             object.__setattr__(self, name, readonly(array))
         self._check_contacts()
+        if self.actuator_change is None:
+            object.__setattr__(
+                self,
+                "actuator_change",
+                actuator_changes(self.sequence_id, self.time_index, self.actuators),
+            )
         if np.any(np.isinf(self.strains_ue)):
             raise ValueError("StrainDataset.strains_ue: infinite strains (only NaN may mark dead)")
         if not isinstance(self.metadata, dict):
@@ -253,10 +270,21 @@ class StrainDataset:
         dominant one, rebuilt for a file or caller from before the field)."""
         return bool(self._contacts_recorded)
 
+    def actuator_rows(self, with_change: bool = True) -> np.ndarray:
+        """The rows' actuator state as an estimator reads it: (N, 6), the state and its change
+        over the last control step (``actuators``, ``actuator_change``), or (N, 3), the state
+        alone, where the change is unknown or ``with_change`` is False."""
+        if not with_change or self.actuator_change is None:
+            return self.actuators
+        return np.concatenate([self.actuators, self.actuator_change], axis=1)
+
     def _rows(self) -> dict[str, np.ndarray]:
         """The row arrays; the contact columns only where they were recorded (so a file from
-        before them, saved again, does not claim to know every contact)."""
+        before them, saved again, does not claim to know every contact), the actuators' change
+        where it is known."""
         skip = () if self._contacts_recorded else _OPTIONAL_FIELDS
+        if self.actuator_change is None:
+            skip = (*skip, *DERIVED_FIELDS)
         return {name: getattr(self, name) for name in ROW_FIELDS if name not in skip}
 
     def subset(self, mask: np.ndarray | Sequence[int]) -> StrainDataset:
@@ -311,8 +339,12 @@ class StrainDataset:
             if part.node_arc_mm.shape != arcs.shape or not np.allclose(part.node_arc_mm, arcs):
                 raise ValueError(f"concatenate: item {i} has different node arcs (fiber layout)")
         recorded = all(part.contacts_recorded for part in parts)
+        changes = all(part.actuator_change is not None for part in parts)
         rows: dict[str, list[np.ndarray]] = {
-            name: [] for name in ROW_FIELDS if recorded or name not in _OPTIONAL_FIELDS
+            name: []
+            for name in ROW_FIELDS
+            if (recorded or name not in _OPTIONAL_FIELDS)
+            and (changes or name not in DERIVED_FIELDS)
         }
         offset = 0
         for part in parts:
@@ -391,7 +423,9 @@ class StrainDataset:
                         f"{where}: format_version {version!r}, this package reads "
                         f"{FORMAT_VERSION}; regenerate the data set"
                     )
-                missing = sorted({*ROW_FIELDS, _NODE_ARC_KEY} - present - {*_OPTIONAL_FIELDS})
+                missing = sorted(
+                    {*ROW_FIELDS, _NODE_ARC_KEY} - present - {*_OPTIONAL_FIELDS, *DERIVED_FIELDS}
+                )
                 if missing:
                     raise ValueError(f"{where}: missing entries {missing}")
                 names = [name for name in (*ROW_FIELDS, _NODE_ARC_KEY) if name in present]
@@ -419,6 +453,30 @@ class StrainDataset:
             ):
                 raise ValueError(f"{where}: node_arc_mm does not match the stored fiber layout")
         return dataset
+
+
+def actuator_changes(
+    sequence_id: np.ndarray, time_index: np.ndarray, actuators: np.ndarray
+) -> np.ndarray | None:
+    """Each row's change of ``actuators`` (N, 3) over the control step that reached it: its
+    state minus that of the row of its sequence with ``time_index`` one less (zero where
+    ``time_index`` is 0), as a new (N, 3) array; None when a row with ``time_index`` > 0 has
+    no such row (rows were dropped) or a (sequence, time) pair repeats."""
+    ids = np.asarray(sequence_id, dtype=np.int64)
+    times = np.asarray(time_index, dtype=np.int64)
+    state = np.asarray(actuators, dtype=np.float64)
+    change = np.zeros_like(state)
+    if ids.size == 0:
+        return change
+    order = np.lexsort((times, ids))
+    sorted_ids, sorted_times = ids[order], times[order]
+    follows = (sorted_ids[1:] == sorted_ids[:-1]) & (sorted_times[1:] == sorted_times[:-1] + 1)
+    starts = np.concatenate([[True], sorted_ids[1:] != sorted_ids[:-1]])
+    if np.any(sorted_times[starts] != 0) or not np.all(follows | starts[1:]):
+        return None
+    later = order[1:][follows]
+    change[later] = state[later] - state[order[:-1][follows]]
+    return change
 
 
 def load_datasets(

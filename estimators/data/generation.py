@@ -41,6 +41,7 @@ from tqdm.auto import tqdm
 
 from estimators.data.container import (
     DEFAULT_CONTACT_THRESHOLD_N,
+    DERIVED_FIELDS,
     FORMAT_VERSION,
     PAPER_INITIAL_BENDS_DEG,
     ROW_FIELDS,
@@ -56,7 +57,7 @@ from estimators.data.protocols import (
     build_anatomies,
 )
 from fbg_env import __version__
-from fbg_env.envs.task import TaskConfig
+from fbg_env.envs.task import DEFAULT_CONTROL_PERIOD_S, TaskConfig
 from fbg_env.sensing.calibration import (
     DEFAULT_ANGLE_STD_RAD,
     DEFAULT_TRANSFER_STD_REL,
@@ -103,7 +104,12 @@ def _assemble(
         },
         "timing": timing,
     }
-    arrays = {name: np.stack([row[name] for row in rows]) for name in ROW_FIELDS}
+    # the actuators' change is derived from the rows before (StrainDataset.actuator_change)
+    arrays = {
+        name: np.stack([row[name] for row in rows])
+        for name in ROW_FIELDS
+        if name not in DERIVED_FIELDS
+    }
     dataset = StrainDataset(
         **arrays, node_arc_mm=np.asarray(layout.axial_positions_mm), metadata={}
     )
@@ -331,7 +337,7 @@ def generate_dynamic(
     max_force_n: float = TaskConfig.force_limit_n,
     sweep: str = DEFAULT_SWEEP,
     contact_span_mm: float = 90.0,
-    control_period_s: float = 0.05,
+    control_period_s: float = DEFAULT_CONTROL_PERIOD_S,
     settle_s: float = 0.5,
     max_settle_s: float = 2.5,
     contact_threshold_n: float = DEFAULT_CONTACT_THRESHOLD_N,
@@ -411,7 +417,7 @@ def generate_kidney(
     max_roll_deg: float | None = None,
     bend_speed_fraction: float = 0.5,
     turn_back_force_n: float = TaskConfig.force_limit_n,
-    control_period_s: float = 0.05,
+    control_period_s: float = DEFAULT_CONTROL_PERIOD_S,
     voxel_mm: float = 0.75,
     mesh_dir: str | os.PathLike[str] | None = None,
     contact_threshold_n: float = DEFAULT_CONTACT_THRESHOLD_N,

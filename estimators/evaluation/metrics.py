@@ -119,9 +119,13 @@ def estimates_over(
 
 def estimate_rows(estimator: Estimator, dataset: Any, rows: slice | np.ndarray) -> Estimate:
     """``estimator``'s estimate of ``dataset``'s rows ``rows``: of their strains, and of their
-    actuator states too for an estimator that reads them (``uses_actuators``)."""
+    actuator rows too for an estimator that reads them (``uses_actuators``): the state and
+    its change over the last control step where the data set knows it (``actuator_rows``),
+    else the state (enough for an estimator that does not read the change)."""
     if getattr(estimator, "uses_actuators", False):
-        return estimator.estimate_with_actuators(dataset.strains_ue[rows], dataset.actuators[rows])
+        reader = getattr(dataset, "actuator_rows", None)
+        actuators = dataset.actuators if reader is None else reader()
+        return estimator.estimate_with_actuators(dataset.strains_ue[rows], actuators[rows])
     return estimator.estimate(dataset.strains_ue[rows])
 
 

@@ -47,6 +47,10 @@ _DISPLAY = {
         "Conv1D kidney, location loss, cosine learning rate, actuator inputs (components head, "
         "kidney data)"
     ),
+    "conv1d_kidney_motion": (
+        "Conv1D kidney, location loss, cosine learning rate, actuator inputs and motion "
+        "(components head, kidney data)"
+    ),
     "conv1d_augmented": "Conv1D augmented (components head, shape loss x30, 2.5x device spread)",
     "conv1d_kidney_in_situ": "Conv1D kidney, location loss, in-situ calibrated strains",
     "paper_fc": "FC (one device)",

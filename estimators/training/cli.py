@@ -91,6 +91,12 @@ def build_parser() -> argparse.ArgumentParser:
         "strains (estimators/actuator_inputs.py); --kind conv1d only",
     )
     parser.add_argument(
+        "--actuator-motion",
+        action="store_true",
+        help="as --actuator-inputs, and the actuators' change over the last control step too "
+        "(the data must know it: StrainDataset.actuator_change); --kind conv1d only",
+    )
+    parser.add_argument(
         "--threads", type=positive_int, default=defaults.num_threads, help="torch CPU threads"
     )
     parser.add_argument("--no-resume", action="store_true", help="ignore a <out>.latest.pt")
@@ -114,10 +120,12 @@ def main_train(argv: Sequence[str] | None = None) -> int:
         if args.kind != "conv1d":
             parser.error(f"--kernel-size is for --kind conv1d, got --kind {args.kind}")
         hyperparameters["kernel_size"] = args.kernel_size
-    if args.actuator_inputs:
-        if args.kind != "conv1d":
-            parser.error(f"--actuator-inputs is for --kind conv1d, got --kind {args.kind}")
-        hyperparameters["actuator_inputs"] = 1
+    for flag, level in (("actuator_inputs", 1), ("actuator_motion", 2)):
+        if getattr(args, flag):
+            if args.kind != "conv1d":
+                name = "--" + flag.replace("_", "-")
+                parser.error(f"{name} is for --kind conv1d, got --kind {args.kind}")
+            hyperparameters["actuator_inputs"] = level  # the higher level wins (checked last)
     try:
         config = TrainConfig(
             kind=args.kind,

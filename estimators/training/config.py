@@ -63,7 +63,8 @@ class TrainConfig:
             replaced by its imputed value 0 (0 = off, the paper's recipe).
         hyperparameters: encoder size overrides (see ``networks.DEFAULT_HYPERPARAMETERS``) and
             options (``networks.OPTIONAL_HYPERPARAMETERS``: ``actuator_inputs`` 1 for a Conv1D
-            that also reads the actuator state).
+            that also reads the actuator state, 2 for one that also reads its change over the
+            last control step).
         num_threads: torch CPU threads during training.
     """
 
@@ -132,10 +133,11 @@ class TrainConfig:
             )
 
     @property
-    def actuator_inputs(self) -> bool:
-        """Whether the network also reads the actuator state (the Conv1D hyperparameter
-        ``actuator_inputs``; :mod:`estimators.actuator_inputs`)."""
-        return bool(self.hyperparameters.get("actuator_inputs", 0))
+    def actuator_inputs(self) -> int:
+        """What the network reads of the actuators besides the strains (the Conv1D
+        hyperparameter ``actuator_inputs``; :mod:`estimators.actuator_inputs`): 0 nothing, 1 the
+        state, 2 the state and its change over the last control step."""
+        return int(self.hyperparameters.get("actuator_inputs", 0))
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

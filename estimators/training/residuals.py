@@ -36,7 +36,7 @@ def fit_residuals(
         validation.curvature_vector_per_m,
         validation.force_n,
         validation.force_location_mm,
-        actuators=validation.actuators,
+        actuators=validation.actuator_rows(),
     )
     path = Path(out) if out is not None else residuals_path(name)
     stats.save(path)

@@ -87,15 +87,17 @@ def make_targets(
     head: str,
     sigma_nodes: float = 3.0,
     force_target: str = "dominant",
-    actuator_inputs: bool = False,
+    actuator_inputs: int = 0,
 ) -> dict[str, torch.Tensor]:
     """Scaled inputs and targets (float32 tensors) of a StrainDataset-like object.
 
     Keys: ``"inputs"`` (N, M) z-scores, ``"curvature"``/``"direction"`` (N, M) in [0, 1] or
     ``"components"`` (N, M, 2) in [-1, 1], ``"force_distribution"`` (N, M) in [0, 1] (N / F_max;
     :func:`force_distribution_target`), ``"force_magnitude"`` (N,) in [0, 1]; with
-    ``actuator_inputs`` also ``"actuators"`` (N, 4), the features of each row's actuator state
-    (:func:`~estimators.actuator_inputs.actuator_features`).
+    ``actuator_inputs`` also ``"actuators"``, the features of each row's actuator state
+    (:func:`~estimators.actuator_inputs.actuator_features`): (N, 4) at level 1, (N, 7) at level
+    2 (the state and its change over the last control step; ValueError if ``dataset`` does not
+    know the change).
     """
     z, _ = normalization.strains.transform(dataset.strains_ue)
     force = np.asarray(dataset.force_n, dtype=np.float64)
@@ -111,7 +113,18 @@ def make_targets(
         out["direction"] = normalization.direction.transform(wrap_angle(dataset.bend_direction_rad))
     else:
         out["components"] = normalization.components.transform(dataset.curvature_vector_per_m)
-    if actuator_inputs:
+    if actuator_inputs == 2:
+        change = getattr(dataset, "actuator_change", None)
+        if change is None:
+            raise ValueError(
+                "make_targets: actuator_inputs 2 reads each row's actuator change over the last "
+                "control step, which this data set does not know (rows were dropped from its "
+                "trajectories before the change was recorded); subset the whole trajectories "
+                "after loading them"
+            )
+        rows = np.concatenate([dataset.actuators, change], axis=1)
+        out["actuators"] = actuator_features(rows, motion=True)
+    elif actuator_inputs:
         out["actuators"] = actuator_features(dataset.actuators)
     return {k: torch.from_numpy(np.ascontiguousarray(v, dtype=np.float32)) for k, v in out.items()}
 

@@ -13,6 +13,10 @@ import numpy as np
 
 from fbg_env.sim.ground_truth import GroundTruth
 
+#: Simulated time per env step, s: the env's default ``control_period_s``, and the control
+#: period of the generated kidney and dynamic data sets.
+DEFAULT_CONTROL_PERIOD_S = 0.05
+
 
 def point_distance_mm(a: np.ndarray, b: np.ndarray) -> float:
     """Euclidean distance between points ``a`` and ``b`` (3,), mm: the value of

@@ -11,7 +11,13 @@ import numpy as np
 from fbg_env.anatomy.clinical_kidney import KidneyConfig, sample_kidney
 from fbg_env.anatomy.reachability import DEFAULT_TOLERANCE_MM, ReachGrid, reachable_targets
 from fbg_env.envs.observation import ObservationScales, ObservationType, make_observation
-from fbg_env.envs.task import ReachTargetTask, TaskConfig, point_distance_mm, task_config_from
+from fbg_env.envs.task import (
+    DEFAULT_CONTROL_PERIOD_S,
+    ReachTargetTask,
+    TaskConfig,
+    point_distance_mm,
+    task_config_from,
+)
 from fbg_env.estimation import registry as estimator_registry
 from fbg_env.estimation.interface import Estimate, Estimator
 from fbg_env.rendering.renderer import SceneRenderer
@@ -118,7 +124,7 @@ class FBGUreteroscopeEnv(gym.Env):
         sensor_noise: SensorNoiseConfig | None = None,
         randomize_device: bool = True,
         force_limit_n: float | None = None,
-        control_period_s: float = 0.05,
+        control_period_s: float = DEFAULT_CONTROL_PERIOD_S,
         success_radius_mm: float | None = None,
         scope_config: ScopeConfig | None = None,
         kidney_config: KidneyConfig | None = None,
@@ -265,6 +271,7 @@ class FBGUreteroscopeEnv(gym.Env):
         self._strains: np.ndarray | None = None
         self._clipped_total = 0
         self._needs_reset = True
+        self._actuators_before = np.zeros(3)  # the state before the last control step
 
     # ------------------------------------------------------------------ gym API
     def reset(
@@ -282,6 +289,7 @@ class FBGUreteroscopeEnv(gym.Env):
             target = int(candidates[self.np_random.integers(len(candidates))])
         self.scene.select(int(anatomy), int(target))
         self.sim.reset(ActuatorState(insertion_mm=self.scope_config.insertion_range_mm[0]))
+        self._actuators_before = self.sim.actuators.as_array()
         self.sensor.reset(self.np_random)
         if self.estimator is not None:
             self.estimator.reset()
@@ -310,19 +318,21 @@ class FBGUreteroscopeEnv(gym.Env):
         target and the number of clipped components."""
         self._require_reset()
         a = self._checked_action(action)
-        target, clipped = actuator_targets(
-            self.sim.actuators.as_array(), a, self._max_rates, self.control_period_s
-        )
-        self.count_clipped(int(clipped))
+        current = self.sim.actuators.as_array()
+        target, clipped = actuator_targets(current, a, self._max_rates, self.control_period_s)
+        self.start_step(int(clipped), current)
         return ActuatorState.from_array(target), int(clipped)
 
-    def count_clipped(self, clipped: int) -> None:
-        """Start a step whose action had ``clipped`` components clipped (:meth:`prepare_step`,
+    def start_step(self, clipped: int, actuators_before: np.ndarray) -> None:
+        """Start a step whose action had ``clipped`` components clipped, from the actuator
+        state ``actuators_before`` (3,) (insertion mm, roll rad, bend rad; :meth:`prepare_step`,
         or the native vector env, which computes all its sub-envs' targets at once with
         :func:`actuator_targets`): RuntimeError before a reset, else the count is kept for
-        ``info["action_clipped_total"]``."""
+        ``info["action_clipped_total"]`` and the state for the actuators' change that an
+        estimator reading it gets (:meth:`actuator_row`)."""
         self._require_reset()
         self._clipped_total += clipped
+        self._actuators_before = actuators_before
 
     def _require_reset(self) -> None:
         if self._needs_reset:
@@ -359,12 +369,14 @@ class FBGUreteroscopeEnv(gym.Env):
             return None
         if not self.estimator.uses_actuators:
             return self.estimator.estimate(strains, truth=truth)
-        return self.estimator.estimate_with_actuators(strains, self._actuator_row(), truth)
+        return self.estimator.estimate_with_actuators(strains, self.actuator_row(), truth)
 
-    def _actuator_row(self) -> np.ndarray:
-        """The actuator state now as a (1, 3) row: insertion mm, roll rad, bend rad."""
-        a = self.sim.actuators
-        return np.array([[a.insertion_mm, a.roll_rad, a.bend_rad]])
+    def actuator_row(self) -> np.ndarray:
+        """The actuator row an estimator reads (``uses_actuators``), (1, 6): the state now
+        (insertion mm, roll rad, bend rad) and its change over the last control step (mm, rad,
+        rad; zero after a reset)."""
+        now = self.sim.actuators.as_array()
+        return np.concatenate([now, now - self._actuators_before])[None, :]
 
     def complete_step(
         self,
@@ -578,6 +590,6 @@ class FBGUreteroscopeEnv(gym.Env):
         a = self.sim.actuators
         actuators = builder.actuator_block(a.insertion_mm, a.roll_rad, a.bend_rad)
         estimate = model.estimate_with_actuators(
-            self._strains[None, :], self._actuator_row(), [self._truth]
+            self._strains[None, :], self.actuator_row(), [self._truth]
         )
         return builder.from_estimate(estimate, 0, self._target_in_base_frame(), actuators)

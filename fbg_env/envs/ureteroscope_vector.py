@@ -342,13 +342,14 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         if not rows:
             return {}
         # The single env's prepare_step for all rows at once: the same arithmetic per row.
+        before = self.physics.actuator_rows(rows)
         targets, clipped = actuator_targets(
-            self.physics.actuator_rows(rows), actions[rows], self._max_rates,
-            self.control_period_s,
-        )  # fmt: skip
+            before, actions[rows], self._max_rates, self.control_period_s
+        )
         clipped_of = dict(zip(rows, clipped.tolist(), strict=True))
+        before_of = dict(zip(rows, before, strict=True))
         for i in rows:
-            self.envs[i].count_clipped(clipped_of[i])
+            self.envs[i].start_step(clipped_of[i], before_of[i])
         self.physics.step(rows, targets, self.control_period_s)
         results: dict[int, tuple] = {}
         good: list[int] = []
@@ -364,7 +365,11 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
             truths.append(truth)
         strains = self._measure(good, truths)
         actuators = self.physics.actuator_rows(good)  # the state now: estimator and observation
-        estimates = self._estimates(good, strains, truths, actuators)
+        rows_read = None  # the state and its change, for a shared estimator that reads them
+        if self.shared_estimator is not None and self.shared_estimator.uses_actuators:
+            changes = actuators - np.array([before_of[i] for i in good]).reshape(-1, 3)
+            rows_read = np.hstack([actuators, changes])
+        estimates = self._estimates(good, strains, truths, rows_read)
         observations = self._encode(good, estimates, strains, actuators)
         for row, (i, truth) in enumerate(zip(good, truths, strict=True)):
             estimate, index = estimates[row]
@@ -423,11 +428,12 @@ class FBGUreteroscopeVectorEnv(VectorEnv):
         rows: list[int],
         strains: np.ndarray,
         truths: list[GroundTruth],
-        actuators: np.ndarray,
+        actuators: np.ndarray | None,
     ) -> list[tuple[Estimate | None, int]]:
         """Per stepped sub-env, its estimate batch and row in it: one call for all with a shared
         estimator, one per sub-env otherwise (``strains``: (len(rows), M) µε; ``actuators``:
-        (len(rows), 3), the state now, for a shared estimator that reads it)."""
+        (len(rows), 6), the state now and its change over the step, for a shared estimator
+        that reads it, :meth:`FBGUreteroscopeEnv.actuator_row`; None for one that does not)."""
         if not rows:
             return []
         if self.shared_estimator is not None:

@@ -19,6 +19,10 @@ from fbg_env.utils.validation import checked_int
 
 #: Force (N) above which an estimate reports contact.
 CONTACT_THRESHOLD_N = 0.02
+#: Columns of the actuator rows the envs hand to an estimator that reads the actuators
+#: (``Estimator.uses_actuators``): insertion mm, roll rad, tendon bend rad, and the change of
+#: each over the last control step (mm, rad, rad; zero after a reset).
+ACTUATOR_ROW_COLUMNS = 6
 
 
 @dataclass(frozen=True)
@@ -87,8 +91,11 @@ class Estimator(ABC):
     #: Whether the estimator also reads the actuator state (what the robot's encoders report:
     #: insertion mm, roll rad, tendon bend rad) beside the strains: the env then calls
     #: :meth:`estimate_with_actuators` with it, which passes it to :meth:`estimate` as
-    #: ``actuators`` (B, 3).
+    #: ``actuators``: (B, 6) rows, the state and its change over the last control step
+    #: (:data:`ACTUATOR_ROW_COLUMNS`).
     uses_actuators: bool = False
+    #: Whether it reads the change columns too (then (B, 3) rows are an error).
+    uses_actuator_motion: bool = False
 
     def __init__(self, num_nodes: int) -> None:
         self.num_nodes = checked_int(num_nodes, "num_nodes", minimum=3)
@@ -106,7 +113,9 @@ class Estimator(ABC):
         truth: Sequence[GroundTruth] | None = None,
     ) -> Estimate:
         """:meth:`estimate` of strains (B, M) µε, given the actuator state of each row,
-        ``actuators`` (B, 3): insertion mm, roll rad, tendon bend rad. An estimator that reads
+        ``actuators`` (B, 6): insertion mm, roll rad, tendon bend rad and their changes over the
+        last control step (mm, rad, rad), or (B, 3), the state alone, for an estimator that
+        does not read the changes (``uses_actuator_motion``). An estimator that reads
         it (``uses_actuators``) gets it as ``estimate(strains, truth, actuators=...)`` (None
         there is its clear error); any other is called as ``estimate(strains, truth)`` (None
         is fine), so estimators written before this method need no change."""
@@ -115,22 +124,34 @@ class Estimator(ABC):
         return self.estimate(strains_ue, truth)
 
     def checked_actuators(self, actuators: np.ndarray | None, batch: int) -> np.ndarray:
-        """The actuator state of ``batch`` rows as a float64 (batch, 3) array (insertion mm,
-        roll rad, tendon bend rad; a (3,) row for a batch of 1). Raises ValueError when it is
-        missing, of another shape or not finite."""
+        """The actuator rows of ``batch`` rows as a float64 array: (batch, 6) for an estimator
+        that reads the changes (``uses_actuator_motion``), else (batch, 3) (the first three
+        columns of (batch, 6) rows); a 1-d row for a batch of 1. Raises ValueError when they
+        are missing, of another shape or not finite."""
+        wanted = (
+            f"({batch}, 6): insertion mm, roll rad, tendon bend rad and their changes over the "
+            "last control step"
+            if self.uses_actuator_motion
+            else f"({batch}, 3) or ({batch}, 6): insertion mm, roll rad, tendon bend rad[, their "
+            "changes over the last control step]"
+        )
         if actuators is None:
             raise ValueError(
-                f"{self.name}: reads the actuator state; pass actuators (B, 3): insertion mm, "
-                "roll rad, tendon bend rad (Estimator.estimate_with_actuators)"
+                f"{self.name}: reads the actuator state; pass actuators {wanted} "
+                "(Estimator.estimate_with_actuators)"
             )
         values = np.asarray(actuators, dtype=np.float64)
         if values.ndim == 1:
             values = values[None, :]
-        if values.shape != (batch, 3):
+        allowed: tuple[int, ...] = (ACTUATOR_ROW_COLUMNS,)
+        if not self.uses_actuator_motion:
+            allowed = (3, ACTUATOR_ROW_COLUMNS)
+        if values.ndim != 2 or values.shape[0] != batch or values.shape[1] not in allowed:
             raise ValueError(
-                f"{self.name}: actuators must have shape ({batch}, 3) (insertion mm, roll rad, "
-                f"tendon bend rad), got {np.shape(actuators)}"
+                f"{self.name}: actuators must have shape {wanted}, got {np.shape(actuators)}"
             )
+        if not self.uses_actuator_motion:
+            values = values[:, :3]
         if not np.isfinite(values).all():
             raise ValueError(f"{self.name}: actuators must be finite")
         return values

@@ -171,6 +171,7 @@ def test_each_shipped_checkpoint_was_trained_with_its_registered_flags() -> None
         kernel = default if args.kernel_size is None else args.kernel_size
         if config["kind"] == "conv1d":
             assert config["hyperparameters"]["kernel_size"] == kernel, kind
-        reads_actuators = config["hyperparameters"].get("actuator_inputs", 0) == 1
-        assert reads_actuators == args.actuator_inputs, kind
-        assert make_estimator(kind).uses_actuators == args.actuator_inputs, kind
+        level = 2 if args.actuator_motion else int(args.actuator_inputs)
+        assert config["hyperparameters"].get("actuator_inputs", 0) == level, kind
+        estimator = make_estimator(kind)
+        assert (estimator.uses_actuators, estimator.uses_actuator_motion) == (level > 0, level == 2)

@@ -59,7 +59,9 @@ def test_make_vec_uses_the_vector_entry_point_and_declares_its_autoreset_mode() 
     env.close()
 
 
-@pytest.mark.parametrize("estimator", ["conv1d", "conv1d_kidney_actuators", "raw"])
+@pytest.mark.parametrize(
+    "estimator", ["conv1d", "conv1d_kidney_actuators", "conv1d_kidney_motion", "raw"]
+)
 def test_sub_env_i_reproduces_the_single_env_across_autoresets(estimator: str) -> None:
     """NEXT_STEP mode: the same observations, rewards, flags and costs as N single envs seeded
     seed + i driven by the same actions, through several time-limit autoresets, in contact."""
@@ -114,7 +116,10 @@ def _info_equal(vector_info: dict, i: int, single_info: dict) -> None:
             assert got[i] == value, key
 
 
-@pytest.mark.parametrize(("estimator", "bins"), [("conv1d", 0), ("raw", 0), ("oracle_contacts", 6)])
+@pytest.mark.parametrize(
+    ("estimator", "bins"),
+    [("conv1d", 0), ("conv1d_kidney_motion", 0), ("raw", 0), ("oracle_contacts", 6)],
+)
 def test_sub_env_i_is_the_single_env_bit_for_bit_with_the_same_dynamics(
     estimator: str, bins: int
 ) -> None:
