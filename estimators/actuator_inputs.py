@@ -17,9 +17,10 @@ With ``motion=True`` (level 2 of a network's ``actuator_inputs``) three more fea
 the actuators moved over the last control step: the change of each (mm, rad, rad) divided by
 what its rate limit allows in one step of the env's default control period
 (:data:`~fbg_env.envs.task.DEFAULT_CONTROL_PERIOD_S`), so in [-1, 1] at that
-period. The direction of the last insertion stroke says which way the shaft's friction on
-the sheath points. A network that reads them was trained at that period; at another period
-the change scales with it.
+period. Friction at the sheath and the walls acts against the motion, so the direction of
+the last stroke may say how the force is shared between the tip's contact and the shaft's (a
+plausible reason for what they buy, not a checked one). A network that reads them was trained
+at that period; at another period the change scales with it.
 
 The actuator rows the env and the data sets hand to an estimator are (B, 6): the state and
 its change over the last control step
