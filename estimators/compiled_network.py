@@ -276,7 +276,7 @@ class CompiledNetwork:
     ) -> dict[str, np.ndarray]:
         """The keys of :meth:`~estimators.learned.LearnedEstimator.predict` for (B, M) float64
         strains (µε, NaN for dead gratings; the caller has checked shape and infinities) and,
-        for a network that reads them, the (B, 4) actuator ``features``."""
+        for a network that reads them, the (B, 4) or (B, 7) actuator ``features``."""
         raw, dead = self._heads(strains_ue, features)
         return prediction(
             *_unscaled(raw, dead, self._head, self._scales, self._node_arc_mm, self._threshold)
@@ -304,8 +304,8 @@ class CompiledNetwork:
     def _heads(
         self, strains_ue: np.ndarray, actuator_features: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
-        """The heads' scaled outputs (B, H) float32 of (B, M) strains µε (and the (B, 4)
-        actuator features of a network that reads them), and the dead mask."""
+        """The heads' scaled outputs (B, H) float32 of (B, M) strains µε (and the (B, 4) or
+        (B, 7) actuator features of a network that reads them), and the dead mask."""
         z, dead = _z_scores(
             np.ascontiguousarray(strains_ue, dtype=np.float64), self._mean, self._std
         )

@@ -269,7 +269,7 @@ class KalmanSmoothedEstimator(Estimator):
         actuators: np.ndarray | None = None,
     ) -> Estimate:
         """Smoothed estimate of (B, M) or (M,) strains in µε; ``truth`` and ``actuators``
-        ((B, 3), for a base that reads them) go to the base only."""
+        ((B, 6) or (B, 3) rows, for a base that reads them) go to the base only."""
         batch, m = self.check_strains(strains_ue)[0].shape
         if self._x is not None and self._x.shape[0] != batch:
             raise ValueError(

@@ -60,7 +60,7 @@ def sample_errors(
     for start in range(0, len(dataset), batch_size):
         rows = slice(start, start + batch_size)
         if getattr(estimator, "uses_actuators", False):
-            p = estimator.predict(dataset.strains_ue[rows], dataset.actuator_rows()[rows])
+            p = estimator.predict(dataset.strains_ue[rows], dataset.actuator_rows(rows))
         else:
             p = estimator.predict(dataset.strains_ue[rows])
         force.append(p["force_n"])

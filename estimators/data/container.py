@@ -270,13 +270,15 @@ class StrainDataset:
         dominant one, rebuilt for a file or caller from before the field)."""
         return bool(self._contacts_recorded)
 
-    def actuator_rows(self, with_change: bool = True) -> np.ndarray:
-        """The rows' actuator state as an estimator reads it: (N, 6), the state and its change
-        over the last control step (``actuators``, ``actuator_change``), or (N, 3), the state
-        alone, where the change is unknown or ``with_change`` is False."""
-        if not with_change or self.actuator_change is None:
-            return self.actuators
-        return np.concatenate([self.actuators, self.actuator_change], axis=1)
+    def actuator_rows(self, rows: slice | np.ndarray | None = None) -> np.ndarray:
+        """The actuator state of rows ``rows`` (an index or slice; None: all) as an estimator
+        reads it: (R, 6), the state and its change over the last control step (``actuators``,
+        ``actuator_change``), or (R, 3), the state alone, where the change is unknown. Only
+        the rows asked for are copied."""
+        index = slice(None) if rows is None else rows
+        if self.actuator_change is None:
+            return self.actuators[index]
+        return np.concatenate([self.actuators[index], self.actuator_change[index]], axis=1)
 
     def _rows(self) -> dict[str, np.ndarray]:
         """The row arrays; the contact columns only where they were recorded (so a file from

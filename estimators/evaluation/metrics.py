@@ -124,8 +124,8 @@ def estimate_rows(estimator: Estimator, dataset: Any, rows: slice | np.ndarray) 
     else the state (enough for an estimator that does not read the change)."""
     if getattr(estimator, "uses_actuators", False):
         reader = getattr(dataset, "actuator_rows", None)
-        actuators = dataset.actuators if reader is None else reader()
-        return estimator.estimate_with_actuators(dataset.strains_ue[rows], actuators[rows])
+        actuators = dataset.actuators[rows] if reader is None else reader(rows)
+        return estimator.estimate_with_actuators(dataset.strains_ue[rows], actuators)
     return estimator.estimate(dataset.strains_ue[rows])
 
 

@@ -114,16 +114,14 @@ def make_targets(
     else:
         out["components"] = normalization.components.transform(dataset.curvature_vector_per_m)
     if actuator_inputs == 2:
-        change = getattr(dataset, "actuator_change", None)
-        if change is None:
+        if getattr(dataset, "actuator_change", None) is None:
             raise ValueError(
                 "make_targets: actuator_inputs 2 reads each row's actuator change over the last "
                 "control step, which this data set does not know (rows were dropped from its "
                 "trajectories before the change was recorded); subset the whole trajectories "
                 "after loading them"
             )
-        rows = np.concatenate([dataset.actuators, change], axis=1)
-        out["actuators"] = actuator_features(rows, motion=True)
+        out["actuators"] = actuator_features(dataset.actuator_rows(), motion=True)
     elif actuator_inputs:
         out["actuators"] = actuator_features(dataset.actuators)
     return {k: torch.from_numpy(np.ascontiguousarray(v, dtype=np.float32)) for k, v in out.items()}

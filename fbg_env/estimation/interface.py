@@ -128,16 +128,21 @@ class Estimator(ABC):
         that reads the changes (``uses_actuator_motion``), else (batch, 3) (the first three
         columns of (batch, 6) rows); a 1-d row for a batch of 1. Raises ValueError when they
         are missing, of another shape or not finite."""
-        wanted = (
-            f"({batch}, 6): insertion mm, roll rad, tendon bend rad and their changes over the "
-            "last control step"
-            if self.uses_actuator_motion
-            else f"({batch}, 3) or ({batch}, 6): insertion mm, roll rad, tendon bend rad[, their "
-            "changes over the last control step]"
-        )
+
+        def wanted() -> str:  # the shape the error messages name (built only for them)
+            if self.uses_actuator_motion:
+                return (
+                    f"({batch}, 6): insertion mm, roll rad, tendon bend rad and their changes "
+                    "over the last control step"
+                )
+            return (
+                f"({batch}, 3) or ({batch}, 6): insertion mm, roll rad, tendon bend rad[, their "
+                "changes over the last control step]"
+            )
+
         if actuators is None:
             raise ValueError(
-                f"{self.name}: reads the actuator state; pass actuators {wanted} "
+                f"{self.name}: reads the actuator state; pass actuators {wanted()} "
                 "(Estimator.estimate_with_actuators)"
             )
         values = np.asarray(actuators, dtype=np.float64)
@@ -148,7 +153,7 @@ class Estimator(ABC):
             allowed = (3, ACTUATOR_ROW_COLUMNS)
         if values.ndim != 2 or values.shape[0] != batch or values.shape[1] not in allowed:
             raise ValueError(
-                f"{self.name}: actuators must have shape {wanted}, got {np.shape(actuators)}"
+                f"{self.name}: actuators must have shape {wanted()}, got {np.shape(actuators)}"
             )
         if not self.uses_actuator_motion:
             values = values[:, :3]
